@@ -1,0 +1,75 @@
+cmake_minimum_required(VERSION 3.18)
+project(vmdm VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM AND NOT CMAKE_CXX_COMPILER_LAUNCHER)
+  set(CMAKE_CXX_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
+endif()
+
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+set(VMDM_PYTHON_DIR ${CMAKE_BINARY_DIR}/python)
+
+find_package(Torch REQUIRED)
+find_package(Eigen3 REQUIRED NO_MODULE)
+find_package(nlohmann_json REQUIRED)
+find_package(Python3 REQUIRED COMPONENTS Interpreter Development)
+find_package(pybind11 REQUIRED)
+find_package(GTest REQUIRED)
+find_package(benchmark QUIET)
+find_package(CLI11 QUIET)
+
+# ---- core library: files -> Motion -> features -> diffusion -> Motion ----
+file(GLOB_RECURSE VMDM_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/cpp/src/*.cpp)
+add_library(vmdm_core SHARED ${VMDM_CORE_SOURCES})
+target_include_directories(vmdm_core PUBLIC ${CMAKE_SOURCE_DIR}/cpp/include)
+target_link_libraries(vmdm_core PUBLIC ${TORCH_LIBRARIES} Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json ${CMAKE_DL_LIBS})
+target_compile_options(vmdm_core PRIVATE -Wall -Wextra -Wno-unused-parameter)
+
+# ---- CLI ----
+file(GLOB VMDM_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/cpp/cli/*.cpp)
+if(VMDM_CLI_SOURCES)
+  add_executable(vmdm ${VMDM_CLI_SOURCES})
+  target_link_libraries(vmdm PRIVATE vmdm_core nlohmann_json::nlohmann_json)
+  if(TARGET CLI11::CLI11)
+    target_link_libraries(vmdm PRIVATE CLI11::CLI11)
+  endif()
+endif()
+
+# ---- Python module vmdm._core, placed into build/python/vmdm next to the package ----
+file(GLOB VMDM_BINDING_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/python/bindings/*.cpp)
+pybind11_add_module(_core MODULE ${VMDM_BINDING_SOURCES})
+target_link_libraries(_core PRIVATE vmdm_core)
+set_target_properties(_core PROPERTIES
+  LIBRARY_OUTPUT_DIRECTORY ${VMDM_PYTHON_DIR}/vmdm
+  BUILD_RPATH "${CMAKE_BINARY_DIR}/lib;${CMAKE_BINARY_DIR}")
+set_target_properties(vmdm_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
+# the pure-Python part of the package is linked (not copied) so edits show without a rebuild
+file(GLOB VMDM_PY_FILES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/python/vmdm/*.py)
+add_custom_target(vmdm_python ALL
+  COMMAND ${CMAKE_COMMAND} -E make_directory ${VMDM_PYTHON_DIR}/vmdm
+  COMMAND ${CMAKE_COMMAND} -DSRC=${CMAKE_SOURCE_DIR}/python/vmdm -DDST=${VMDM_PYTHON_DIR}/vmdm
+          -P ${CMAKE_SOURCE_DIR}/cmake/link_python.cmake
+  DEPENDS ${VMDM_PY_FILES})
+
+# ---- tests ----
+enable_testing()
+file(GLOB VMDM_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/cpp/*.cpp)
+add_executable(vmdm_tests ${VMDM_TEST_SOURCES})
+target_link_libraries(vmdm_tests PRIVATE vmdm_core GTest::gtest GTest::gtest_main nlohmann_json::nlohmann_json)
+target_compile_definitions(vmdm_tests PRIVATE VMDM_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+include(GoogleTest)
+gtest_discover_tests(vmdm_tests DISCOVERY_TIMEOUT 60 PROPERTIES ENVIRONMENT "VMDM_SOURCE_DIR=${CMAKE_SOURCE_DIR}")
+
+# ---- benchmarks (JSON output; not part of the test run) ----
+file(GLOB VMDM_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/bench/*.cpp)
+foreach(src ${VMDM_BENCH_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(${name} ${src})
+  target_link_libraries(${name} PRIVATE vmdm_core nlohmann_json::nlohmann_json)
+endforeach()

@@ -1,0 +1,154 @@
+// Bindings for cpp/include/vmdm/geometry: numpy in, numpy out; std::invalid_argument -> ValueError.
+#include <pybind11/stl.h>
+
+#include "numpy_tensor.h"
+#include "vmdm/geometry/kinematics.h"
+#include "vmdm/geometry/representations.h"
+#include "vmdm/geometry/rotations.h"
+#include "vmdm/geometry/skeleton.h"
+#include "vmdm/geometry/smoothing.h"
+
+namespace vmdm::py_bind {
+
+namespace {
+const Skeleton& skeleton_by_name(const std::string& name) {
+    if (name == "smpl24" || name == "smpl") return Skeleton::smpl24();
+    if (name == "humanml22" || name == "humanml3d") return Skeleton::humanml22();
+    throw py::value_error("unknown skeleton '" + name + "'; expected 'smpl24' or 'humanml22'");
+}
+
+using Unary = at::Tensor (*)(const at::Tensor&);
+void def_conversion(py::module_& m, const char* name, Unary fn, const char* doc) {
+    m.def(name, [fn, name](py::object x) { return to_numpy(fn(to_tensor(x, std::string(name) + "(x)"))); }, py::arg("x"),
+          doc);
+}
+}  // namespace
+
+void bind_geometry(py::module_& m) {
+    py::class_<Skeleton>(m, "Skeleton", "Joint names, parents and rest joint positions (metres, Y up, facing +Z).")
+        .def_readonly("names", &Skeleton::names)
+        .def_readonly("parents", &Skeleton::parents)
+        .def_property_readonly("rest_joints",
+                               [](const Skeleton& s) {
+                                   py::array_t<double> out({s.num_joints(), 3});
+                                   auto r = out.mutable_unchecked<2>();
+                                   for (int i = 0; i < s.num_joints(); ++i)
+                                       for (int k = 0; k < 3; ++k) r(i, k) = s.rest_joints[i][k];
+                                   return out;
+                               })
+        .def_property_readonly("num_joints", &Skeleton::num_joints)
+        .def("index", &Skeleton::index, py::arg("name"))
+        .def("__len__", &Skeleton::num_joints)
+        .def("__repr__", [](const Skeleton& s) { return "<vmdm.Skeleton with " + std::to_string(s.num_joints()) + " joints>"; });
+    m.def("skeleton", &skeleton_by_name, py::arg("name") = "smpl24", py::return_value_policy::reference,
+          "The built-in skeleton 'smpl24' or 'humanml22'.");
+    m.attr("FOOT_JOINTS") = py::make_tuple(kFootJoints[0], kFootJoints[1], kFootJoints[2], kFootJoints[3]);
+
+    // Rotation conversions: every pair of the five formats.
+    def_conversion(m, "axis_angle_to_matrix", axis_angle_to_matrix, "(..., 3) -> (..., 3, 3)");
+    def_conversion(m, "axis_angle_to_quaternion", axis_angle_to_quaternion, "(..., 3) -> (..., 4) wxyz, w >= 0");
+    def_conversion(m, "axis_angle_to_rotation_6d", axis_angle_to_rotation_6d, "(..., 3) -> (..., 6)");
+    def_conversion(m, "axis_angle_to_euler_xyz", axis_angle_to_euler_xyz, "(..., 3) -> (..., 3)");
+    def_conversion(m, "quaternion_to_matrix", quaternion_to_matrix, "(..., 4) -> (..., 3, 3)");
+    def_conversion(m, "quaternion_to_axis_angle", quaternion_to_axis_angle, "(..., 4) -> (..., 3)");
+    def_conversion(m, "quaternion_to_rotation_6d", quaternion_to_rotation_6d, "(..., 4) -> (..., 6)");
+    def_conversion(m, "quaternion_to_euler_xyz", quaternion_to_euler_xyz, "(..., 4) -> (..., 3)");
+    def_conversion(m, "rotation_6d_to_matrix", rotation_6d_to_matrix, "(..., 6) -> (..., 3, 3)");
+    def_conversion(m, "rotation_6d_to_axis_angle", rotation_6d_to_axis_angle, "(..., 6) -> (..., 3)");
+    def_conversion(m, "rotation_6d_to_quaternion", rotation_6d_to_quaternion, "(..., 6) -> (..., 4)");
+    def_conversion(m, "rotation_6d_to_euler_xyz", rotation_6d_to_euler_xyz, "(..., 6) -> (..., 3)");
+    def_conversion(m, "matrix_to_axis_angle", matrix_to_axis_angle, "(..., 3, 3) -> (..., 3)");
+    def_conversion(m, "matrix_to_quaternion", matrix_to_quaternion, "(..., 3, 3) -> (..., 4)");
+    def_conversion(m, "matrix_to_rotation_6d", matrix_to_rotation_6d, "(..., 3, 3) -> (..., 6)");
+    def_conversion(m, "matrix_to_euler_xyz", matrix_to_euler_xyz, "(..., 3, 3) -> (..., 3)");
+    def_conversion(m, "euler_xyz_to_matrix", euler_xyz_to_matrix, "(..., 3) -> (..., 3, 3)");
+    def_conversion(m, "euler_xyz_to_axis_angle", euler_xyz_to_axis_angle, "(..., 3) -> (..., 3)");
+    def_conversion(m, "euler_xyz_to_quaternion", euler_xyz_to_quaternion, "(..., 3) -> (..., 4)");
+    def_conversion(m, "euler_xyz_to_rotation_6d", euler_xyz_to_rotation_6d, "(..., 3) -> (..., 6)");
+    def_conversion(m, "quaternion_normalize", quaternion_normalize, "(..., 4) -> (..., 4)");
+    def_conversion(m, "matrix_project_to_rotation", matrix_project_to_rotation, "(..., 3, 3) -> (..., 3, 3), SVD");
+    m.def("convert_rotation",
+          [](py::object x, const std::string& from, const std::string& to) {
+              return to_numpy(convert_rotation(to_tensor(x, "convert_rotation(x)"), rotation_format_from_name(from),
+                                               rotation_format_from_name(to)));
+          },
+          py::arg("x"), py::arg("src"), py::arg("dst"),
+          "Converts between 'axis_angle', 'quaternion', 'rotation_6d', 'matrix', 'euler_xyz'.");
+    m.def("quaternion_continuity",
+          [](py::object q, int64_t time_dim) {
+              return to_numpy(quaternion_continuity(to_tensor(q, "quaternion_continuity(q)"), time_dim));
+          },
+          py::arg("q"), py::arg("time_dim") = -2, "Flips signs so consecutive quaternions along time_dim agree.");
+
+    // Forward kinematics.
+    m.def("fk",
+          [](py::object poses, py::object trans, const std::string& skeleton) {
+              auto r = forward_kinematics_axis_angle(to_tensor(poses, "fk(poses)"), to_tensor(trans, "fk(trans)"),
+                                                     skeleton_by_name(skeleton));
+              return py::make_tuple(to_numpy(r.positions), to_numpy(r.global_rotations));
+          },
+          py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
+          "poses (..., J, 3) axis-angle, trans (..., 3) -> (positions (..., J, 3), global rotations (..., J, 3, 3)).");
+    m.def("fk_matrices",
+          [](py::object rot, py::object trans, const std::string& skeleton) {
+              auto r = forward_kinematics(to_tensor(rot, "fk_matrices(rotations)"), to_tensor(trans, "fk_matrices(trans)"),
+                                          skeleton_by_name(skeleton));
+              return py::make_tuple(to_numpy(r.positions), to_numpy(r.global_rotations));
+          },
+          py::arg("rotations"), py::arg("trans"), py::arg("skeleton") = "smpl24");
+    m.def("canonicalize",
+          [](py::object poses, py::object trans, const std::string& skeleton) {
+              auto r = canonicalize(to_tensor(poses, "canonicalize(poses)"), to_tensor(trans, "canonicalize(trans)"),
+                                    skeleton_by_name(skeleton));
+              return py::make_tuple(to_numpy(r.poses), to_numpy(r.trans));
+          },
+          py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
+          "Window (..., F, J, 3), (..., F, 3) -> canonical (poses, trans): frame-0 pelvis at x=z=0 facing +Z, floor at y=0.");
+    m.def("canonicalize_positions",
+          [](py::object p) { return to_numpy(canonicalize_positions(to_tensor(p, "canonicalize_positions(positions)"))); },
+          py::arg("positions"));
+
+    // Representations.
+    m.def("representations", [] {
+        std::vector<std::string> names;
+        for (auto r : all_representations()) names.push_back(representation_name(r));
+        return names;
+    });
+    m.def("feature_dim",
+          [](const std::string& rep, int64_t J) { return feature_dim(representation_from_name(rep), J); },
+          py::arg("rep"), py::arg("num_joints") = 24);
+    m.def("encode",
+          [](const std::string& rep, py::object poses, py::object trans, const std::string& skeleton) {
+              return to_numpy(encode(representation_from_name(rep), to_tensor(poses, "encode(poses)"),
+                                     to_tensor(trans, "encode(trans)"), skeleton_by_name(skeleton)));
+          },
+          py::arg("rep"), py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
+          "poses (..., F, J, 3), trans (..., F, 3) -> features (..., F, D).");
+    m.def("decode",
+          [](const std::string& rep, py::object features, const std::string& skeleton) {
+              auto d = decode(representation_from_name(rep), to_tensor(features, "decode(features)"),
+                              skeleton_by_name(skeleton));
+              py::dict out;
+              out["positions"] = to_numpy(d.positions);
+              out["trans"] = to_numpy(d.trans);
+              if (d.poses.defined()) {
+                  out["poses"] = to_numpy(d.poses);
+                  out["local_rotations"] = to_numpy(d.local_rotations);
+              }
+              return out;
+          },
+          py::arg("rep"), py::arg("features"), py::arg("skeleton") = "smpl24",
+          "features (..., F, D) -> dict(positions, trans[, poses, local_rotations]).");
+
+    // Smoothing.
+    m.def("gaussian_smooth",
+          [](py::object x, double sigma, int64_t dim) {
+              return to_numpy(gaussian_smooth(to_tensor(x, "gaussian_smooth(x)"), sigma, dim));
+          },
+          py::arg("x"), py::arg("sigma"), py::arg("dim") = -2, "Gaussian filter along frames (dim), sigma in frames.");
+    m.def("smoothness",
+          [](py::object x, double alpha) { return smoothness(to_tensor(x, "smoothness(x)"), alpha); }, py::arg("x"),
+          py::arg("alpha") = 1.0, "Paper eq. 16 on (N, T, M) or (T, M) features.");
+}
+
+}  // namespace vmdm::py_bind

@@ -1,0 +1,63 @@
+"""vMDM: human-motion diffusion with a C++ core.
+
+A thin layer over the pybind11 module ``vmdm._core``: numpy arrays in and out, one implementation
+of every conversion (the C++ one). Conventions (SPEC §2): metres, Y up, facing +Z; quaternions
+(w, x, y, z); 6D = first two matrix rows; Euler = Blender 'XYZ' (R = Rz Ry Rx).
+"""
+from . import _core
+from ._core import (  # noqa: F401  (re-exported API)
+    Skeleton,
+    FOOT_JOINTS,
+    skeleton,
+    axis_angle_to_matrix,
+    axis_angle_to_quaternion,
+    axis_angle_to_rotation_6d,
+    axis_angle_to_euler_xyz,
+    quaternion_to_matrix,
+    quaternion_to_axis_angle,
+    quaternion_to_rotation_6d,
+    quaternion_to_euler_xyz,
+    rotation_6d_to_matrix,
+    rotation_6d_to_axis_angle,
+    rotation_6d_to_quaternion,
+    rotation_6d_to_euler_xyz,
+    matrix_to_axis_angle,
+    matrix_to_quaternion,
+    matrix_to_rotation_6d,
+    matrix_to_euler_xyz,
+    euler_xyz_to_matrix,
+    euler_xyz_to_axis_angle,
+    euler_xyz_to_quaternion,
+    euler_xyz_to_rotation_6d,
+    quaternion_normalize,
+    quaternion_continuity,
+    matrix_project_to_rotation,
+    convert_rotation,
+    canonicalize,
+    canonicalize_positions,
+    representations,
+    feature_dim,
+    encode,
+    gaussian_smooth,
+    smoothness,
+)
+
+__version__ = _core.__version__
+
+ROTATION_FORMATS = ("axis_angle", "quaternion", "rotation_6d", "matrix", "euler_xyz")
+
+
+def fk(poses, trans, skeleton="smpl24", return_rotations=False):
+    """Forward kinematics.
+
+    poses: (..., J, 3) local axis-angle; trans: (..., 3) pelvis world position.
+    Returns positions (..., J, 3), and the global rotations (..., J, 3, 3) if ``return_rotations``.
+    """
+    positions, rotations = _core.fk(poses, trans, skeleton)
+    return (positions, rotations) if return_rotations else positions
+
+
+def decode(rep, features, skeleton="smpl24"):
+    """Features (..., F, D) of representation ``rep`` -> dict with ``positions`` (..., F, J, 3) and
+    ``trans``; rotation representations also give ``poses`` (axis-angle) and ``local_rotations``."""
+    return _core.decode(rep, features, skeleton)

@@ -1,0 +1,51 @@
+"""Shared pytest fixtures: the build's python dir on sys.path and the ../shared data."""
+import os
+import pathlib
+import shutil
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+BUILD_PY = pathlib.Path(os.environ.get("VMDM_BUILD", ROOT / "build")) / "python"
+if str(BUILD_PY) not in sys.path:
+    sys.path.insert(0, str(BUILD_PY))
+
+
+def _shared_dir():
+    return pathlib.Path(os.environ.get("VMDM_SHARED", ROOT.parent / "shared"))
+
+
+@pytest.fixture(scope="session")
+def root_dir():
+    return ROOT
+
+
+@pytest.fixture(scope="session")
+def shared_dir():
+    d = _shared_dir()
+    if not (d / "data").is_dir():
+        pytest.skip(f"SKIPPED: shared data not found at {d} (set VMDM_SHARED)")
+    return d
+
+
+@pytest.fixture(scope="session")
+def blender():
+    exe = shutil.which("blender")
+    if exe is None:
+        pytest.skip("SKIPPED: blender not installed (make deps installs it)")
+    return exe
+
+
+def run_blender(blender_exe, script, *args, timeout=600):
+    """Runs a Python script in headless Blender with the build's package importable."""
+    import subprocess
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])
+    cmd = [blender_exe, "-b", "--factory-startup", "-noaudio", "--python-exit-code", "1",
+           "--python", str(script), "--", *map(str, args)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    if proc.returncode != 0:
+        raise AssertionError(f"blender failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
+    return proc
