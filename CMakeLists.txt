@@ -23,12 +23,15 @@ find_package(pybind11 REQUIRED)
 find_package(GTest REQUIRED)
 find_package(benchmark QUIET)
 find_package(CLI11 QUIET)
+find_package(ZLIB REQUIRED)  # .npz archives (CRC-32, deflate)
 
 # ---- core library: files -> Motion -> features -> diffusion -> Motion ----
 file(GLOB_RECURSE VMDM_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/cpp/src/*.cpp)
 add_library(vmdm_core SHARED ${VMDM_CORE_SOURCES})
 target_include_directories(vmdm_core PUBLIC ${CMAKE_SOURCE_DIR}/cpp/include)
-target_link_libraries(vmdm_core PUBLIC ${TORCH_LIBRARIES} Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json ${CMAKE_DL_LIBS})
+target_link_libraries(vmdm_core PUBLIC ${TORCH_LIBRARIES} Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json ZLIB::ZLIB ${CMAKE_DL_LIBS})
+target_compile_definitions(vmdm_core PRIVATE VMDM_DEFAULT_PRESET_DIR="${CMAKE_SOURCE_DIR}/presets/retarget"
+  VMDM_SOURCE_DIR_STR="${CMAKE_SOURCE_DIR}")
 target_compile_options(vmdm_core PRIVATE -Wall -Wextra -Wno-unused-parameter)
 
 # ---- CLI ----

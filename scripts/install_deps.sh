@@ -4,7 +4,7 @@
 set -eu
 PACKAGES="build-essential cmake ccache pkg-config python3-dev \
 libtorch-dev pybind11-dev libeigen3-dev libgtest-dev libbenchmark-dev \
-libcli11-dev nlohmann-json3-dev libspdlog-dev libopenblas0-pthread \
+libcli11-dev nlohmann-json3-dev zlib1g-dev libspdlog-dev libopenblas0-pthread \
 python3-pytest python3-numpy python3-matplotlib ffmpeg blender xz-utils"
 missing=""
 for p in $PACKAGES; do

@@ -7,6 +7,9 @@ namespace py = pybind11;
 
 namespace vmdm::py_bind {
 void bind_geometry(py::module_& m);
+void bind_io(py::module_& m);
+void bind_npz(py::module_& m);
+void bind_data(py::module_& m);
 }
 
 PYBIND11_MODULE(_core, m) {
@@ -16,4 +19,7 @@ PYBIND11_MODULE(_core, m) {
     m.def("configure_threads", &vmdm::configure_threads, py::arg("threads") = 0,
           "Sets the LibTorch and OpenBLAS thread pools (0: VMDM_NUM_THREADS or all available CPUs).");
     vmdm::py_bind::bind_geometry(m);
+    vmdm::py_bind::bind_io(m);
+    vmdm::py_bind::bind_npz(m);
+    vmdm::py_bind::bind_data(m);
 }

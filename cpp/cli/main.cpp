@@ -1,0 +1,57 @@
+// vmdm: the command-line front end of the vMDM library (SPEC §7).
+#include <unistd.h>
+
+#include <climits>
+#include <iostream>
+
+#include "commands.h"
+#include "vmdm/runtime.h"
+
+namespace vmdm::cli {
+
+namespace {
+std::string g_command_line;
+}
+
+const std::string& command_line() { return g_command_line; }
+
+void set_command_line(int argc, char** argv) {
+    g_command_line.clear();
+    for (int i = 0; i < argc; ++i) {
+        std::string a = argv[i];
+        bool quote = a.empty() || a.find_first_of(" \t\"'\\$") != std::string::npos;
+        g_command_line += (i ? " " : "") + (quote ? "'" + a + "'" : a);
+    }
+}
+
+std::string executable_dir() {
+    char buf[PATH_MAX];
+    ssize_t n = ::readlink("/proc/self/exe", buf, sizeof buf - 1);
+    if (n <= 0) return ".";
+    std::string path(buf, static_cast<size_t>(n));
+    auto slash = path.find_last_of('/');
+    return slash == std::string::npos ? "." : path.substr(0, slash);
+}
+
+}  // namespace vmdm::cli
+
+int main(int argc, char** argv) {
+    CLI::App app{"vMDM: human-motion generation by diffusion (prepare, train, sample, info)", "vmdm"};
+    app.require_subcommand(1);
+    app.set_version_flag("--version", "vmdm 0.1.0");
+    vmdm::cli::set_command_line(argc, argv);
+    vmdm::cli::add_prepare_command(app);
+    vmdm::cli::add_info_command(app);
+    vmdm::cli::add_train_command(app);
+    vmdm::cli::add_sample_command(app);
+    try {
+        app.parse(argc, argv);  // subcommand callbacks run here
+    } catch (const CLI::ParseError& e) {
+        return app.exit(e);
+    } catch (const std::exception& e) {
+        std::string cmd = app.get_subcommands().empty() ? "vmdm" : "vmdm " + app.get_subcommands()[0]->get_name();
+        std::cerr << cmd << ": error: " << e.what() << "\n";
+        return 1;
+    }
+    return 0;
+}

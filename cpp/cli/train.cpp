@@ -1,0 +1,66 @@
+// vmdm train: fit vMDM (v) or MDM (x0) on prepared training data. See vmdm/diffusion/trainer.h.
+#include <iostream>
+#include <memory>
+
+#include "commands.h"
+#include "vmdm/diffusion/trainer.h"
+#include "vmdm/runtime.h"
+
+namespace vmdm::cli {
+
+void add_train_command(CLI::App& app) {
+    auto c = std::make_shared<TrainConfig>();
+    auto no_geo = std::make_shared<bool>(false);
+    auto no_progress = std::make_shared<bool>(false);
+    auto labels = std::make_shared<std::string>();
+    CLI::App* cmd = app.add_subcommand("train", "Train the Transformer denoiser on a training-data .npz from `vmdm prepare`.");
+    cmd->footer(
+        "Writes RUN_DIR/checkpoint.pt (every --checkpoint-every steps and at the end; weights, optimizer, config,\n"
+        "normalisation, vocabularies), RUN_DIR/log.jsonl (every loss term of every step) and RUN_DIR/loss.png.\n"
+        "--resume continues RUN_DIR/checkpoint.pt up to --steps; the loss curve matches an uninterrupted run.\n"
+        "Example: vmdm train --data bandai.npz --out runs/jp_v --rep jp --objective v --steps 2000");
+    cmd->add_option("--data", c->data, "training-data .npz")->required()->check(CLI::ExistingFile);
+    cmd->add_option("--out", c->out_dir, "run directory")->required();
+    cmd->add_option("--rep", c->representation, "jp, rp6jr, rpqjr, rpajr, rpejr or rpmjr")->capture_default_str();
+    cmd->add_option("--objective", c->objective, "v (vMDM), x0 (MDM) or eps")->capture_default_str();
+    cmd->add_option("--weighting", c->weighting, "loss weight per timestep: paper (alpha_bar for v), none, min-snr")->capture_default_str();
+    cmd->add_flag("--no-geo-loss", *no_geo, "train without the position, velocity and foot-contact losses (paper's w/o L_g)");
+    cmd->add_option("--lambda-pos", c->lambda_pos, "weight of the position loss")->capture_default_str();
+    cmd->add_option("--lambda-vel", c->lambda_vel, "weight of the velocity loss")->capture_default_str();
+    cmd->add_option("--lambda-foot", c->lambda_foot, "weight of the foot-contact loss")->capture_default_str();
+    cmd->add_option("--preset", c->preset, "network size: paper (512/8/1024/4), cpu (256/4/512/4), tiny")->capture_default_str();
+    cmd->add_option("--latent", c->latent, "override the latent size");
+    cmd->add_option("--layers", c->layers, "override the number of Transformer layers");
+    cmd->add_option("--ffn", c->ffn, "override the feed-forward size");
+    cmd->add_option("--heads", c->heads, "override the number of attention heads");
+    cmd->add_option("--dropout", c->dropout, "override the dropout (default 0.1)");
+    cmd->add_option("--steps", c->steps, "total optimizer steps")->capture_default_str();
+    cmd->add_option("--batch", c->batch, "windows per batch")->capture_default_str();
+    cmd->add_option("--lr", c->lr, "Adam learning rate")->capture_default_str();
+    cmd->add_option("--seed", c->seed, "seed of initial weights, batches and noise")->capture_default_str();
+    cmd->add_option("--cond-dropout", c->cond_dropout, "probability of dropping the labels (classifier-free guidance)")->capture_default_str();
+    cmd->add_option("--labels", *labels, "comma-separated label fields to condition on (default: all in the data; 'none': unconditional)");
+    cmd->add_option("--max-windows", c->max_windows, "use only the first N training windows");
+    cmd->add_option("--checkpoint-every", c->checkpoint_every, "steps between checkpoints (0: only at the end)")->capture_default_str();
+    cmd->add_option("--device", c->device, "cpu or cuda (where LibTorch has CUDA)")->capture_default_str();
+    cmd->add_flag("--resume", c->resume, "continue the run in --out from its checkpoint");
+    cmd->add_flag("--no-progress", *no_progress, "no progress bar");
+    cmd->callback([c, no_geo, no_progress, labels] {
+        configure_threads();
+        c->geo_loss = !*no_geo;
+        c->progress = !*no_progress;
+        c->label_fields.clear();
+        std::string rest = *labels;
+        while (!rest.empty()) {
+            auto comma = rest.find(',');
+            c->label_fields.push_back(rest.substr(0, comma));
+            rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
+        }
+        auto r = train(*c);
+        std::cout << "trained " << r.steps_done << " steps at " << r.steps_per_second << " steps/s; final loss";
+        for (const auto& [k, v] : r.last_losses) std::cout << " " << k << " " << v;
+        std::cout << "\ncheckpoint: " << r.checkpoint << "\n";
+    });
+}
+
+}  // namespace vmdm::cli

@@ -1,0 +1,74 @@
+// Retargeting a motion on any skeleton (BVH, ASF/AMC) onto SMPL-24.
+//
+// Joint maps are data: presets/retarget/<name>.json maps every SMPL joint to a source joint
+// ("Name"), a joint's End Site ("Name:end"), a point part-way between two joints
+// ({"between": ["A", "B"], "t": 0.5}) or nothing (null). Unmapped joints with mapped neighbours
+// above and below (spine joints) are interpolated at SMPL's rest proportions; unmapped leaves
+// (hands) follow their parent.
+//
+// Method, independent of the source's rest pose and local axes (T-pose, A-pose, Bandai-Namco's
+// bones-along-X): the mapped source joints give target joint positions per frame; the SMPL
+// rotations are solved by inverse_kinematics (ik.h), matching world bone directions. The twist
+// about each bone comes from the mapped source joint's world orientation composed with a constant
+// rest alignment (the SMPL orientation that fits the source's rest pose), so twists transfer and
+// nothing flips between frames. The root trajectory is scaled by SMPL leg length / source leg
+// length, and the height is set so the feet touch the floor where the source's feet do (5th
+// percentile of the per-frame lowest foot joint, scaled).
+#pragma once
+#include <array>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "vmdm/data/motion.h"
+#include "vmdm/io/source_motion.h"
+
+namespace vmdm {
+
+struct RetargetPreset {
+    struct Source {
+        enum class Kind { None, Joint, EndSite, Between } kind = Kind::None;
+        std::string a, b;  // joint names (b only for Between)
+        double t = 0.5;    // Between: fraction from a to b
+    };
+    std::string name, description, strip_prefix, path;
+    std::array<Source, 24> joints;  // in SMPL joint order
+
+    // A preset by name (a file in preset_directory()) or by path to a .json file. Throws
+    // std::invalid_argument listing the available presets, or naming the field that is wrong.
+    static RetargetPreset load(const std::string& name_or_path);
+};
+
+// VMDM_PRESET_DIR if set, else the source tree's presets/retarget.
+std::string preset_directory();
+std::vector<std::string> preset_names();
+
+struct RetargetOptions {
+    bool scale_root = true;   // scale the root trajectory by the leg-length ratio
+    bool align_floor = true;  // put the feet on the floor where the source's are
+    int ik_refine_iterations = 0;
+};
+
+// Throws std::invalid_argument when a preset joint is missing from the source (naming both).
+Motion retarget_to_smpl(const SourceMotion& source, const RetargetPreset& preset, const RetargetOptions& options = {});
+Motion retarget_to_smpl(const SourceMotion& source, const std::string& preset_name_or_path);
+
+// How faithful a retarget is (for tests, `vmdm retarget` and the docs).
+struct RetargetReport {
+    // Mean angle between source and SMPL bone directions over all frames, degrees, per limb
+    // (left_leg, right_leg, left_arm, right_arm, spine) and over all limb bones.
+    std::map<std::string, double> limb_angle_deg;
+    double mean_angle_deg = 0;
+    // The same for the short bones out of branching joints (pelvis -> hips/spine1, spine3 -> neck/collars):
+    // best fits, whose error reflects the different rest shapes of the two skeletons.
+    std::map<std::string, double> girdle_angle_deg;
+    double max_step_deg = 0;         // largest frame-to-frame change of any SMPL joint's world rotation
+    double source_max_step_deg = 0;  // the same for the source joints (glitches in the data show here)
+    double max_excess_step_deg = 0;  // max over joints and frames of (ours - source's): flips we added
+    double contact_height_error_p95_m = 0;  // contact frames: |foot height above floor, ours - scaled source|
+    double contact_fraction = 0;            // share of foot-frames counted as contact
+    double scale = 1;                       // root scale applied (SMPL leg length / source leg length)
+};
+RetargetReport evaluate_retarget(const SourceMotion& source, const Motion& motion, const RetargetPreset& preset);
+
+}  // namespace vmdm

@@ -1,0 +1,67 @@
+// The MDM-style Transformer denoiser (paper §3.3; SPEC §5).
+//
+// timestep -> sinusoidal -> MLP = one token; each label field's embedding (a learned "no label"
+// row for dropped or absent labels) is added to it; the frames go through an input linear; the
+// sequence [token, frames] gets sinusoidal positions and a Transformer encoder (GELU); the frame
+// outputs go through an output linear back to the feature size. The torch::nn module lives in the
+// .cpp, so including this header stays cheap.
+#pragma once
+#include <ATen/ATen.h>
+
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+namespace torch::serialize {
+class OutputArchive;
+class InputArchive;
+}  // namespace torch::serialize
+
+namespace vmdm {
+
+struct DenoiserConfig {
+    int64_t feature_dim = 0;
+    int64_t latent = 256;
+    int64_t layers = 4;
+    int64_t ffn = 512;
+    int64_t heads = 4;
+    double dropout = 0.1;
+    int64_t max_frames = 1024;
+    std::vector<int64_t> label_sizes;  // classes per label field (0 fields = unconditional)
+
+    // "paper" 512/8/1024/4, "cpu" 256/4/512/4, "tiny" 64/2/128/2 (tests). Throws on other names.
+    static DenoiserConfig preset(const std::string& name);
+    nlohmann::json to_json() const;
+    static DenoiserConfig from_json(const nlohmann::json& j);
+};
+
+class Denoiser {
+public:
+    explicit Denoiser(const DenoiserConfig& config);
+    ~Denoiser();
+    Denoiser(const Denoiser&) = delete;
+    Denoiser& operator=(const Denoiser&) = delete;
+
+    // x (B, F, D) noisy features, t (B) int64 timesteps, labels (B, K) int64 class ids with -1 for
+    // "no label" (undefined tensor = no labels at all) -> prediction (B, F, D).
+    at::Tensor forward(const at::Tensor& x, const at::Tensor& t, const at::Tensor& labels);
+
+    const DenoiserConfig& config() const { return config_; }
+    std::vector<at::Tensor> parameters();
+    int64_t num_parameters();
+    void train(bool on);
+    void to(const at::Device& device);
+    // Forward FLOPs of one call on (B, F) (matmuls only), for throughput reports.
+    double forward_flops(int64_t batch, int64_t frames) const;
+
+    void save(torch::serialize::OutputArchive& archive);
+    void load(torch::serialize::InputArchive& archive);
+
+private:
+    struct Impl;
+    DenoiserConfig config_;
+    std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace vmdm

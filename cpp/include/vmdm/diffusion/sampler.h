@@ -1,0 +1,61 @@
+// Sampling (paper eq. 6, App. A.6; SPEC §5): DDPM ancestral with the posterior variance, DDIM with
+// any step count and eta, classifier-free guidance, then Gaussian smoothing and decoding to Motions
+// (rotation representations by FK; jp through inverse kinematics).
+#pragma once
+#include <ATen/ATen.h>
+
+#include <atomic>
+#include <functional>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "vmdm/data/motion.h"
+#include "vmdm/diffusion/model.h"
+
+namespace vmdm {
+
+struct SampleConfig {
+    std::string sampler = "ddim";  // "ddpm" (always the model's 1000 steps) or "ddim"
+    int64_t steps = 50;            // DDIM steps
+    double eta = 0.0;              // DDIM stochasticity (1 at full steps = DDPM)
+    int64_t num = 1;
+    int64_t frames = 0;            // 0 = the model's training window
+    double guidance = 1.0;         // classifier-free guidance scale s: uncond + s (cond - uncond)
+    uint64_t seed = 0;
+    std::map<std::string, std::string> labels;  // field -> value; fields left out are unconditioned
+    double smooth_sigma = 1.0;     // Gaussian filter on the features, frames (0 = off)
+    int ik_refine_iterations = 0;  // jp only: gradient steps after the closed-form IK
+};
+
+// Called with (steps done, total); `cancel` (if given) is polled every step: when it turns true the
+// sampler throws SamplingCancelled.
+using SampleProgress = std::function<void(int64_t, int64_t)>;
+struct SamplingCancelled : std::runtime_error {
+    SamplingCancelled() : std::runtime_error("sampling cancelled") {}
+};
+
+// The network's raw output (in the model's objective) for x_t (B, F, D) at timesteps t (B).
+using DenoiseFn = std::function<at::Tensor(const at::Tensor& x_t, const at::Tensor& t)>;
+
+// The reverse process alone, on normalised features of `shape`, for any denoise function (used with
+// oracle denoisers in tests). `generator_seed` seeds the initial noise and every step's noise.
+at::Tensor run_reverse_process(const CosineSchedule& schedule, Objective objective, const DenoiseFn& denoise,
+                               at::IntArrayRef shape, const SampleConfig& config, const at::TensorOptions& options,
+                               const SampleProgress& progress = {}, const std::atomic<bool>* cancel = nullptr);
+
+struct SampleResult {
+    at::Tensor features;          // (N, F, D) de-normalised, smoothed features
+    std::vector<Motion> motions;  // decoded, with labels
+    double ik_residual = 0;       // jp: mean |FK(IK) - positions|, metres
+};
+
+SampleResult sample(MotionModel& model, const SampleConfig& config, const SampleProgress& progress = {},
+                    const std::atomic<bool>* cancel = nullptr);
+
+// Features (N, F, D) of a model's representation -> Motions (FK or IK), with the given labels.
+std::vector<Motion> features_to_motions(const at::Tensor& features, Representation rep, const Skeleton& skeleton,
+                                        double fps, const std::map<std::string, std::string>& labels,
+                                        int ik_refine_iterations = 0, double* ik_residual = nullptr);
+
+}  // namespace vmdm

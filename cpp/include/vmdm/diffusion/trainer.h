@@ -1,0 +1,89 @@
+// Training vMDM / MDM (paper §3.4, §4.2; SPEC §5): `vmdm train`.
+//
+// Loss = w(t) * MSE(objective target, prediction)                       (v: w = alpha_bar, eq. 8)
+//      + lambda_pos * L_pos + lambda_vel * L_vel + lambda_foot * L_fc    (eqs. 9-11, on x0_hat)
+// The geometric terms compare joint positions of x0_hat after de-normalisation (FK for rotation
+// representations, the features themselves for jp) with the data's canonical positions; L_fc is
+// the predicted foot-joint velocity where the data says the foot is in contact.
+//
+// Determinism: every step draws its batch, timesteps, noise, condition dropout and network dropout
+// from generators seeded with (seed, step), so a run resumed from a checkpoint reproduces the loss
+// curve of an uninterrupted run, step for step (on the same device and thread count).
+#pragma once
+#include <atomic>
+#include <functional>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "vmdm/data/prepare.h"
+#include "vmdm/diffusion/model.h"
+
+namespace vmdm {
+
+struct TrainConfig {
+    std::string data;     // training-data .npz from `vmdm prepare`
+    std::string out_dir;  // checkpoints, log.jsonl, loss.png
+    std::string representation = "jp";
+    std::string objective = "v";
+    std::string weighting = "paper";
+    std::string preset = "cpu";
+    // Network size overrides (0 / negative = the preset's value).
+    int64_t latent = 0, layers = 0, ffn = 0, heads = 0;
+    double dropout = -1;
+    int64_t steps = 2000;
+    int64_t batch = 64;
+    double lr = 1e-4;
+    uint64_t seed = 0;
+    int64_t checkpoint_every = 500;
+    int64_t log_every = 10;
+    bool geo_loss = true;
+    double lambda_pos = 1.0, lambda_vel = 1.0, lambda_foot = 1.0;
+    double cond_dropout = 0.1;
+    std::vector<std::string> label_fields;  // empty: every label field of the data; {"none"}: unconditional
+    int64_t max_windows = 0;                // > 0: only the first N training windows (tests, overfitting)
+    bool resume = false;
+    std::string device = "cpu";
+    bool progress = true;                   // progress bar on stderr
+    bool plot = true;                       // loss.png at the end (matplotlib via /usr/bin/python3)
+
+    nlohmann::json to_json() const;
+};
+
+struct TrainResult {
+    int64_t steps_done = 0;
+    double steps_per_second = 0;
+    std::map<std::string, double> last_losses;  // the final step's terms
+    std::string checkpoint;                     // path of the final checkpoint
+};
+
+// Per-step callback (step, loss terms); return false to stop early (a checkpoint is written).
+using TrainCallback = std::function<bool(int64_t, const std::map<std::string, double>&)>;
+
+TrainResult train(const TrainConfig& config, const TrainCallback& callback = {});
+
+// One loss evaluation (no optimizer step) for a batch of windows: used by the trainer, the tests and
+// the benchmark. x0 normalised features (B, W, D); positions (B, W, J, 3); contacts (B, W, 4);
+// labels (B, K) or undefined; t (B); eps like x0.
+std::map<std::string, at::Tensor> diffusion_loss(MotionModel& model, const at::Tensor& x0, const at::Tensor& positions,
+                                                 const at::Tensor& contacts, const at::Tensor& labels, const at::Tensor& t,
+                                                 const at::Tensor& eps, const TrainConfig& config);
+
+// Normalised features and their statistics for a representation, from training data.
+struct EncodedData {
+    at::Tensor features;   // (N, W, D) float32, not normalised
+    at::Tensor positions;  // (N, W, J, 3)
+    at::Tensor contacts;   // (N, W, 4) float32
+    at::Tensor labels;     // (N, K) int64 or undefined
+    at::Tensor split;      // (N) uint8
+    std::vector<std::string> label_fields;
+    std::vector<std::vector<std::string>> vocabularies;
+    std::string skeleton;
+};
+EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& label_fields);
+// Per-dimension mean and std over the training split; std below 1e-4 (constant dims such as the
+// zero padding of the root slot) is set to 1.
+std::pair<at::Tensor, at::Tensor> feature_statistics(const at::Tensor& features, const at::Tensor& split);
+
+}  // namespace vmdm

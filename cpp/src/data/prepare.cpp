@@ -1,0 +1,458 @@
+#include "vmdm/data/prepare.h"
+
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <set>
+#include <sstream>
+#include <stdexcept>
+
+#include "vmdm/data/motion_io.h"
+#include "vmdm/geometry/kinematics.h"
+#include "vmdm/geometry/rotations.h"
+#include "vmdm/io/npz.h"
+
+namespace vmdm {
+
+namespace {
+
+at::TensorOptions f64() { return at::TensorOptions().dtype(at::kDouble); }
+
+// Tensor view of a vector (no copy; the vector must outlive the tensor).
+at::Tensor view(std::vector<double>& v, at::IntArrayRef shape) { return at::from_blob(v.data(), shape, f64()); }
+
+std::vector<double> to_vector(const at::Tensor& t) {
+    auto c = t.to(at::kDouble).contiguous();
+    return std::vector<double>(c.data_ptr<double>(), c.data_ptr<double>() + c.numel());
+}
+
+void append_float(std::vector<float>& out, const at::Tensor& t) {
+    auto c = t.to(at::kFloat).contiguous();
+    out.insert(out.end(), c.data_ptr<float>(), c.data_ptr<float>() + c.numel());
+}
+
+// Spherical linear interpolation of unit quaternions (..., 4) with weights a (...), along the
+// shorter arc (q and -q are the same rotation). Falls back to normalised lerp for nearly equal
+// rotations, where sin(theta) ~ 0 would divide by zero.
+at::Tensor slerp(const at::Tensor& q0, at::Tensor q1, const at::Tensor& a) {
+    auto dot = (q0 * q1).sum(-1);
+    q1 = at::where((dot < 0).unsqueeze(-1), -q1, q1);
+    dot = dot.abs().clamp_max(1.0);
+    auto theta = at::acos(dot);
+    auto sin_theta = at::sin(theta);
+    auto near = sin_theta < 1e-6;
+    auto safe_sin = at::where(near, at::ones_like(sin_theta), sin_theta);
+    auto w0 = at::where(near, 1.0 - a, at::sin((1.0 - a) * theta) / safe_sin);
+    auto w1 = at::where(near, a, at::sin(a * theta) / safe_sin);
+    auto q = w0.unsqueeze(-1) * q0 + w1.unsqueeze(-1) * q1;
+    return q / q.norm(2, -1, true);
+}
+
+std::string json_list(const std::vector<std::string>& v, size_t max_items) {
+    std::string s;
+    for (size_t i = 0; i < v.size() && i < max_items; ++i) s += (i ? ", " : "") + v[i];
+    if (v.size() > max_items) s += ", ... (" + std::to_string(v.size() - max_items) + " more)";
+    return s;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// Building blocks
+// ---------------------------------------------------------------------------------------------
+
+Motion resample_motion(const Motion& m, double fps) {
+    check_motion(m);
+    if (!(fps > 0) || !std::isfinite(fps)) throw std::invalid_argument("resample_motion: fps must be positive");
+    Motion out = m;
+    out.fps = fps;
+    if (has_rotations(m)) out.positions.clear();  // recomputed by FK from the resampled poses
+    if (m.num_frames <= 1 || std::abs(fps - m.fps) < 1e-9 * fps) return out;
+
+    const int F = m.num_frames, J = m.num_joints;
+    // frames k / fps for every k inside the clip's time span (F - 1) / m.fps; the epsilon keeps an
+    // exact end time (e.g. 61 frames at 60 fps -> 31 at 30 fps) from being lost to rounding
+    const int Fo = static_cast<int>(std::floor((F - 1) * fps / m.fps + 1e-6)) + 1;
+    std::vector<int64_t> i0(Fo), i1(Fo);
+    std::vector<double> alpha(Fo);
+    for (int k = 0; k < Fo; ++k) {
+        double s = k * m.fps / fps;  // position in source frames
+        int lo = std::min(static_cast<int>(std::floor(s + 1e-9)), F - 1);
+        i0[k] = lo;
+        i1[k] = std::min(lo + 1, F - 1);
+        alpha[k] = lo == F - 1 ? 0.0 : std::clamp(s - lo, 0.0, 1.0);
+    }
+    auto idx0 = at::tensor(i0, at::kLong), idx1 = at::tensor(i1, at::kLong);
+    auto a = at::tensor(alpha, f64());
+    auto lerp = [&](std::vector<double> v, int64_t width) {
+        auto t = view(v, {F, width});
+        auto r = t.index_select(0, idx0) * (1.0 - a).unsqueeze(-1) + t.index_select(0, idx1) * a.unsqueeze(-1);
+        return to_vector(r);
+    };
+    out.num_frames = Fo;
+    if (has_rotations(m)) {
+        std::vector<double> poses = m.poses;
+        auto q = axis_angle_to_quaternion(view(poses, {F, J, 3}));  // (F, J, 4)
+        auto q0 = q.index_select(0, idx0), q1 = q.index_select(0, idx1);
+        auto qk = slerp(q0, q1, a.unsqueeze(-1).expand({Fo, J}));
+        out.poses = to_vector(quaternion_to_axis_angle(qk));
+        out.trans = lerp(m.trans, 3);
+    } else {
+        out.positions = lerp(m.positions, static_cast<int64_t>(J) * 3);
+        if (!m.trans.empty()) out.trans = lerp(m.trans, 3);
+    }
+    return out;
+}
+
+std::vector<int> window_starts(int frames, int window, int stride) {
+    if (window < 1 || stride < 1) throw std::invalid_argument("window_starts: window and stride must be >= 1");
+    std::vector<int> out;
+    for (int s = 0; s + window <= frames; s += stride) out.push_back(s);
+    return out;
+}
+
+std::vector<uint8_t> foot_contacts(const float* p, int frames, int joints, double fps, const ContactThresholds& t) {
+    std::vector<uint8_t> out(static_cast<size_t>(frames) * 4, 0);
+    if (frames < 2) return out;  // no speed without two frames: call nothing a contact
+    for (int f = 0; f < frames; ++f) {
+        // forward difference; the last frame reuses the one before it
+        int a = f < frames - 1 ? f : f - 1;
+        for (int k = 0; k < 4; ++k) {
+            const int j = kFootJoints[k];
+            const float* x0 = p + (static_cast<size_t>(a) * joints + j) * 3;
+            const float* x1 = p + (static_cast<size_t>(a + 1) * joints + j) * 3;
+            double dx = x1[0] - x0[0], dy = x1[1] - x0[1], dz = x1[2] - x0[2];
+            double speed = std::sqrt(dx * dx + dy * dy + dz * dz) * fps;
+            double height = p[(static_cast<size_t>(f) * joints + j) * 3 + 1];
+            double max_height = k < 2 ? t.max_ankle_height : t.max_foot_height;
+            out[static_cast<size_t>(f) * 4 + k] = speed < t.max_speed && height < max_height;
+        }
+    }
+    return out;
+}
+
+std::vector<uint8_t> split_by_clip(int clips, double test_fraction, uint64_t seed) {
+    if (!(test_fraction >= 0 && test_fraction <= 1)) throw std::invalid_argument("split_by_clip: test_fraction must be in [0, 1]");
+    std::vector<uint8_t> out(std::max(clips, 0), 0);
+    if (clips <= 0) return out;
+    int n_test = static_cast<int>(std::lround(test_fraction * clips));
+    if (test_fraction > 0 && n_test == 0 && clips >= 2) n_test = 1;  // a requested test split is never empty
+    if (test_fraction < 1 && n_test >= clips) n_test = clips - 1;    // nor the train split
+    std::vector<int> order(clips);
+    for (int i = 0; i < clips; ++i) order[i] = i;
+    // Fisher-Yates with mt19937_64 (fully specified by the standard, unlike std::shuffle)
+    std::mt19937_64 rng(seed);
+    for (int i = clips - 1; i > 0; --i) std::swap(order[i], order[rng() % static_cast<uint64_t>(i + 1)]);
+    for (int i = 0; i < n_test; ++i) out[order[i]] = 1;
+    return out;
+}
+
+// ---------------------------------------------------------------------------------------------
+// DatasetBuilder
+// ---------------------------------------------------------------------------------------------
+
+DatasetBuilder::DatasetBuilder(PrepareOptions options) : options_(std::move(options)) {
+    const auto& o = options_;
+    if (!(o.fps > 0)) throw std::invalid_argument("prepare: --fps must be positive, got " + std::to_string(o.fps));
+    if (o.window < 2) throw std::invalid_argument("prepare: --window must be at least 2 frames, got " + std::to_string(o.window));
+    if (o.stride < 1) throw std::invalid_argument("prepare: --stride must be at least 1, got " + std::to_string(o.stride));
+    if (!(o.test_fraction >= 0 && o.test_fraction <= 1))
+        throw std::invalid_argument("prepare: --test-fraction must be in [0, 1], got " + std::to_string(o.test_fraction));
+    data_.window = o.window;
+    data_.stride = o.stride;
+    data_.fps = o.fps;
+}
+
+void DatasetBuilder::skip(const std::string& source, const std::string& reason) {
+    ++summary_.clips_read;
+    summary_.skipped.push_back({source, reason});
+}
+
+ProcessedClip process_clip(const Motion& clip, const PrepareOptions& options) {
+    ProcessedClip out;
+    out.name = clip.source.empty() ? std::string("<unnamed clip>") : clip.source;
+    out.labels = clip.labels;
+    out.num_joints = clip.num_joints;
+    out.rotations = has_rotations(clip);
+    Motion m;
+    try {
+        m = resample_motion(clip, options.fps);  // checks the clip first
+    } catch (const std::exception& e) {
+        out.skip_reason = e.what();
+        return out;
+    }
+    out.frames = m.num_frames;
+    const int W = options.window;
+    auto starts = window_starts(m.num_frames, W, options.stride);
+    if (starts.empty()) {
+        std::ostringstream r;
+        r << "too short: " << m.num_frames << " frames at " << options.fps << " fps, a window needs " << W;
+        out.skip_reason = r.str();
+        return out;
+    }
+    const int64_t N = static_cast<int64_t>(starts.size()), J = m.num_joints, F = m.num_frames;
+    std::vector<int64_t> idx;
+    idx.reserve(N * W);
+    for (int s : starts)
+        for (int t = 0; t < W; ++t) idx.push_back(s + t);
+    auto frames = at::tensor(idx, at::kLong);
+    const Skeleton& skel = motion_skeleton(m.num_joints);
+    at::Tensor positions;
+    try {
+        if (out.rotations) {
+            auto poses = view(m.poses, {F, J, 3}).index_select(0, frames).view({N, W, J, 3});
+            auto trans = view(m.trans, {F, 3}).index_select(0, frames).view({N, W, 3});
+            auto canon = canonicalize(poses, trans, skel);
+            positions = forward_kinematics_axis_angle(canon.poses, canon.trans, skel).positions;
+            append_float(out.poses, canon.poses);
+            append_float(out.trans, canon.trans);
+        } else {
+            auto p = view(m.positions, {F, J, 3}).index_select(0, frames).view({N, W, J, 3});
+            positions = canonicalize_positions(p);
+            append_float(out.trans, positions.select(-2, 0));
+        }
+    } catch (const std::exception& e) {
+        out.poses.clear();
+        out.trans.clear();
+        out.skip_reason = std::string("canonicalisation failed: ") + e.what();
+        return out;
+    }
+    append_float(out.positions, positions);
+    out.contacts.reserve(N * W * 4);
+    for (int64_t w = 0; w < N; ++w) {
+        auto c = foot_contacts(out.positions.data() + w * W * J * 3, W, static_cast<int>(J), options.fps, options.contact);
+        out.contacts.insert(out.contacts.end(), c.begin(), c.end());
+    }
+    out.starts.assign(starts.begin(), starts.end());
+    out.num_windows = N;
+    return out;
+}
+
+int DatasetBuilder::add_clip(const Motion& clip) { return add(process_clip(clip, options_)); }
+
+int DatasetBuilder::add(ProcessedClip c) {
+    ++summary_.clips_read;
+    if (!c.skip_reason.empty()) {
+        summary_.skipped.push_back({c.name, c.skip_reason});
+        return 0;
+    }
+    if (kind_known_ && (c.num_joints != data_.num_joints || c.rotations != data_.rotations)) {
+        summary_.skipped.push_back({c.name, "has " + std::to_string(c.num_joints) + " joints" + (c.rotations ? " with" : " without") +
+                                                " rotations; the dataset so far has " + std::to_string(data_.num_joints) +
+                                                (data_.rotations ? " with" : " without") + " rotations"});
+        return 0;
+    }
+    if (!kind_known_) {
+        data_.num_joints = c.num_joints;
+        data_.rotations = c.rotations;
+        kind_known_ = true;
+    }
+    const int32_t id = static_cast<int32_t>(clips_.size());
+    data_.poses.insert(data_.poses.end(), c.poses.begin(), c.poses.end());
+    data_.trans.insert(data_.trans.end(), c.trans.begin(), c.trans.end());
+    data_.positions.insert(data_.positions.end(), c.positions.begin(), c.positions.end());
+    data_.contacts.insert(data_.contacts.end(), c.contacts.begin(), c.contacts.end());
+    data_.start.insert(data_.start.end(), c.starts.begin(), c.starts.end());
+    data_.clip.insert(data_.clip.end(), static_cast<size_t>(c.num_windows), id);
+    clips_.push_back({c.name, std::move(c.labels), data_.num_windows, c.num_windows});
+    data_.num_windows += c.num_windows;
+    ++summary_.clips_used;
+    summary_.frames += c.frames;
+    summary_.seconds += c.frames / options_.fps;
+    return static_cast<int>(c.num_windows);
+}
+
+TrainingData DatasetBuilder::finish() {
+    if (clips_.empty()) {
+        std::string why = summary_.skipped.empty() ? std::string("no clips were given")
+                                                   : "every clip was skipped; first: " + summary_.skipped[0].source + ": " +
+                                                         summary_.skipped[0].reason;
+        throw std::runtime_error("prepare: no training windows (" + why + ")");
+    }
+    TrainingData d = std::move(data_);
+    data_ = TrainingData{};
+    const int C = static_cast<int>(clips_.size());
+
+    // split by clip
+    d.clip_split = split_by_clip(C, options_.test_fraction, options_.seed);
+    d.split.assign(d.num_windows, 0);
+    for (int c = 0; c < C; ++c) {
+        d.clip_names.push_back(clips_[c].name);
+        for (int64_t w = 0; w < clips_[c].num_windows; ++w) d.split[clips_[c].first_window + w] = d.clip_split[c];
+        (d.clip_split[c] ? summary_.clips_test : summary_.clips_train)++;
+        (d.clip_split[c] ? summary_.windows_test : summary_.windows_train) += clips_[c].num_windows;
+    }
+
+    // vocabularies: sorted unique values per field; "none" where a clip lacks the field
+    std::set<std::string> fields;
+    for (const auto& c : clips_)
+        for (const auto& kv : c.labels) fields.insert(kv.first);
+    for (const auto& field : fields) {
+        std::set<std::string> values;
+        for (const auto& c : clips_) {
+            auto it = c.labels.find(field);
+            values.insert(it == c.labels.end() ? "none" : it->second);
+        }
+        std::vector<std::string> vocab(values.begin(), values.end());
+        std::vector<int32_t> ids(d.num_windows);
+        for (const auto& c : clips_) {
+            auto it = c.labels.find(field);
+            const std::string& v = it == c.labels.end() ? std::string("none") : it->second;
+            int32_t id = static_cast<int32_t>(std::lower_bound(vocab.begin(), vocab.end(), v) - vocab.begin());
+            std::fill(ids.begin() + c.first_window, ids.begin() + c.first_window + c.num_windows, id);
+        }
+        d.labels[field] = std::move(ids);
+        d.vocab[field] = vocab;
+        summary_.vocabularies[field] = vocab;
+    }
+
+    nlohmann::json meta;
+    meta["format"] = "vmdm.training-data";
+    meta["version"] = 1;
+    meta["sources"] = options_.sources;
+    meta["command"] = options_.command;
+    meta["fps"] = options_.fps;
+    meta["window"] = options_.window;
+    meta["stride"] = options_.stride;
+    meta["test_fraction"] = options_.test_fraction;
+    meta["seed"] = options_.seed;
+    meta["contact"] = {{"joints", {kFootJoints[0], kFootJoints[1], kFootJoints[2], kFootJoints[3]}},
+                       {"joint_names", {"left_ankle", "right_ankle", "left_foot", "right_foot"}},
+                       {"max_speed_m_per_s", options_.contact.max_speed},
+                       {"max_ankle_height_m", options_.contact.max_ankle_height},
+                       {"max_foot_height_m", options_.contact.max_foot_height},
+                       {"speed", "forward difference |p[t+1] - p[t]| * fps"},
+                       {"height", "above the window floor (lowest foot joint over the window, y = 0)"}};
+    meta["canonical"] = "frame-0 pelvis at x = z = 0, frame 0 facing +Z, floor y = 0 (SPEC 3)";
+    meta["resampling"] = "slerp on quaternions for joint rotations, linear for trans and positions";
+    meta["split"] = "by clip: mt19937_64(seed) Fisher-Yates, round(test_fraction * clips) to test";
+    meta["summary"] = {{"clips_read", summary_.clips_read},
+                       {"clips_used", summary_.clips_used},
+                       {"clips_train", summary_.clips_train},
+                       {"clips_test", summary_.clips_test},
+                       {"windows_train", summary_.windows_train},
+                       {"windows_test", summary_.windows_test},
+                       {"frames", summary_.frames},
+                       {"seconds", summary_.seconds}};
+    nlohmann::json skipped = nlohmann::json::array();
+    for (const auto& s : summary_.skipped) skipped.push_back({{"source", s.source}, {"reason", s.reason}});
+    meta["skipped"] = skipped;
+    // dump with replacement so a non-UTF-8 file name cannot make the whole file unwritable
+    d.meta = meta.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+    clips_.clear();
+    return d;
+}
+
+TrainingData prepare_training_data(const std::vector<Motion>& clips, const PrepareOptions& options, PrepareSummary* summary) {
+    DatasetBuilder b(options);
+    for (const auto& c : clips) b.add_clip(c);
+    TrainingData d = b.finish();
+    if (summary) *summary = b.summary();
+    return d;
+}
+
+std::string format_summary(const PrepareSummary& s) {
+    std::ostringstream o;
+    o << "clips: " << s.clips_read << " read, " << s.clips_used << " used (" << s.clips_train << " train, " << s.clips_test
+      << " test), " << s.skipped.size() << " skipped\n";
+    o << "windows: " << s.windows_train << " train, " << s.windows_test << " test\n";
+    o.setf(std::ios::fixed);
+    o.precision(1);
+    o << "motion: " << s.frames << " frames, " << s.seconds << " s (" << s.seconds / 60.0 << " min)\n";
+    for (const auto& [field, vocab] : s.vocabularies)
+        o << "vocab " << field << " (" << vocab.size() << "): " << json_list(vocab, 40) << "\n";
+    if (!s.skipped.empty()) {
+        o << "skipped:\n";
+        for (size_t i = 0; i < s.skipped.size() && i < 20; ++i)
+            o << "  " << s.skipped[i].source << ": " << s.skipped[i].reason << "\n";
+        if (s.skipped.size() > 20) o << "  ... and " << s.skipped.size() - 20 << " more (all are listed in the file's meta)\n";
+    }
+    if (s.elapsed_seconds > 0) {
+        o << "time: " << s.elapsed_seconds << " s (" << s.clips_read / s.elapsed_seconds << " clips/s, "
+          << static_cast<double>(s.frames) / s.elapsed_seconds << " output frames/s)\n";
+    }
+    return o.str();
+}
+
+// ---------------------------------------------------------------------------------------------
+// File
+// ---------------------------------------------------------------------------------------------
+
+void save_training_data(const std::string& path, const TrainingData& d) {
+    const int64_t N = d.num_windows, W = d.window, J = d.num_joints;
+    NpzFile f(path);
+    f.set("format", NpyArray::scalar_string("vmdm.training-data"));
+    f.set("poses", d.rotations ? NpyArray::from({N, W, J, 3}, d.poses) : NpyArray::empty(DType::Float32, {N, W, 0, 3}));
+    f.set("trans", NpyArray::from({N, W, 3}, d.trans));
+    f.set("positions", NpyArray::from({N, W, J, 3}, d.positions));
+    f.set("contacts", NpyArray::from({N, W, 4}, d.contacts));
+    f.set("split", NpyArray::from({N}, d.split));
+    f.set("clip", NpyArray::from({N}, d.clip));
+    f.set("start", NpyArray::from({N}, d.start));
+    for (const auto& [field, ids] : d.labels) {
+        f.set("label_" + field, NpyArray::from({N}, ids));
+        f.set("vocab_" + field, NpyArray::from_strings({static_cast<int64_t>(d.vocab.at(field).size())}, d.vocab.at(field)));
+    }
+    f.set("clip_names", NpyArray::from_strings({static_cast<int64_t>(d.clip_names.size())}, d.clip_names));
+    f.set("clip_split", NpyArray::from({static_cast<int64_t>(d.clip_split.size())}, d.clip_split));
+    f.set("fps", NpyArray::scalar(d.fps));
+    f.set("window", NpyArray::scalar(static_cast<double>(d.window), DType::Int64));
+    f.set("stride", NpyArray::scalar(static_cast<double>(d.stride), DType::Int64));
+    f.set("skeleton", NpyArray::scalar_string(motion_skeleton_name(d.num_joints)));
+    f.set("meta", NpyArray::scalar_string(d.meta));
+    write_npz(path, f);
+}
+
+namespace {
+template <class T>
+std::vector<T> typed(const NpzFile& f, const std::string& key, std::vector<int64_t> shape) {
+    const NpyArray& a = f.at(key);
+    if (a.shape != shape)
+        throw NpzError(f.source(), key, "expected shape " + NpyArray{DType::Float32, shape, {}, {}}.shape_string() + ", got " +
+                                            a.shape_string());
+    if (a.dtype != dtype_of<T>())
+        throw NpzError(f.source(), key, "expected dtype " + dtype_name(dtype_of<T>()) + ", got " + dtype_name(a.dtype));
+    const T* p = a.data<T>();
+    return std::vector<T>(p, p + a.size());
+}
+}  // namespace
+
+TrainingData load_training_data(const std::string& path) {
+    NpzFile f = read_npz(path);
+    if (!f.contains("format") || f.at("format").string_value() != "vmdm.training-data")
+        throw NpzError(path, "format", "not a vMDM training-data file (vmdm prepare writes them)");
+    TrainingData d;
+    const NpyArray& pos = f.at("positions");
+    if (pos.ndim() != 4 || pos.shape[3] != 3) throw NpzError(path, "positions", "expected (N, W, J, 3), got " + pos.shape_string());
+    const int64_t N = pos.shape[0], W = pos.shape[1], J = pos.shape[2];
+    d.num_windows = N;
+    d.window = static_cast<int>(W);
+    d.num_joints = static_cast<int>(J);
+    d.fps = f.at("fps").scalar_value();
+    d.stride = f.contains("stride") ? static_cast<int>(f.at("stride").scalar_value()) : d.window;
+    d.rotations = f.at("poses").ndim() == 4 && f.at("poses").shape[2] == J;
+    if (d.rotations) d.poses = typed<float>(f, "poses", {N, W, J, 3});
+    d.trans = typed<float>(f, "trans", {N, W, 3});
+    d.positions = typed<float>(f, "positions", {N, W, J, 3});
+    d.contacts = typed<uint8_t>(f, "contacts", {N, W, 4});
+    d.split = typed<uint8_t>(f, "split", {N});
+    d.clip = typed<int32_t>(f, "clip", {N});
+    if (f.contains("start")) d.start = typed<int32_t>(f, "start", {N});
+    for (const auto& name : f.names()) {
+        if (name.rfind("label_", 0) != 0) continue;
+        std::string field = name.substr(6);
+        d.labels[field] = typed<int32_t>(f, name, {N});
+        d.vocab[field] = f.at("vocab_" + field).strings;
+    }
+    if (f.contains("clip_names")) d.clip_names = f.at("clip_names").strings;
+    if (f.contains("clip_split")) {
+        const NpyArray& cs = f.at("clip_split");
+        d.clip_split = typed<uint8_t>(f, "clip_split", cs.shape);
+    }
+    d.meta = f.contains("meta") ? f.at("meta").string_value() : "{}";
+    return d;
+}
+
+}  // namespace vmdm

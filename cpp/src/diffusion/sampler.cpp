@@ -1,0 +1,145 @@
+#include "vmdm/diffusion/sampler.h"
+
+#include <ATen/CPUGeneratorImpl.h>
+
+#include <cmath>
+#include <stdexcept>
+
+#include "vmdm/geometry/ik.h"
+#include "vmdm/geometry/kinematics.h"
+#include "vmdm/geometry/smoothing.h"
+
+namespace vmdm {
+
+namespace {
+std::vector<int64_t> ddim_timesteps(int64_t T, int64_t steps) {
+    // `steps` timesteps evenly spread over [0, T-1], largest first.
+    std::vector<int64_t> ts;
+    for (int64_t i = 0; i < steps; ++i) {
+        const int64_t t = static_cast<int64_t>(std::llround(static_cast<double>(T - 1) * (steps - 1 - i) / std::max<int64_t>(1, steps - 1)));
+        if (ts.empty() || t != ts.back()) ts.push_back(t);
+    }
+    return ts;
+}
+}  // namespace
+
+at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, const DenoiseFn& denoise, at::IntArrayRef shape,
+                               const SampleConfig& config, const at::TensorOptions& options, const SampleProgress& progress,
+                               const std::atomic<bool>* cancel) {
+    const int64_t T = s.num_steps();
+    const bool ddpm = config.sampler == "ddpm";
+    if (!ddpm && config.sampler != "ddim")
+        throw std::invalid_argument("unknown sampler '" + config.sampler + "'; expected ddpm or ddim");
+    if (!ddpm && (config.steps < 1 || config.steps > T))
+        throw std::invalid_argument("--steps must be in [1, " + std::to_string(T) + "] for ddim, got " + std::to_string(config.steps));
+    auto gen = at::detail::createCPUGenerator(config.seed);
+    auto noise = [&](at::IntArrayRef sz) { return at::randn(sz, gen, at::TensorOptions().dtype(at::kFloat)).to(options); };
+    auto x = noise(shape);
+    const int64_t B = shape[0];
+    auto ts = ddpm ? ddim_timesteps(T, T) : ddim_timesteps(T, config.steps);
+    const auto& ab = s.alpha_bar();
+    for (size_t i = 0; i < ts.size(); ++i) {
+        if (cancel && cancel->load()) throw SamplingCancelled();
+        const int64_t t = ts[i];
+        auto tt = at::full({B}, t, at::TensorOptions().dtype(at::kLong).device(options.device()));
+        auto out = denoise(x, tt);
+        auto x0 = s.predict_x0(objective, out, x, tt);
+        const double ab_t = ab[t];
+        const double ab_prev = i + 1 < ts.size() ? ab[ts[i + 1]] : 1.0;
+        if (ddpm) {
+            // Posterior q(x_{t-1} | x_t, x0): mean c0 x0 + c1 x_t, variance beta~_t (none at the last step).
+            const double beta = s.betas()[t];
+            const double c0 = beta * std::sqrt(ab_prev) / (1 - ab_t);
+            const double c1 = (1 - ab_prev) * std::sqrt(1 - beta) / (1 - ab_t);
+            x = c0 * x0 + c1 * x;
+            if (t > 0) x = x + std::sqrt(s.posterior_variance()[t]) * noise(shape);
+        } else {
+            auto eps = s.predict_eps(objective, out, x, tt);
+            const double sigma = config.eta * std::sqrt((1 - ab_prev) / (1 - ab_t)) * std::sqrt(std::max(0.0, 1 - ab_t / ab_prev));
+            x = std::sqrt(ab_prev) * x0 + std::sqrt(std::max(0.0, 1 - ab_prev - sigma * sigma)) * eps;
+            if (sigma > 0 && i + 1 < ts.size()) x = x + sigma * noise(shape);
+        }
+        if (progress) progress(static_cast<int64_t>(i + 1), static_cast<int64_t>(ts.size()));
+    }
+    return x;
+}
+
+std::vector<Motion> features_to_motions(const at::Tensor& features, Representation rep, const Skeleton& skel, double fps,
+                                        const std::map<std::string, std::string>& labels, int ik_refine, double* ik_residual) {
+    auto f = features.to(at::kCPU).to(at::kDouble);
+    at::Tensor poses, trans, positions;
+    if (rep == Representation::JP) {
+        positions = f.unflatten(-1, {skel.num_joints(), 3});
+        IKOptions opt;
+        opt.refine_iterations = ik_refine;
+        auto ik = inverse_kinematics(positions, skel, {}, {}, opt);
+        poses = ik.poses;
+        trans = ik.trans;
+        if (ik_residual) *ik_residual = ik.residual;
+    } else {
+        auto d = decode(rep, f, skel);
+        poses = d.poses;
+        trans = d.trans;
+        positions = d.positions;
+    }
+    poses = poses.contiguous();
+    trans = trans.contiguous();
+    positions = positions.contiguous();
+    std::vector<Motion> out;
+    const int64_t N = f.size(0), F = f.size(1), J = skel.num_joints();
+    for (int64_t n = 0; n < N; ++n) {
+        Motion m;
+        m.num_frames = static_cast<int>(F);
+        m.fps = fps;
+        m.num_joints = static_cast<int>(J);
+        const double* p = poses[n].data_ptr<double>();
+        m.poses.assign(p, p + F * J * 3);
+        const double* t = trans[n].data_ptr<double>();
+        m.trans.assign(t, t + F * 3);
+        const double* q = positions[n].data_ptr<double>();
+        m.positions.assign(q, q + F * J * 3);
+        m.labels = labels;
+        m.source = "vmdm sample";
+        out.push_back(std::move(m));
+    }
+    return out;
+}
+
+SampleResult sample(MotionModel& model, const SampleConfig& config, const SampleProgress& progress, const std::atomic<bool>* cancel) {
+    if (config.num < 1) throw std::invalid_argument("--num must be >= 1");
+    const auto& meta = model.meta;
+    const int64_t F = config.frames > 0 ? config.frames : meta.window;
+    const int64_t D = meta.net.feature_dim;
+    const auto options = model.mean.options();
+    // Label ids by name (unknown values list the valid ones); absent fields are "no label" (-1).
+    at::Tensor cond, uncond;
+    const int64_t K = static_cast<int64_t>(meta.label_fields.size());
+    for (const auto& [field, value] : config.labels) meta.label_id(field, value);  // validates every given label
+    if (K > 0) {
+        std::vector<int64_t> ids(K, -1);
+        for (int64_t k = 0; k < K; ++k) {
+            auto it = config.labels.find(meta.label_fields[k]);
+            if (it != config.labels.end()) ids[k] = meta.label_id(it->first, it->second);
+        }
+        cond = at::tensor(ids, at::kLong).to(options.device()).unsqueeze(0).expand({config.num, K}).contiguous();
+        uncond = at::full({config.num, K}, -1, at::TensorOptions().dtype(at::kLong).device(options.device()));
+    }
+    const bool guided = cond.defined() && config.guidance != 1.0 && (cond >= 0).any().item<bool>();
+    model.net->train(false);
+    at::NoGradGuard no_grad;
+    DenoiseFn denoise = [&](const at::Tensor& x, const at::Tensor& t) {
+        if (!guided) return model.net->forward(x, t, cond);
+        auto both = model.net->forward(at::cat({x, x}), at::cat({t, t}), at::cat({cond, uncond}));
+        auto c = both.narrow(0, 0, x.size(0)), u = both.narrow(0, x.size(0), x.size(0));
+        return u + config.guidance * (c - u);
+    };
+    auto x = run_reverse_process(model.schedule, meta.objective, denoise, {config.num, F, D}, config, options, progress, cancel);
+    SampleResult result;
+    result.features = gaussian_smooth(model.denormalize(x), config.smooth_sigma, 1);
+    std::map<std::string, std::string> labels = config.labels;
+    result.motions = features_to_motions(result.features, meta.representation, meta.skeleton_ref(), meta.fps, labels,
+                                         config.ik_refine_iterations, &result.ik_residual);
+    return result;
+}
+
+}  // namespace vmdm

@@ -1,0 +1,284 @@
+#include "vmdm/diffusion/trainer.h"
+
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+
+#include "vmdm/geometry/kinematics.h"
+
+#ifndef VMDM_SOURCE_DIR_STR
+#define VMDM_SOURCE_DIR_STR "."
+#endif
+
+namespace fs = std::filesystem;
+
+namespace vmdm {
+
+nlohmann::json TrainConfig::to_json() const {
+    return {{"data", data}, {"out_dir", out_dir}, {"representation", representation}, {"objective", objective},
+            {"weighting", weighting}, {"preset", preset}, {"latent", latent}, {"layers", layers}, {"ffn", ffn},
+            {"heads", heads}, {"dropout", dropout}, {"steps", steps}, {"batch", batch}, {"lr", lr}, {"seed", seed},
+            {"checkpoint_every", checkpoint_every}, {"geo_loss", geo_loss}, {"lambda_pos", lambda_pos},
+            {"lambda_vel", lambda_vel}, {"lambda_foot", lambda_foot}, {"cond_dropout", cond_dropout},
+            {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}};
+}
+
+EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& fields_in) {
+    EncodedData out;
+    const int64_t N = data.num_windows, W = data.window, J = data.num_joints;
+    out.skeleton = J == 22 ? "humanml22" : "smpl24";
+    const auto& skel = J == 22 ? Skeleton::humanml22() : Skeleton::smpl24();
+    auto fl = at::TensorOptions().dtype(at::kFloat);
+    out.positions = at::from_blob(const_cast<float*>(data.positions.data()), {N, W, J, 3}, fl).clone();
+    if (rep == Representation::JP) {
+        out.features = out.positions.flatten(-2);
+    } else {
+        if (!data.rotations)
+            throw std::invalid_argument("representation " + representation_name(rep) +
+                                        " needs joint rotations, but this data has positions only (e.g. HumanML3D): use --rep jp");
+        auto poses = at::from_blob(const_cast<float*>(data.poses.data()), {N, W, J, 3}, fl);
+        auto trans = at::from_blob(const_cast<float*>(data.trans.data()), {N, W, 3}, fl);
+        out.features = encode(rep, poses, trans, skel).contiguous();
+    }
+    out.contacts = at::from_blob(const_cast<uint8_t*>(data.contacts.data()), {N, W, 4}, at::kByte).to(at::kFloat);
+    out.split = at::from_blob(const_cast<uint8_t*>(data.split.data()), {N}, at::kByte).clone();
+    std::vector<std::string> fields = fields_in;
+    if (fields.empty())
+        for (const auto& [f, ids] : data.labels) fields.push_back(f);
+    if (fields.size() == 1 && fields[0] == "none") fields.clear();
+    std::vector<at::Tensor> cols;
+    for (const auto& f : fields) {
+        auto it = data.labels.find(f);
+        if (it == data.labels.end()) {
+            std::string have;
+            for (const auto& [g, ids] : data.labels) have += (have.empty() ? "" : ", ") + g;
+            throw std::invalid_argument("label field '" + f + "' is not in the data; it has: " + (have.empty() ? "none" : have));
+        }
+        cols.push_back(at::tensor(std::vector<int64_t>(it->second.begin(), it->second.end()), at::kLong));
+        out.label_fields.push_back(f);
+        out.vocabularies.push_back(data.vocab.at(f));
+    }
+    if (!cols.empty()) out.labels = at::stack(cols, 1);
+    return out;
+}
+
+std::pair<at::Tensor, at::Tensor> feature_statistics(const at::Tensor& features, const at::Tensor& split) {
+    auto train = features.index_select(0, (split == 0).nonzero().flatten());
+    if (train.size(0) == 0) throw std::invalid_argument("no training windows (every window is in the test split)");
+    auto flat = train.flatten(0, 1).to(at::kDouble);
+    auto mean = flat.mean(0);
+    auto std = flat.std(0, /*unbiased=*/false);
+    std = at::where(std < 1e-4, at::ones_like(std), std);
+    return {mean.to(at::kFloat), std.to(at::kFloat)};
+}
+
+namespace {
+at::Tensor positions_from_features(Representation rep, const at::Tensor& f, const Skeleton& skel) {
+    const int64_t J = skel.num_joints();
+    if (rep == Representation::JP) return f.unflatten(-1, {J, 3});
+    auto [R, trans] = features_to_rotations(rep, f, J, /*project_matrices=*/false);
+    return forward_kinematics(R, trans, skel).positions;
+}
+}  // namespace
+
+std::map<std::string, at::Tensor> diffusion_loss(MotionModel& model, const at::Tensor& x0, const at::Tensor& positions,
+                                                 const at::Tensor& contacts, const at::Tensor& labels, const at::Tensor& t,
+                                                 const at::Tensor& eps, const TrainConfig& config) {
+    const auto& s = model.schedule;
+    const auto objective = model.meta.objective;
+    auto x_t = s.q_sample(x0, t, eps);
+    auto out = model.net->forward(x_t, t, labels);
+    auto per_sample = (out - s.target(objective, x0, eps, t)).square().mean({1, 2});
+    auto weight = s.loss_weight(objective, model.meta.weighting, t, per_sample.options());
+    std::map<std::string, at::Tensor> terms;
+    terms["diffusion"] = (weight * per_sample).mean();
+    auto total = terms["diffusion"];
+    if (config.geo_loss) {
+        auto x0_hat = model.denormalize(s.predict_x0(objective, out, x_t, t));
+        auto p_hat = positions_from_features(model.meta.representation, x0_hat, model.meta.skeleton_ref());
+        const int64_t W = p_hat.size(1);
+        terms["pos"] = (p_hat - positions).square().sum(-1).mean();
+        auto v_hat = p_hat.narrow(1, 1, W - 1) - p_hat.narrow(1, 0, W - 1);
+        auto v = positions.narrow(1, 1, W - 1) - positions.narrow(1, 0, W - 1);
+        terms["vel"] = (v_hat - v).square().sum(-1).mean();
+        auto feet = at::tensor({7, 8, 10, 11}, at::kLong).to(p_hat.device());
+        auto foot_v = v_hat.index_select(2, feet) * contacts.narrow(1, 0, W - 1).unsqueeze(-1);
+        terms["foot"] = foot_v.square().sum(-1).mean();
+        total = total + config.lambda_pos * terms["pos"] + config.lambda_vel * terms["vel"] + config.lambda_foot * terms["foot"];
+    }
+    terms["total"] = total;
+    return terms;
+}
+
+namespace {
+void draw_progress(int64_t step, int64_t total, double rate, const std::map<std::string, double>& losses) {
+    const int width = 24;
+    const double frac = total ? static_cast<double>(step) / total : 1;
+    std::string bar(static_cast<size_t>(frac * width), '#');
+    bar.resize(width, '.');
+    const double eta = rate > 0 ? (total - step) / rate : 0;
+    std::fprintf(stderr, "\rtrain [%s] %lld/%lld %.2f it/s ETA %02d:%02d", bar.c_str(), static_cast<long long>(step),
+                 static_cast<long long>(total), rate, static_cast<int>(eta) / 60, static_cast<int>(eta) % 60);
+    for (const auto& [k, v] : losses) std::fprintf(stderr, " %s %.4g", k.c_str(), v);
+    std::fprintf(stderr, "   ");
+    std::fflush(stderr);
+}
+
+// Keeps the first lines of the log whose step is <= `step` (after a resume the log matches the run).
+void truncate_log(const fs::path& log, int64_t step) {
+    if (!fs::exists(log)) return;
+    std::ifstream in(log);
+    std::vector<std::string> keep;
+    for (std::string line; std::getline(in, line);) {
+        try {
+            if (nlohmann::json::parse(line).value("step", int64_t{0}) <= step) keep.push_back(line);
+        } catch (...) {
+        }
+    }
+    in.close();
+    std::ofstream out(log, std::ios::trunc);
+    for (const auto& l : keep) out << l << "\n";
+}
+}  // namespace
+
+TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
+    if (config.steps < 0 || config.batch < 1) throw std::invalid_argument("train: steps must be >= 0 and batch >= 1");
+    const at::Device device(config.device);
+    if (device.is_cuda() && !torch::cuda::is_available())
+        throw std::invalid_argument("--device cuda: this LibTorch build has no CUDA (Debian's is CPU-only); use --device cpu");
+    const auto rep = representation_from_name(config.representation);
+    auto data = load_training_data(config.data);
+    auto enc = encode_training_data(data, rep, config.label_fields);
+    auto [mean, std] = feature_statistics(enc.features, enc.split);
+
+    fs::create_directories(config.out_dir);
+    const fs::path ckpt = fs::path(config.out_dir) / "checkpoint.pt";
+    const fs::path log_path = fs::path(config.out_dir) / "log.jsonl";
+
+    std::unique_ptr<MotionModel> model;
+    auto make_optimizer = [&](MotionModel& m) {
+        return std::make_unique<torch::optim::Adam>(m.net->parameters(), torch::optim::AdamOptions(config.lr));
+    };
+    std::unique_ptr<torch::optim::Adam> optimizer;
+    int64_t start = 0;
+    if (config.resume && fs::exists(ckpt)) {
+        torch::serialize::InputArchive opt_archive;
+        bool have_opt = false;
+        model = MotionModel::load(ckpt.string(), device, [&](torch::serialize::InputArchive& a) {
+            have_opt = a.try_read("optimizer", opt_archive);
+        });
+        if (model->meta.representation != rep || model->meta.objective != objective_from_name(config.objective))
+            throw std::invalid_argument(ckpt.string() + ": --resume with a different --rep or --objective than the run in that folder");
+        optimizer = make_optimizer(*model);
+        if (have_opt) optimizer->load(opt_archive);
+        start = model->meta.step;
+        truncate_log(log_path, start);
+    } else {
+        ModelMeta meta;
+        meta.representation = rep;
+        meta.objective = objective_from_name(config.objective);
+        meta.weighting = loss_weighting_from_name(config.weighting);
+        meta.skeleton = enc.skeleton;
+        meta.window = data.window;
+        meta.fps = data.fps;
+        meta.cond_dropout = config.cond_dropout;
+        meta.label_fields = enc.label_fields;
+        meta.vocabularies = enc.vocabularies;
+        meta.net = DenoiserConfig::preset(config.preset);
+        if (config.latent > 0) meta.net.latent = config.latent;
+        if (config.layers > 0) meta.net.layers = config.layers;
+        if (config.ffn > 0) meta.net.ffn = config.ffn;
+        if (config.heads > 0) meta.net.heads = config.heads;
+        if (config.dropout >= 0) meta.net.dropout = config.dropout;
+        meta.net.feature_dim = enc.features.size(2);
+        for (const auto& v : enc.vocabularies) meta.net.label_sizes.push_back(static_cast<int64_t>(v.size()));
+        meta.train_config = config.to_json();
+        at::manual_seed(config.seed);  // initial weights
+        model = std::make_unique<MotionModel>(meta, mean, std);
+        model->to(device);
+        optimizer = make_optimizer(*model);
+        std::ofstream(log_path, std::ios::trunc);
+    }
+    auto save = [&](int64_t step) {
+        model->meta.step = step;
+        model->save(ckpt.string(), [&](torch::serialize::OutputArchive& a) {
+            torch::serialize::OutputArchive opt;
+            optimizer->save(opt);
+            a.write("optimizer", opt);
+        });
+    };
+
+    // Training windows (optionally the first max_windows), on the device.
+    auto train_idx = (enc.split == 0).nonzero().flatten();
+    if (config.max_windows > 0 && train_idx.size(0) > config.max_windows) train_idx = train_idx.narrow(0, 0, config.max_windows);
+    auto X = model->normalize(enc.features.index_select(0, train_idx)).to(device);
+    auto P = enc.positions.index_select(0, train_idx).to(device);
+    auto C = enc.contacts.index_select(0, train_idx).to(device);
+    auto L = enc.labels.defined() ? enc.labels.index_select(0, train_idx).to(device) : at::Tensor();
+    const int64_t N = X.size(0);
+    const int64_t T = model->schedule.num_steps();
+
+    std::ofstream log(log_path, std::ios::app);
+    model->net->train(true);
+    TrainResult result;
+    auto t0 = std::chrono::steady_clock::now();
+    int64_t step = start;
+    for (step = start + 1; step <= config.steps; ++step) {
+        // Everything random in this step comes from (seed, step): resumable and reproducible.
+        at::manual_seed(config.seed * 1000003ULL + static_cast<uint64_t>(step));
+        auto idx = at::randint(0, N, {config.batch}, at::TensorOptions().dtype(at::kLong)).to(device);
+        auto t = at::randint(0, T, {config.batch}, at::TensorOptions().dtype(at::kLong)).to(device);
+        auto x0 = X.index_select(0, idx);
+        auto eps = at::randn(x0.sizes(), x0.options());
+        at::Tensor labels;
+        if (L.defined()) {
+            labels = L.index_select(0, idx);
+            auto drop = (at::rand({config.batch}) < config.cond_dropout).to(device).unsqueeze(1);
+            labels = at::where(drop, at::full_like(labels, -1), labels);
+        }
+        auto terms = diffusion_loss(*model, x0, P.index_select(0, idx), C.index_select(0, idx), labels, t, eps, config);
+        optimizer->zero_grad();
+        terms["total"].backward();
+        optimizer->step();
+
+        std::map<std::string, double> values;
+        for (const auto& [k, v] : terms) values[k] = v.item<double>();
+        const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        const double rate = (step - start) / std::max(elapsed, 1e-9);
+        nlohmann::json line = {{"step", step}, {"elapsed_s", elapsed}};
+        for (const auto& [k, v] : values) line[k] = v;
+        log << line.dump() << "\n";
+        if (step % std::max<int64_t>(1, config.log_every) == 0) log.flush();
+        if (config.progress && (step % std::max<int64_t>(1, config.log_every) == 0 || step == config.steps))
+            draw_progress(step, config.steps, rate, values);
+        result.last_losses = values;
+        bool stop = callback && !callback(step, values);
+        if (config.checkpoint_every > 0 && step % config.checkpoint_every == 0) save(step);
+        if (stop) {
+            ++step;
+            break;
+        }
+    }
+    const int64_t last = step - 1;
+    log.close();
+    if (config.progress) std::fprintf(stderr, "\n");
+    save(last);
+    const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    result.steps_done = last - start;
+    result.steps_per_second = result.steps_done / std::max(elapsed, 1e-9);
+    result.checkpoint = ckpt.string();
+    if (config.plot) {
+        // The loss curve is drawn by the Python package's plotting helper (matplotlib).
+        const std::string cmd = "/usr/bin/python3 '" + std::string(VMDM_SOURCE_DIR_STR) + "/python/vmdm/plots.py' loss '" +
+                                log_path.string() + "' '" + (fs::path(config.out_dir) / "loss.png").string() + "' >/dev/null 2>&1";
+        if (std::system(cmd.c_str()) != 0) std::cerr << "train: could not draw loss.png (is python3-matplotlib installed?)\n";
+    }
+    return result;
+}
+
+}  // namespace vmdm

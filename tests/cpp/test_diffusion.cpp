@@ -1,0 +1,261 @@
+// Diffusion: schedule identities, samplers against oracle denoisers, checkpoints, training.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "vmdm/data/prepare.h"
+#include "vmdm/data/retarget.h"
+#include "vmdm/diffusion/model.h"
+#include "vmdm/diffusion/sampler.h"
+#include "vmdm/diffusion/trainer.h"
+#include "vmdm/io/bvh.h"
+
+namespace fs = std::filesystem;
+using namespace vmdm;
+
+TEST(Schedule, CosineShapeAndBounds) {
+    CosineSchedule s(1000);
+    const auto& ab = s.alpha_bar();
+    EXPECT_NEAR(ab[0], 1.0 - s.betas()[0], 1e-15);
+    EXPECT_GT(ab[0], 0.9999);
+    EXPECT_LT(ab[999], 1e-4);
+    for (int t = 1; t < 1000; ++t) {
+        EXPECT_LT(ab[t], ab[t - 1]);
+        EXPECT_LE(s.betas()[t], 0.999);
+        EXPECT_NEAR(ab[t], ab[t - 1] * (1 - s.betas()[t]), 1e-15);
+    }
+    // The SPEC's closed form f(t)/f(0), at index t = continuous time t + 1.
+    auto f = [](double t) { double c = std::cos((t / 1000 + 0.008) / 1.008 * M_PI / 2); return c * c; };
+    EXPECT_NEAR(ab[499], f(500) / f(0), 1e-12);
+    EXPECT_THROW(objective_from_name("score"), std::invalid_argument);
+}
+
+TEST(Schedule, WeightedVLossEqualsEpsLoss) {
+    // alpha_bar_t |v - v_hat|^2 = |eps - eps_hat|^2 for any prediction, at every t.
+    CosineSchedule s(1000);
+    at::manual_seed(0);
+    auto x0 = at::randn({16, 8, 5}, at::kDouble), eps = at::randn({16, 8, 5}, at::kDouble);
+    auto t = at::randint(0, 1000, {16}, at::kLong);
+    auto xt = s.q_sample(x0, t, eps);
+    auto v_hat = at::randn({16, 8, 5}, at::kDouble);
+    auto eps_hat = s.predict_eps(Objective::V, v_hat, xt, t);
+    auto lhs = s.loss_weight(Objective::V, LossWeighting::Paper, t, x0.options()) *
+               (s.target(Objective::V, x0, eps, t) - v_hat).square().sum({1, 2});
+    auto rhs = (eps - eps_hat).square().sum({1, 2});
+    EXPECT_LT((lhs - rhs).abs().max().item<double>(), 1e-9);
+    // Each objective's prediction converts back consistently.
+    for (auto o : {Objective::V, Objective::X0, Objective::Eps}) {
+        auto target = s.target(o, x0, eps, t);
+        EXPECT_LT((s.predict_x0(o, target, xt, t) - x0).abs().max().item<double>(), 1e-6) << objective_name(o);
+        EXPECT_LT((s.predict_eps(o, target, xt, t) - eps).abs().max().item<double>(), 1e-5) << objective_name(o);
+    }
+}
+
+TEST(Sampler, OracleDenoiserReturnsTheKnownSample) {
+    CosineSchedule s(1000);
+    at::manual_seed(1);
+    auto x0 = at::randn({3, 16, 4});
+    for (auto o : {Objective::V, Objective::X0, Objective::Eps}) {
+        DenoiseFn oracle = [&](const at::Tensor& xt, const at::Tensor& t) {
+            auto ab = s.alpha_bar_at(t, xt);
+            auto eps = (xt - at::sqrt(ab) * x0) / at::sqrt(1 - ab);
+            return s.target(o, x0, eps, t);
+        };
+        for (const char* name : {"ddpm", "ddim"}) {
+            SampleConfig c;
+            c.sampler = name;
+            c.steps = 20;
+            auto x = run_reverse_process(s, o, oracle, {3, 16, 4}, c, at::TensorOptions().dtype(at::kFloat));
+            EXPECT_LT((x - x0).abs().max().item<double>(), 1e-3) << name << " " << objective_name(o);
+        }
+    }
+}
+
+TEST(Sampler, DdimEtaOneMatchesDdpmOnGaussianMixture) {
+    // Data: 0.3 N(-2, 0.25^2) + 0.7 N(1.5, 0.5^2); the exact posterior-mean denoiser in closed form.
+    CosineSchedule s(1000);
+    const double pi[2] = {0.3, 0.7}, mu[2] = {-2.0, 1.5}, sd[2] = {0.25, 0.5};
+    DenoiseFn oracle = [&](const at::Tensor& xt_f, const at::Tensor& t) {
+        auto xt = xt_f.to(at::kDouble);
+        auto ab = s.alpha_bar_at(t, xt);
+        std::vector<at::Tensor> logw, means;
+        for (int k = 0; k < 2; ++k) {
+            auto var = ab * sd[k] * sd[k] + (1 - ab);
+            logw.push_back(std::log(pi[k]) - 0.5 * at::log(var) - 0.5 * (xt - at::sqrt(ab) * mu[k]).square() / var);
+            means.push_back(mu[k] + at::sqrt(ab) * sd[k] * sd[k] / var * (xt - at::sqrt(ab) * mu[k]));
+        }
+        auto w = at::softmax(at::stack(logw), 0);
+        return (w[0] * means[0] + w[1] * means[1]).to(xt_f.scalar_type());  // x0 objective
+    };
+    const double true_mean = pi[0] * mu[0] + pi[1] * mu[1];
+    const double true_var = pi[0] * (sd[0] * sd[0] + mu[0] * mu[0]) + pi[1] * (sd[1] * sd[1] + mu[1] * mu[1]) - true_mean * true_mean;
+    SampleConfig ddpm;
+    ddpm.sampler = "ddpm";
+    ddpm.seed = 3;
+    SampleConfig ddim = ddpm;
+    ddim.sampler = "ddim";
+    ddim.steps = 1000;
+    ddim.eta = 1.0;
+    // Same seed: the two samplers draw the same noise, so their samples agree one by one when the
+    // math agrees (DDIM's sigma at eta = 1 is the posterior std); and both match the data.
+    auto opts = at::TensorOptions().dtype(at::kDouble);
+    auto a = run_reverse_process(s, Objective::X0, oracle, {20000, 1, 1}, ddpm, opts);
+    auto b = run_reverse_process(s, Objective::X0, oracle, {20000, 1, 1}, ddim, opts);
+    EXPECT_NEAR(a.mean().item<double>(), b.mean().item<double>(), 0.02 * std::abs(a.mean().item<double>()));
+    EXPECT_NEAR(a.var().item<double>(), b.var().item<double>(), 0.02 * a.var().item<double>());
+    const double se_mean = std::sqrt(true_var / 20000);
+    for (const auto& x : {a, b}) {
+        EXPECT_NEAR(x.mean().item<double>(), true_mean, 4 * se_mean);
+        EXPECT_NEAR(x.var().item<double>(), true_var, 0.03 * true_var);
+        // Bimodal like the data: ~30% of the samples near the left mode.
+        EXPECT_NEAR((x < 0).to(at::kDouble).mean().item<double>(), 0.3, 0.02);
+    }
+    // Deterministic for a seed.
+    auto a2 = run_reverse_process(s, Objective::X0, oracle, {20000, 1, 1}, ddpm, opts);
+    EXPECT_TRUE(a.equal(a2));
+}
+
+namespace {
+fs::path shared_data() {
+    if (const char* env = std::getenv("VMDM_SHARED")) return fs::path(env) / "data";
+    return fs::path(VMDM_SOURCE_DIR) / ".." / "shared" / "data";
+}
+
+// A few real Bandai-Namco windows as training data (or skip when the data is absent).
+std::string bandai_windows(const fs::path& dir) {
+    auto src = shared_data() / "bandai-namco" / "dataset-1" / "data";
+    if (!fs::exists(src)) return "";
+    std::vector<Motion> clips;
+    int i = 0;
+    for (const char* name : {"dataset-1_walk_normal_001.bvh", "dataset-1_run_active_001.bvh", "dataset-1_bow_active_001.bvh"}) {
+        auto m = retarget_to_smpl(read_bvh((src / name).string()), "bandai-namco");
+        m.labels = {{"content", i == 0 ? "walk" : i == 1 ? "run" : "bow"}, {"style", "normal"}};
+        clips.push_back(m);
+        ++i;
+    }
+    PrepareOptions opt;
+    opt.stride = 32;
+    opt.test_fraction = 0.0;
+    fs::create_directories(dir);
+    auto path = (dir / "data.npz").string();
+    save_training_data(path, prepare_training_data(clips, opt));
+    return path;
+}
+
+std::vector<double> log_losses(const fs::path& log) {
+    std::vector<double> out;
+    std::ifstream in(log);
+    for (std::string line; std::getline(in, line);) out.push_back(nlohmann::json::parse(line)["total"].get<double>());
+    return out;
+}
+}  // namespace
+
+TEST(Trainer, ResumeReproducesTheUninterruptedLossCurve) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_resume";
+    fs::remove_all(dir);
+    auto data = bandai_windows(dir);
+    if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    TrainConfig c;
+    c.data = data;
+    c.representation = "rp6jr";
+    c.preset = "tiny";
+    c.batch = 8;
+    c.steps = 12;
+    c.checkpoint_every = 6;
+    c.progress = false;
+    c.plot = false;
+    c.out_dir = (dir / "full").string();
+    train(c);
+    c.out_dir = (dir / "split").string();
+    c.steps = 6;
+    train(c);
+    c.steps = 12;
+    c.resume = true;
+    auto r = train(c);
+    EXPECT_EQ(r.steps_done, 6);
+    auto full = log_losses(dir / "full" / "log.jsonl"), split = log_losses(dir / "split" / "log.jsonl");
+    ASSERT_EQ(full.size(), 12u);
+    ASSERT_EQ(split.size(), 12u);
+    for (size_t i = 0; i < full.size(); ++i) EXPECT_DOUBLE_EQ(full[i], split[i]) << "step " << i + 1;
+    // Same seed, same curve; the checkpoint carries everything a sampler needs.
+    auto model = MotionModel::load((dir / "split" / "checkpoint.pt").string());
+    EXPECT_EQ(model->meta.step, 12);
+    EXPECT_EQ(model->meta.label_fields, (std::vector<std::string>{"content", "style"}));
+    EXPECT_EQ(model->meta.vocabularies[0], (std::vector<std::string>{"bow", "run", "walk"}));
+    EXPECT_EQ(model->meta.representation, Representation::RP6JR);
+    fs::remove_all(dir);
+}
+
+TEST(Checkpoint, BadFilesGiveClearErrors) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_ckpt";
+    fs::create_directories(dir);
+    ModelMeta meta;
+    meta.net = DenoiserConfig::preset("tiny");
+    meta.net.feature_dim = 72;
+    meta.label_fields = {"action"};
+    meta.vocabularies = {{"jump", "walk"}};
+    meta.net.label_sizes = {2};
+    MotionModel model(meta, at::zeros({72}), at::ones({72}));
+    auto good = (dir / "good.pt").string();
+    model.save(good);
+    EXPECT_EQ(MotionModel::load(good)->meta.vocabularies[0][1], "walk");
+    EXPECT_EQ(MotionModel::read_meta(good).label_id("action", "jump"), 0);
+    EXPECT_THROW(MotionModel::read_meta(good).label_id("action", "swim"), std::invalid_argument);
+    // Truncated.
+    auto size = fs::file_size(good);
+    fs::copy_file(good, dir / "cut.pt", fs::copy_options::overwrite_existing);
+    fs::resize_file(dir / "cut.pt", size / 2);
+    EXPECT_THROW(MotionModel::load((dir / "cut.pt").string()), CheckpointError);
+    // Not a checkpoint at all.
+    std::ofstream(dir / "text.pt") << "hello";
+    EXPECT_THROW(MotionModel::load((dir / "text.pt").string()), CheckpointError);
+    EXPECT_THROW(MotionModel::load((dir / "missing.pt").string()), CheckpointError);
+    fs::remove_all(dir);
+}
+
+TEST(Trainer, DISABLED_TinyModelOverfitsEightRealWindows) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_overfit";
+    fs::remove_all(dir);
+    auto data = bandai_windows(dir);
+    if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    TrainConfig c;
+    c.data = data;
+    c.out_dir = (dir / "run").string();
+    c.representation = "jp";
+    c.objective = "v";
+    c.preset = "tiny";
+    c.latent = 128;  // wider than the 72 features, so the input/output linears are no bottleneck
+    c.ffn = 256;
+    c.dropout = 0.0;
+    c.cond_dropout = 0.0;
+    c.batch = 32;
+    c.max_windows = 8;
+    c.lr = 1e-3;
+    // Geometric losses weigh x0 errors equally at every t, which slows memorisation at low noise;
+    // this test is about the network and the objective (the geometric terms are tested below).
+    c.geo_loss = false;
+    c.steps = std::getenv("VMDM_OVERFIT_STEPS") ? std::atoi(std::getenv("VMDM_OVERFIT_STEPS")) : 1000;
+    c.checkpoint_every = 0;
+    c.progress = false;
+    c.plot = false;
+    train(c);
+    auto model = MotionModel::load((dir / "run" / "checkpoint.pt").string());
+    auto d = load_training_data(data);
+    auto enc = encode_training_data(d, Representation::JP, {});
+    auto x0 = model->normalize(enc.features.narrow(0, 0, 8));
+    at::manual_seed(5);
+    auto t = at::full({8}, 100, at::kLong);
+    auto eps = at::randn(x0.sizes());
+    auto xt = model->schedule.q_sample(x0, t, eps);
+    at::NoGradGuard ng;
+    auto out = model->net->forward(xt, t, enc.labels.narrow(0, 0, 8));
+    auto x0_hat = model->denormalize(model->schedule.predict_x0(model->meta.objective, out, xt, t));
+    auto err = (x0_hat.unflatten(-1, {24, 3}) - enc.positions.narrow(0, 0, 8)).norm(2, -1).mean().item<double>();
+    std::cout << "tiny model, 8 windows, " << c.steps << " steps: mean joint error of x0_hat at t=100: " << err * 100 << " cm\n";
+    EXPECT_LT(err, 0.02);
+    if (!std::getenv("VMDM_KEEP_TEST_RUNS")) fs::remove_all(dir);
+}

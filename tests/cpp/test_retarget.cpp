@@ -1,0 +1,101 @@
+// Retargeting real motion capture onto SMPL: bone directions, floor contact, no flips.
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+
+#include "vmdm/data/retarget.h"
+#include "vmdm/io/asf_amc.h"
+#include "vmdm/io/bvh.h"
+
+namespace fs = std::filesystem;
+using namespace vmdm;
+
+namespace {
+fs::path shared_data() {
+    if (const char* env = std::getenv("VMDM_SHARED")) return fs::path(env) / "data";
+    return fs::path(VMDM_SOURCE_DIR) / ".." / "shared" / "data";
+}
+
+void print(const std::string& what, const RetargetReport& r) {
+    std::cout << what << ": mean bone-direction error " << r.mean_angle_deg << " deg;";
+    for (const auto& [limb, a] : r.limb_angle_deg) std::cout << " " << limb << " " << a;
+    std::cout << "; girdles:";
+    for (const auto& [g, a] : r.girdle_angle_deg) std::cout << " " << g << " " << a;
+    std::cout << "; max rotation step " << r.max_step_deg << " deg (source " << r.source_max_step_deg
+              << ", excess " << r.max_excess_step_deg << "); contact height error p95 "
+              << r.contact_height_error_p95_m * 100 << " cm over " << r.contact_fraction * 100
+              << "% foot-frames; scale " << r.scale << "\n";
+}
+
+void expect_quality(const RetargetReport& r) {
+    EXPECT_EQ(r.limb_angle_deg.size(), 5u);
+    for (const auto& [limb, a] : r.limb_angle_deg) EXPECT_LE(a, 5.0) << limb;
+    EXPECT_LE(r.mean_angle_deg, 5.0);
+    EXPECT_LT(r.max_excess_step_deg, 30.0);  // no flips beyond what the source itself does
+    EXPECT_LE(r.contact_height_error_p95_m, 0.03);
+    EXPECT_GT(r.contact_fraction, 0.05);
+}
+}  // namespace
+
+TEST(Retarget, PresetsLoadAndRejectMistakes) {
+    for (const auto& name : {"bandai-namco", "100style", "cmu", "mixamo", "generic"}) EXPECT_NO_THROW(RetargetPreset::load(name)) << name;
+    try {
+        RetargetPreset::load("no-such-rig");
+        FAIL();
+    } catch (const std::invalid_argument& e) {
+        EXPECT_NE(std::string(e.what()).find("bandai-namco"), std::string::npos) << e.what();
+    }
+    auto tmp = fs::temp_directory_path() / "vmdm_bad_preset.json";
+    {
+        std::ofstream(tmp) << R"({"joints": {"pelvis": "Hips", "tail": "Tail"}})";
+    }
+    EXPECT_THROW(RetargetPreset::load(tmp.string()), std::invalid_argument);
+    fs::remove(tmp);
+}
+
+TEST(Retarget, BandaiNamcoDataset1) {
+    auto dir = shared_data() / "bandai-namco" / "dataset-1" / "data";
+    if (!fs::exists(dir)) GTEST_SKIP() << "SKIPPED: " << dir << " not found (set VMDM_SHARED)";
+    auto preset = RetargetPreset::load("bandai-namco");
+    int n = 0;
+    for (const char* clip : {"dataset-1_walk_normal_001.bvh", "dataset-1_run_active_001.bvh", "dataset-1_bow_active_001.bvh",
+                             "dataset-1_dance-long_normal_001.bvh", "dataset-1_kick_angry_001.bvh"}) {
+        auto path = dir / clip;
+        if (!fs::exists(path)) continue;
+        auto src = read_bvh(path.string());
+        auto m = retarget_to_smpl(src, preset);
+        ASSERT_EQ(m.num_frames, src.num_frames);
+        auto r = evaluate_retarget(src, m, preset);
+        print(clip, r);
+        expect_quality(r);
+        ++n;
+    }
+    EXPECT_GE(n, 3);
+}
+
+TEST(Retarget, HundredStyleSkeletonClip) {
+    auto path = shared_data() / "100style" / "example_100style_skeleton.bvh";
+    if (!fs::exists(path)) GTEST_SKIP() << "SKIPPED: " << path << " not found";
+    auto preset = RetargetPreset::load("100style");
+    auto src = read_bvh(path.string());
+    auto m = retarget_to_smpl(src, preset);
+    auto r = evaluate_retarget(src, m, preset);
+    print("100style example", r);
+    expect_quality(r);
+}
+
+TEST(Retarget, Cmu02) {
+    auto dir = shared_data() / "cmu" / "02";
+    if (!fs::exists(dir)) GTEST_SKIP() << "SKIPPED: " << dir << " not found";
+    auto preset = RetargetPreset::load("cmu");
+    for (const char* take : {"02_01.amc", "02_05.amc"}) {
+        auto src = read_asf_amc((dir / "02.asf").string(), (dir / take).string());
+        auto m = retarget_to_smpl(src, preset);
+        auto r = evaluate_retarget(src, m, preset);
+        print(take, r);
+        expect_quality(r);
+    }
+}
