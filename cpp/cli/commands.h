@@ -11,6 +11,8 @@ void add_prepare_command(CLI::App& app);
 void add_info_command(CLI::App& app);
 void add_train_command(CLI::App& app);
 void add_sample_command(CLI::App& app);
+void add_bench_command(CLI::App& app);
+void add_retarget_command(CLI::App& app);
 
 // The command line as typed (for the files' metadata).
 const std::string& command_line();

@@ -42,6 +42,10 @@ from ._core import (  # noqa: F401  (re-exported API)
     smoothness,
 )
 
+from ._core import CancelToken, CheckpointError, MotionFileError, SamplingCancelled  # noqa: F401
+from .model import Model, load_model  # noqa: F401
+from .motion import Motion, read_bvh, retarget, write_bvh  # noqa: F401
+
 __version__ = _core.__version__
 
 ROTATION_FORMATS = ("axis_angle", "quaternion", "rotation_6d", "matrix", "euler_xyz")
@@ -61,3 +65,16 @@ def decode(rep, features, skeleton="smpl24"):
     """Features (..., F, D) of representation ``rep`` -> dict with ``positions`` (..., F, J, 3) and
     ``trans``; rotation representations also give ``poses`` (axis-angle) and ``local_rotations``."""
     return _core.decode(rep, features, skeleton)
+
+
+def ik(positions, skeleton="smpl24", refine=0):
+    """Joint positions (..., J, 3) -> dict(poses, trans, positions (FK of the solution), residual).
+
+    Closed form (Kabsch for branching joints, swing from the parent for the rest; see ik.h), then
+    ``refine`` gradient steps through FK."""
+    return _core.ik(positions, skeleton, refine)
+
+
+def read_asf_amc(asf, amc, fps=120.0, length_scale=None):
+    """Reads a CMU ASF/AMC pair into a dict on its own skeleton (metres, Y up)."""
+    return _core.read_asf_amc(str(asf), str(amc), fps, length_scale)

@@ -64,3 +64,55 @@ TEST(IK, DifferentBoneLengthsFitDirections) {
     auto refined = inverse_kinematics(scaled, s, {}, {}, opt);
     EXPECT_LE(refined.residual, ik.residual + 1e-9);
 }
+
+#include <cstdlib>
+#include <filesystem>
+#include <iostream>
+
+#include "vmdm/data/retarget.h"
+#include "vmdm/io/bvh.h"
+
+TEST(IK, RetargetedBandaiNamcoClips) {
+    namespace fs = std::filesystem;
+    fs::path data = std::getenv("VMDM_SHARED") ? fs::path(std::getenv("VMDM_SHARED")) / "data"
+                                                : fs::path(VMDM_SOURCE_DIR) / ".." / "shared" / "data";
+    auto dir = data / "bandai-namco" / "dataset-1" / "data";
+    if (!fs::exists(dir)) GTEST_SKIP() << "SKIPPED: " << dir << " not found (set VMDM_SHARED)";
+    const auto& s = Skeleton::smpl24();
+    for (const char* clip : {"dataset-1_walk_normal_001.bvh", "dataset-1_dance-short_normal_001.bvh", "dataset-1_kick_normal_001.bvh"}) {
+        ASSERT_TRUE(fs::exists(dir / clip)) << clip;
+        auto m = retarget_to_smpl(read_bvh((dir / clip).string()), "bandai-namco");
+        const int64_t F = m.num_frames;
+        auto positions = at::tensor(m.positions, at::kDouble).view({F, 24, 3});
+        auto ik = inverse_kinematics(positions, s);
+        const double err = (ik.positions - positions).norm(2, -1).mean().item<double>();
+        // Rotation jumps where the positions move smoothly: per joint, in frame pairs where the direction
+        // of each of its child bones turns by < 10 degrees (a twist about a bone is invisible in positions,
+        // so a joint whose bones hardly move must not spin), its world rotation must turn by < 30 degrees.
+        auto G = forward_kinematics(ik.local_rotations, ik.trans, s).global_rotations;
+        auto step = matrix_angle_between(G.narrow(0, 0, F - 1), G.narrow(0, 1, F - 1)) * (180.0 / M_PI);  // (F-1, 24)
+        double worst = 0;
+        int worst_joint = -1;
+        int64_t checked = 0;
+        for (int j = 0; j < 24; ++j) {
+            auto smooth = at::ones({F - 1}, at::kBool);
+            bool has_child = false;
+            for (int c = 0; c < 24; ++c) {
+                if (s.parents[c] != j) continue;
+                has_child = true;
+                auto d = positions.select(1, c) - positions.select(1, j);
+                d = d / d.norm(2, -1, true);
+                auto turn = at::acos(at::clamp((d.narrow(0, 1, F - 1) * d.narrow(0, 0, F - 1)).sum(-1), -1.0, 1.0)) * (180.0 / M_PI);
+                smooth = smooth & (turn < 10.0);
+            }
+            if (!has_child || smooth.sum().item<int64_t>() == 0) continue;
+            checked += smooth.sum().item<int64_t>();
+            const double w = step.select(1, j).masked_select(smooth).max().item<double>();
+            if (w > worst) worst = w, worst_joint = j;
+        }
+        std::cout << clip << ": FK(IK) mean joint error " << err * 1000 << " mm; largest rotation step where the bones turn < 10 deg/frame: "
+                  << worst << " deg (" << (worst_joint >= 0 ? s.names[worst_joint] : "-") << "), " << checked << " joint-frames checked\n";
+        EXPECT_LT(err, 0.005) << clip;
+        EXPECT_LT(worst, 30.0) << clip;
+    }
+}

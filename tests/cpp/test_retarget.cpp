@@ -62,7 +62,7 @@ TEST(Retarget, BandaiNamcoDataset1) {
     auto preset = RetargetPreset::load("bandai-namco");
     int n = 0;
     for (const char* clip : {"dataset-1_walk_normal_001.bvh", "dataset-1_run_active_001.bvh", "dataset-1_bow_active_001.bvh",
-                             "dataset-1_dance-long_normal_001.bvh", "dataset-1_kick_angry_001.bvh"}) {
+                             "dataset-1_dance-long_normal_001.bvh", "dataset-1_kick_normal_001.bvh"}) {
         auto path = dir / clip;
         if (!fs::exists(path)) continue;
         auto src = read_bvh(path.string());

@@ -1,6 +1,9 @@
 #include "vmdm/geometry/ik.h"
 
+#include <array>
+#include <cmath>
 #include <stdexcept>
+#include <string>
 
 #include "vmdm/geometry/kinematics.h"
 #include "vmdm/geometry/rotations.h"
@@ -9,6 +12,39 @@ namespace vmdm {
 
 namespace {
 at::Tensor unit(const at::Tensor& v) { return v / at::clamp_min(v.norm(2, -1, true), 1e-12); }
+
+// The smallest swing from a reference direction is singular when the bone points opposite to it,
+// where the twist about the bone can turn by large amounts between frames. For the hinge joints the
+// reference is therefore the bone half-bent in its natural direction (elbows 75 degrees forward,
+// knees 60 degrees backward), which moves that singularity to a hyper-extension no body reaches.
+std::vector<at::Tensor> mid_range_references(const Skeleton& skeleton, const at::TensorOptions& opts) {
+    std::vector<at::Tensor> out(skeleton.num_joints());
+    const double deg = M_PI / 180.0;
+    const std::vector<std::pair<std::string, std::array<double, 3>>> hinges = {
+        {"left_elbow", {0, -75 * deg, 0}}, {"right_elbow", {0, 75 * deg, 0}},
+        {"left_knee", {60 * deg, 0, 0}},   {"right_knee", {60 * deg, 0, 0}}};
+    for (const auto& [name, aa] : hinges)
+        for (int j = 0; j < skeleton.num_joints(); ++j)
+            if (skeleton.names[j] == name)
+                out[j] = axis_angle_to_matrix(at::tensor(std::vector<double>(aa.begin(), aa.end()), at::kDouble)).to(opts);
+    return out;
+}
+// Frame-by-frame twist continuity for one joint: G (..., F, 3, 3) world rotations, axis (..., F, 3)
+// unit bone directions. Returns G with each frame turned about its bone axis towards the previous
+// (already adjusted) frame.
+at::Tensor continuous_twist(const at::Tensor& G, const at::Tensor& axis, double twist_return) {
+    const int64_t F = G.size(-3);
+    std::vector<at::Tensor> out{G.select(-3, 0)};
+    for (int64_t f = 1; f < F; ++f) {
+        auto A = G.select(-3, f);
+        auto a = axis.select(-2, f);
+        auto q = matrix_to_quaternion(at::matmul(out.back(), A.transpose(-1, -2)));  // A -> previous, w >= 0
+        auto along = (q.narrow(-1, 1, 3) * a).sum(-1, true);
+        auto phi = 2.0 * at::atan2(along, q.narrow(-1, 0, 1)) * (1.0 - twist_return);
+        out.push_back(at::matmul(axis_angle_to_matrix(a * phi), A));
+    }
+    return at::stack(out, -3);
+}
 }  // namespace
 
 at::Tensor rotation_between(const at::Tensor& a_in, const at::Tensor& b_in) {
@@ -61,10 +97,11 @@ IKResult inverse_kinematics(const at::Tensor& positions, const Skeleton& skeleto
     mat_shape.push_back(3);
     auto identity = at::eye(3, opts).expand(mat_shape);
     std::vector<at::Tensor> G(J), L(J);
+    const auto mid = mid_range_references(skeleton, opts);
     for (int j = 0; j < J; ++j) {
         const int p = skeleton.parents[j];
         const auto& Gp = p < 0 ? identity : G[p];
-        auto ref = hints.defined() ? hints.select(-3, j) : Gp;
+        auto ref = hints.defined() ? hints.select(-3, j) : (mid[j].defined() ? at::matmul(Gp, mid[j]) : Gp);
         const auto& k = kids[j];
         auto Pj = P.select(-2, j);
         if (k.size() >= 2) {
@@ -76,6 +113,8 @@ IKResult inverse_kinematics(const at::Tensor& positions, const Skeleton& skeleto
             auto a = at::matmul(ref, unit(rest[k[0]]));
             auto b = unit(P.select(-2, k[0]) - Pj);
             G[j] = at::matmul(rotation_between(a, b), ref);
+            if (!hints.defined() && options.temporal_twist && P.dim() >= 3 && P.size(-3) > 1)
+                G[j] = continuous_twist(G[j], b, options.twist_return);
         } else {
             G[j] = ref;
         }

@@ -5,7 +5,9 @@
 // SVD); a joint with one such child gets the smallest rotation that swings its reference frame's
 // child direction onto the target. The reference frame (which fixes the twist about the bone) is
 // the orientation hint when one is given (retargeting passes the source joint's orientation), else
-// the parent's frame, i.e. no twist relative to the parent: continuous over time, never flips.
+// the parent's frame, i.e. no twist relative to the parent: continuous over time (for the SMPL
+// elbows and knees the parent's frame half-bent, so the swing's singularity lies at a
+// hyper-extension).
 // Joints without a child target (leaves) take the hint, or the parent's frame.
 // Bone lengths of the targets need not match the skeleton's: directions are fitted, positions then
 // follow the skeleton; `residual` reports the mean joint distance that remains.
@@ -20,6 +22,12 @@ namespace vmdm {
 
 struct IKOptions {
     int refine_iterations = 0;  // gradient steps through FK after the closed form (0 = none)
+    // Without hints, treat the axis before the joints as time (positions (..., F, J, 3)) and keep each
+    // single-child bone's twist continuous: frame by frame, the twist about the bone is set closest
+    // to the previous frame's, decaying towards the swing-from-parent twist by `twist_return` per
+    // frame (so it cannot drift). Positions are unaffected; it only removes twist flips.
+    bool temporal_twist = true;
+    double twist_return = 0.1;
     double refine_lr = 1e-2;
 };
 

@@ -1,0 +1,120 @@
+"""Motion -> Blender Action on an SMPL armature.
+
+A pose bone's rotation is relative to the bone's rest orientation B (``bone.matrix_local`` 3x3,
+armature space).  vMDM's local rotation R (Y up) becomes C R C^T in Blender axes (C = axes.YUP_TO_BLENDER),
+and Blender composes  world_delta(bone) = world_delta(parent) B^-1 ... so the pose-bone quaternion is
+B^-1 (C R C^T) B, and the root's location is B^-1 (C trans - head_rest).  This holds for any rolls,
+which is what tests/blender/fk_reference.py proves against Blender's evaluation.
+
+Keys go in with ``keyframe_points.add`` + ``foreach_set`` (one call per curve, not per key), all
+LINEAR: the motion is already sampled at every frame, Bezier handles would only overshoot.
+A new Action is made for every motion; existing actions and keys are never touched.
+"""
+import json
+import re
+
+import bpy
+import numpy as np
+
+from . import compat, rig as rigmod, runtime
+
+_LINEAR = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+
+
+def write_keys(fcurve, frames, values):
+    """Replaces nothing: ``fcurve`` is new.  frames, values: (n,) arrays."""
+    n = len(frames)
+    kp = fcurve.keyframe_points
+    kp.add(n)
+    co = np.empty((n, 2), dtype=np.float32)
+    co[:, 0] = frames
+    co[:, 1] = values
+    kp.foreach_set("co", co.ravel())
+    kp.foreach_set("interpolation", np.full(n, _LINEAR, dtype=np.int32))
+    fcurve.update()  # handles and sorting, once per curve
+
+
+def key_bones(obj, action, bone_quats, root=None, frames=None):
+    """Writes rotation_quaternion keys for {bone name: (n, 4) wxyz}, and location keys (n, 3) for
+    ``root`` = (bone name, locations).  ``action`` gets assigned to ``obj``."""
+    fcurves = compat.fcurves_for(action, obj)
+    for name, q in bone_quats.items():
+        pb = obj.pose.bones[name]
+        pb.rotation_mode = "QUATERNION"
+        path = pb.path_from_id("rotation_quaternion")
+        for i in range(4):
+            write_keys(compat.new_fcurve(fcurves, path, i, name), frames, q[:, i])
+    if root is not None:
+        name, loc = root
+        path = obj.pose.bones[name].path_from_id("location")
+        for i in range(3):
+            write_keys(compat.new_fcurve(fcurves, path, i, name), frames, loc[:, i])
+
+
+def set_scene_fps(scene, fps):
+    """Scene rate = ``fps`` exactly: Blender's rate is fps / fps_base with an integer fps."""
+    base = max(1, round(fps))
+    scene.render.fps = base
+    scene.render.fps_base = base / fps
+
+
+def action_name(labels=None, seed=None, prefix=""):
+    """'walk_tired_seed3' from labels and seed (Blender adds .001 if the name is taken)."""
+    parts = [prefix] if prefix else []
+    parts += [str(v) for v in (labels or {}).values() if v not in (None, "", "none")]
+    if seed is not None:
+        parts.append(f"seed{seed}")
+    name = "_".join(parts) or "vmdm_motion"
+    return re.sub(r"[^\w.\-]+", "-", name)[:60]
+
+
+def keep_previous_action(obj):
+    """An action that only ``obj`` uses would be dropped on save once replaced: give it a fake user
+    (its keys stay as they are)."""
+    anim = obj.animation_data
+    prev = anim.action if anim else None
+    if prev is not None and prev.users <= 1 and not prev.use_fake_user:
+        prev.use_fake_user = True
+
+
+def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
+    """Bakes ``motion`` (a vmdm.Motion, SMPL-24) onto the SMPL armature ``obj`` as a new Action,
+    assigns it, sets the scene's fps and frame range, and returns the Action."""
+    vmdm = runtime.get_vmdm()
+    from vmdm import axes
+
+    names, _, _ = rigmod.smpl_skeleton()
+    missing = [n for n in names if n not in obj.data.bones] if obj.type == "ARMATURE" else names
+    if missing:
+        raise ValueError(f"'{obj.name}' is not an SMPL armature (missing bones: {', '.join(missing[:5])}...)")
+    poses = np.asarray(motion.poses, dtype=np.float64)
+    trans = np.asarray(motion.trans, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (len(names), 3):
+        raise ValueError(f"motion poses have shape {poses.shape}, expected (frames, {len(names)}, 3)")
+    scene = scene or bpy.context.scene
+    seed = getattr(motion, "seed", None) if seed is None else seed
+
+    bones = [obj.data.bones[n] for n in names]
+    B = np.array([np.array(b.matrix_local.to_3x3()) for b in bones])  # (24, 3, 3) rest orientations
+    R = axes.rotations_to_blender(vmdm.axis_angle_to_matrix(poses))  # (F, 24, 3, 3)
+    Q = np.swapaxes(B, -1, -2)[None] @ R @ B[None]
+    quats = vmdm.quaternion_continuity(vmdm.matrix_to_quaternion(Q), time_dim=0)  # no sign flips between keys
+    root_head = np.array(bones[0].head_local)
+    loc = (axes.points_to_blender(trans) - root_head) @ B[0]  # B^T v for row vectors
+
+    frames = frame_start + np.arange(poses.shape[0], dtype=np.float64)
+    keep_previous_action(obj)
+    action = bpy.data.actions.new(name or action_name(motion.labels, seed))
+    action.use_fake_user = True  # variations that are not assigned stay in the file
+    key_bones(obj, action, {n: quats[:, j] for j, n in enumerate(names)}, (names[0], loc), frames)
+
+    action["vmdm_labels"] = json.dumps(dict(motion.labels or {}))
+    action["vmdm_fps"] = float(motion.fps)
+    if seed is not None:
+        action["vmdm_seed"] = int(seed)
+    if getattr(motion, "source", ""):
+        action["vmdm_source"] = str(motion.source)
+    set_scene_fps(scene, float(motion.fps))
+    scene.frame_start = frame_start
+    scene.frame_end = int(frames[-1])
+    return action

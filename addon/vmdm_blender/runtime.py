@@ -1,0 +1,127 @@
+"""Finding the ``vmdm`` module and models at run time (no bpy.types here, no vmdm import at load).
+
+The add-on must register and draw its panel even when ``vmdm`` cannot be imported, so that the
+panel can say what is wrong; everything that needs ``vmdm`` calls :func:`get_vmdm` when it runs.
+
+Where ``vmdm`` comes from, in order:
+1. the add-on preference "vmdm python path" (when the add-on is enabled through Preferences);
+2. the environment variable ``VMDM_PYTHON_PATH``;
+3. ``<repo>/build/python``, found relative to this folder (``<repo>/addon/vmdm_blender``; symlinks
+   are resolved, so a symlink in Blender's add-on folder works);
+4. whatever is already importable (``PYTHONPATH``).
+The folder is put at the front of ``sys.path``.  A compiled module cannot be reloaded: after
+pointing the preference elsewhere, restart Blender.
+"""
+import os
+import sys
+import threading
+
+ADDON_DIR = os.path.dirname(os.path.realpath(__file__))
+REPO_DIR = os.path.dirname(os.path.dirname(ADDON_DIR))
+DEFAULT_VMDM_PATH = os.path.join(REPO_DIR, "build", "python")
+DEFAULT_MODEL_PATH = os.path.join(REPO_DIR, "models", "default.pt")
+BONE_MAP_DIR = os.path.join(ADDON_DIR, "bone_maps")
+
+ADDON_PACKAGE = __package__ or "vmdm_blender"
+
+
+class VmdmUnavailable(RuntimeError):
+    """The vmdm module (or a model) is not there; the message says what to do."""
+
+
+def preferred_vmdm_path():
+    """The folder that should hold the ``vmdm`` package (see the module docstring)."""
+    try:
+        import bpy
+
+        addon = bpy.context.preferences.addons.get(ADDON_PACKAGE)
+        if addon is not None and addon.preferences is not None and addon.preferences.vmdm_python_path:
+            return bpy.path.abspath(addon.preferences.vmdm_python_path)
+    except (ImportError, AttributeError):
+        pass
+    return os.environ.get("VMDM_PYTHON_PATH") or DEFAULT_VMDM_PATH
+
+
+_import_failure = {}  # path -> message: a failed import is not retried on every panel redraw
+
+
+def get_vmdm():
+    """Imports ``vmdm`` (raises VmdmUnavailable with a message fit for the panel)."""
+    if "vmdm" in sys.modules:
+        return sys.modules["vmdm"]
+    path = os.path.normpath(preferred_vmdm_path())
+    if path in _import_failure:
+        raise VmdmUnavailable(_import_failure[path])
+    if os.path.isdir(path) and path not in sys.path:
+        sys.path.insert(0, path)
+    try:
+        import vmdm
+    except Exception as e:  # ImportError, or an OSError from a missing shared library
+        where = path if os.path.isdir(path) else f"{path} (does not exist)"
+        msg = (f"Cannot import the vmdm module: {e}. Looked in {where}. Build the project (make) or set "
+               f"Preferences > Add-ons > vMDM > 'vmdm python path' to the build's python folder.")
+        _import_failure[path] = msg
+        raise VmdmUnavailable(msg) from None
+    return vmdm
+
+
+def forget_import_failure():
+    """Called when the preference changes, so the next use tries again."""
+    _import_failure.clear()
+
+
+def vmdm_status():
+    """(ok, message) for the panel."""
+    try:
+        vmdm = get_vmdm()
+    except VmdmUnavailable as e:
+        return False, str(e)
+    return True, f"vmdm {getattr(vmdm, '__version__', '?')}"
+
+
+# --- models ------------------------------------------------------------------------------------
+
+def _file_key(path):
+    st = os.stat(path)
+    return (os.path.realpath(path), st.st_mtime_ns, st.st_size)
+
+
+_meta_cache = {}
+
+
+def model_meta(path):
+    """The checkpoint's meta data (labels, fps, window, ...), read without loading weights; cached
+    per file version because the label dropdowns ask for it on every redraw."""
+    if not path or not os.path.isfile(path):
+        raise VmdmUnavailable(f"No model file at '{path}'. Train one with 'vmdm train' (its checkpoint.pt) "
+                              f"or set the model path; the bundled default is {DEFAULT_MODEL_PATH}.")
+    key = _file_key(path)
+    if key not in _meta_cache:
+        vmdm = get_vmdm()
+        try:
+            _meta_cache[key] = vmdm._core.read_model_meta(path)
+        except Exception as e:  # CheckpointError and friends: not a model file
+            raise VmdmUnavailable(f"'{path}' is not a vMDM model: {e}") from None
+    return _meta_cache[key]
+
+
+_model_cache = {}
+_model_lock = threading.Lock()  # the modal Generate loads models from its worker thread
+
+
+def load_model(path):
+    """A loaded ``vmdm.Model``, kept while the file is unchanged (one model at a time)."""
+    model_meta(path)  # clear errors for missing or foreign files
+    key = _file_key(path)
+    with _model_lock:
+        if key not in _model_cache:
+            _model_cache.clear()
+            _model_cache[key] = get_vmdm().load_model(path)
+        return _model_cache[key]
+
+
+def clear_caches():
+    _meta_cache.clear()
+    with _model_lock:
+        _model_cache.clear()
+    forget_import_failure()
