@@ -71,9 +71,10 @@ def create_smpl_rig(name="SMPL", collection=None):
     obj = bpy.data.objects.new(name, arm)
     obj[RIG_TAG] = "smpl24"
     obj.show_in_front = True
-    (collection or context.collection or context.scene.collection).objects.link(obj)
-    if obj.name not in context.view_layer.objects:  # active collection excluded from the view layer
-        context.scene.collection.objects.link(obj)
+    if collection is None:  # the active collection, unless edit mode could not reach it there
+        lc = context.view_layer.active_layer_collection
+        collection = context.scene.collection if (lc.exclude or lc.hide_viewport) else lc.collection
+    collection.objects.link(obj)
     for other in context.selected_objects:
         other.select_set(False)
     context.view_layer.objects.active = obj

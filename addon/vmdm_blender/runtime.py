@@ -4,10 +4,11 @@ The add-on must register and draw its panel even when ``vmdm`` cannot be importe
 panel can say what is wrong; everything that needs ``vmdm`` calls :func:`get_vmdm` when it runs.
 
 Where ``vmdm`` comes from, in order:
-1. the add-on preference "vmdm python path" (when the add-on is enabled through Preferences);
+1. the add-on preference "vmdm python path", when set to something other than its default
+   (the preference exists when the add-on is enabled through Preferences > Add-ons);
 2. the environment variable ``VMDM_PYTHON_PATH``;
 3. ``<repo>/build/python``, found relative to this folder (``<repo>/addon/vmdm_blender``; symlinks
-   are resolved, so a symlink in Blender's add-on folder works);
+   are resolved, so a symlink in Blender's add-on folder works), the preference's default;
 4. whatever is already importable (``PYTHONPATH``).
 The folder is put at the front of ``sys.path``.  A compiled module cannot be reloaded: after
 pointing the preference elsewhere, restart Blender.
@@ -35,8 +36,9 @@ def preferred_vmdm_path():
         import bpy
 
         addon = bpy.context.preferences.addons.get(ADDON_PACKAGE)
-        if addon is not None and addon.preferences is not None and addon.preferences.vmdm_python_path:
-            return bpy.path.abspath(addon.preferences.vmdm_python_path)
+        path = addon.preferences.vmdm_python_path if addon is not None and addon.preferences is not None else ""
+        if path and os.path.normpath(bpy.path.abspath(path)) != os.path.normpath(DEFAULT_VMDM_PATH):
+            return bpy.path.abspath(path)
     except (ImportError, AttributeError):
         pass
     return os.environ.get("VMDM_PYTHON_PATH") or DEFAULT_VMDM_PATH

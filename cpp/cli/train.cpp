@@ -37,6 +37,7 @@ void add_train_command(CLI::App& app) {
     cmd->add_option("--steps", c->steps, "total optimizer steps")->capture_default_str();
     cmd->add_option("--batch", c->batch, "windows per batch")->capture_default_str();
     cmd->add_option("--lr", c->lr, "Adam learning rate")->capture_default_str();
+    cmd->add_option("--lr-final", c->lr_final, "decay the learning rate linearly to this value (default: constant, as the paper)");
     cmd->add_option("--seed", c->seed, "seed of initial weights, batches and noise")->capture_default_str();
     cmd->add_option("--cond-dropout", c->cond_dropout, "probability of dropping the labels (classifier-free guidance)")->capture_default_str();
     cmd->add_option("--labels", *labels, "comma-separated label fields to condition on (default: all in the data; 'none': unconditional)");

@@ -217,7 +217,7 @@ TEST(Checkpoint, BadFilesGiveClearErrors) {
     fs::remove_all(dir);
 }
 
-TEST(Trainer, DISABLED_TinyModelOverfitsEightRealWindows) {
+TEST(Trainer, TinyModelOverfitsEightRealWindows) {
     auto dir = fs::temp_directory_path() / "vmdm_test_overfit";
     fs::remove_all(dir);
     auto data = bandai_windows(dir);
@@ -226,7 +226,7 @@ TEST(Trainer, DISABLED_TinyModelOverfitsEightRealWindows) {
     c.data = data;
     c.out_dir = (dir / "run").string();
     c.representation = "jp";
-    c.objective = "v";
+    c.objective = std::getenv("VMDM_OVERFIT_OBJECTIVE") ? std::getenv("VMDM_OVERFIT_OBJECTIVE") : "v";
     c.preset = "tiny";
     c.latent = 128;  // wider than the 72 features, so the input/output linears are no bottleneck
     c.ffn = 256;
@@ -234,11 +234,12 @@ TEST(Trainer, DISABLED_TinyModelOverfitsEightRealWindows) {
     c.cond_dropout = 0.0;
     c.batch = 32;
     c.max_windows = 8;
-    c.lr = 1e-3;
+    c.lr = std::getenv("VMDM_OVERFIT_LR") ? std::atof(std::getenv("VMDM_OVERFIT_LR")) : 2e-3;
+    c.lr_final = c.lr * 0.01;  // decay: constant-lr Adam stalls at its gradient-noise floor (~3-5 cm here)
     // Geometric losses weigh x0 errors equally at every t, which slows memorisation at low noise;
     // this test is about the network and the objective (the geometric terms are tested below).
     c.geo_loss = false;
-    c.steps = std::getenv("VMDM_OVERFIT_STEPS") ? std::atoi(std::getenv("VMDM_OVERFIT_STEPS")) : 1000;
+    c.steps = std::getenv("VMDM_OVERFIT_STEPS") ? std::atoi(std::getenv("VMDM_OVERFIT_STEPS")) : 2500;
     c.checkpoint_every = 0;
     c.progress = false;
     c.plot = false;

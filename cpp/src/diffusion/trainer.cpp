@@ -22,7 +22,7 @@ namespace vmdm {
 nlohmann::json TrainConfig::to_json() const {
     return {{"data", data}, {"out_dir", out_dir}, {"representation", representation}, {"objective", objective},
             {"weighting", weighting}, {"preset", preset}, {"latent", latent}, {"layers", layers}, {"ffn", ffn},
-            {"heads", heads}, {"dropout", dropout}, {"steps", steps}, {"batch", batch}, {"lr", lr}, {"seed", seed},
+            {"heads", heads}, {"dropout", dropout}, {"steps", steps}, {"batch", batch}, {"lr", lr}, {"lr_final", lr_final}, {"seed", seed},
             {"checkpoint_every", checkpoint_every}, {"geo_loss", geo_loss}, {"lambda_pos", lambda_pos},
             {"lambda_vel", lambda_vel}, {"lambda_foot", lambda_foot}, {"cond_dropout", cond_dropout},
             {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}};
@@ -242,6 +242,11 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
             labels = at::where(drop, at::full_like(labels, -1), labels);
         }
         auto terms = diffusion_loss(*model, x0, P.index_select(0, idx), C.index_select(0, idx), labels, t, eps, config);
+        if (config.lr_final >= 0) {
+            const double frac = config.steps > 1 ? static_cast<double>(step - 1) / (config.steps - 1) : 1.0;
+            for (auto& group : optimizer->param_groups())
+                static_cast<torch::optim::AdamOptions&>(group.options()).lr(config.lr + frac * (config.lr_final - config.lr));
+        }
         optimizer->zero_grad();
         terms["total"].backward();
         optimizer->step();

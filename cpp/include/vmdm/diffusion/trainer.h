@@ -35,6 +35,7 @@ struct TrainConfig {
     int64_t steps = 2000;
     int64_t batch = 64;
     double lr = 1e-4;
+    double lr_final = -1;  // < 0: constant lr (the paper); else linear decay from lr to lr_final
     uint64_t seed = 0;
     int64_t checkpoint_every = 500;
     int64_t log_every = 10;

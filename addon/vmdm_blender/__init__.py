@@ -1,0 +1,46 @@
+"""vMDM for Blender: generate human motion with a vMDM model, bake it onto an SMPL armature,
+retarget BVH clips and SMPL actions onto other rigs, export FBX / .blend.
+
+Layout (as Blender's io_anim_bvh): this file registers; props.py (settings), operators.py
+(``bpy.ops.vmdm.*``), panel.py (sidebar tab "vMDM"), rig.py (the SMPL armature), bake.py
+(Motion -> Action), retarget_rig.py (SMPL action -> any armature), export.py (FBX, .blend),
+api.py (``vmdm_blender.api`` for scripts), compat.py (F-curves across Blender versions),
+runtime.py (finding the vmdm module and models).
+"""
+
+bl_info = {
+    "name": "vMDM",
+    "author": "vMDM project",
+    "version": (0, 1, 0),
+    "blender": (3, 4, 0),
+    "location": "View3D > Sidebar > vMDM",
+    "description": "Human-motion diffusion: generate, bake, retarget and export motions",
+    "doc_url": "",
+    "category": "Animation",
+}
+
+if "bpy" in locals():  # "Reload Scripts" (F8): reload the sub-modules too, dependencies first
+    import importlib
+    import sys
+
+    for _name in ("runtime", "compat", "rig", "bake", "retarget_rig", "export", "api", "props", "operators", "panel"):
+        if f"{__name__}.{_name}" in sys.modules:
+            importlib.reload(sys.modules[f"{__name__}.{_name}"])
+
+import bpy  # noqa: E402
+
+from . import operators, panel, props  # noqa: E402  (api, bake, rig ... load when used)
+
+classes = props.classes + operators.classes + panel.classes
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    props.register_props()
+
+
+def unregister():
+    props.unregister_props()
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

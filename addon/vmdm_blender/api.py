@@ -1,0 +1,86 @@
+"""Scripting API for bpy scripts (``import vmdm_blender.api as vb``).
+
+    rig = vb.create_smpl_rig()
+    for motion in vb.generate("models/default.pt", {"content": "walk"}, num=3, seed=0):
+        vb.bake(motion, rig)                      # one new Action per motion
+    vb.retarget_to_rig(rig, bpy.data.objects["metarig"], "rigify_metarig")
+    vb.export_fbx("/tmp/walk.fbx", rig)
+
+Errors are ordinary exceptions (ValueError, OSError, vmdm's); the operators turn them into
+Blender reports.
+"""
+import os
+
+import bpy
+
+from . import bake as _bake, export as _export, retarget_rig as _retarget, rig as _rig, runtime
+
+create_smpl_rig = _rig.create_smpl_rig
+is_smpl_rig = _rig.is_smpl_rig
+bone_map_presets = _retarget.bone_map_presets
+save_blend = _export.save_blend
+export_fbx = _export.export_fbx
+
+DEFAULT_MODEL_PATH = runtime.DEFAULT_MODEL_PATH
+
+
+def push_undo(message):
+    """An undo step for changes made by a script (operators get theirs from Blender)."""
+    if not bpy.app.background and bpy.ops.ed.undo_push.poll():
+        bpy.ops.ed.undo_push(message=message)
+
+
+def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddim", steps=50, eta=0.0,
+             guidance=1.0, smooth=1.0, progress=None, cancel=None):
+    """Samples ``num`` motions; motion i uses seed ``seed + i`` (so any one of them can be made
+    again alone) and gets a ``.seed`` attribute.  labels: {field: value}; fields left out or set to
+    None are unconditioned.  progress(done, total) counts denoising steps over all motions; cancel
+    is a vmdm.CancelToken.  Runs without Blender data: safe to call from a worker thread."""
+    model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
+    labels = {k: v for k, v in (labels or {}).items() if v not in (None, "")}
+    vocab = model.labels
+    for field, value in labels.items():
+        if field not in vocab:
+            raise ValueError(f"the model has no label field '{field}' (fields: {', '.join(vocab) or 'none'})")
+        if value not in vocab[field]:
+            raise ValueError(f"'{value}' is not a {field} of this model (known: {', '.join(vocab[field])})")
+    motions = []
+    for i in range(num):
+        step_progress = None
+        if progress is not None:
+            step_progress = lambda done, total, i=i: progress(i * total + done, num * total)  # noqa: E731
+        m = model.sample(num=1, labels=labels, sampler=sampler, steps=steps, eta=eta, guidance=guidance,
+                         seed=seed + i, smooth=smooth, frames=frames, progress=step_progress, cancel=cancel)[0]
+        m.seed = seed + i
+        motions.append(m)
+    return motions
+
+
+def bake(motion, rig=None, name=None, frame_start=1):
+    """Bakes a vmdm.Motion onto an SMPL rig (a new one when ``rig`` is None) as a new Action.
+    Returns the Action, assigned to ``rig``."""
+    rig = rig or create_smpl_rig()
+    action = _bake.bake(motion, rig, name=name, frame_start=frame_start)
+    push_undo("vMDM: bake motion")
+    return action
+
+
+def import_bvh_retargeted(path, preset, rig=None, asf=None):
+    """Reads a BVH (or an AMC with ``asf``), retargets it onto SMPL with a vmdm preset
+    (bandai-namco, 100style, cmu, mixamo, generic or a .json file) and bakes it.  Returns the Action."""
+    vmdm = runtime.get_vmdm()
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no such file: {path}")
+    motion = vmdm.retarget(path, preset, asf=asf)
+    name = _bake.action_name(prefix=os.path.splitext(os.path.basename(path))[0])
+    return bake(motion, rig, name=name)
+
+
+def retarget_to_rig(source_rig, target_rig, bone_map="auto", twist=False):
+    """Transfers the SMPL rig's current action onto ``target_rig`` (see retarget_rig.py).
+    bone_map: 'auto', a preset name ('rigify_metarig', 'mixamo'), a .json path or a dict;
+    twist: also copy each bone's twist from SMPL (default: swing only, twist from the parent).
+    Returns (action, info)."""
+    result = _retarget.retarget_to_rig(source_rig, target_rig, bone_map, twist=twist)
+    push_undo("vMDM: retarget to rig")
+    return result

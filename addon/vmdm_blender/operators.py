@@ -1,0 +1,371 @@
+"""Operators (``bpy.ops.vmdm.*``).  Each one reports problems with ``self.report({'ERROR'}, ...)``
+and returns {'CANCELLED'}; a Python traceback only reaches the console for a genuine bug.
+vmdm is imported lazily, when an operator runs, so the add-on registers without it."""
+import os
+import threading
+import traceback
+
+import bpy
+from bpy.props import EnumProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+from . import runtime
+
+EXPECTED_ERRORS = (ValueError, OSError, RuntimeError, KeyError)  # vmdm's errors derive from these
+
+
+def report_error(op, e, what):
+    if not isinstance(e, EXPECTED_ERRORS):
+        traceback.print_exc()  # a bug: keep the traceback on the console, still no dialog
+    op.report({"ERROR"}, f"{what}: {e}")
+    return {"CANCELLED"}
+
+
+def _ensure_object_mode(context):
+    if context.object is not None and context.object.mode != "OBJECT":
+        bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def _armature_target(context):
+    """The active armature, else a selected one, else None."""
+    if context.active_object is not None and context.active_object.type == "ARMATURE":
+        return context.active_object
+    return next((o for o in context.selected_objects if o.type == "ARMATURE"), None)
+
+
+class VMDM_OT_create_smpl_rig(bpy.types.Operator):
+    """Add an SMPL armature (24 bones, T rest pose, Z up) at the world origin"""
+    bl_idname = "vmdm.create_smpl_rig"
+    bl_label = "Create SMPL Rig"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from . import rig
+
+        try:
+            _ensure_object_mode(context)
+            obj = rig.create_smpl_rig()
+        except Exception as e:
+            return report_error(self, e, "Create SMPL rig")
+        self.report({"INFO"}, f"Created SMPL rig '{obj.name}'")
+        return {"FINISHED"}
+
+
+# --- Generate ----------------------------------------------------------------------------------
+
+class SampleJob:
+    """Sampling in a Python thread: vmdm releases the GIL inside, so Blender's UI keeps running.
+    The thread never touches bpy; the main thread bakes the motions when it is done."""
+
+    current = None  # the running job, for the panel (progress, Cancel button)
+
+    def __init__(self, request):
+        vmdm = runtime.get_vmdm()
+        self.request = request
+        self.token = vmdm.CancelToken()
+        self.done, self.total = 0, max(1, request["num"] * (request["steps"] if request["sampler"] == "ddim" else 1000))
+        self.motions, self.error, self.cancelled = None, None, False
+        self.thread = threading.Thread(target=self._run, name="vmdm-sample", daemon=True)
+
+    def _progress(self, done, total):
+        self.done, self.total = done, total
+
+    def _run(self):
+        from . import api
+
+        vmdm = runtime.get_vmdm()
+        try:
+            self.motions = api.generate(progress=self._progress, cancel=self.token, **self.request)
+        except vmdm.SamplingCancelled:
+            self.cancelled = True
+        except Exception as e:  # handed to the main thread, which reports it
+            self.error = e
+
+    @property
+    def fraction(self):
+        return min(1.0, self.done / self.total) if self.total else 0.0
+
+
+def _request(settings):
+    """The sampling request from the scene settings; raises VmdmUnavailable / ValueError."""
+    path = bpy.path.abspath(settings.model_path)
+    runtime.model_meta(path)  # a clear message now rather than from the worker thread
+    return dict(model_path=path, labels=settings.labels(), num=settings.num, seed=settings.seed,
+                frames=settings.frames, sampler=settings.sampler, steps=settings.steps,
+                guidance=settings.guidance, smooth=settings.smooth)
+
+
+def _tag_redraw(context):
+    for window in context.window_manager.windows:
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+
+
+class VMDM_OT_generate_motion(bpy.types.Operator):
+    """Generate motions with the vMDM model and bake each onto the selected SMPL rig (or a new
+    one) as its own Action.  Esc cancels"""
+    bl_idname = "vmdm.generate_motion"
+    bl_label = "Generate Motion"
+    bl_options = {"REGISTER", "UNDO"}
+
+    _timer = None
+    _job = None
+    _rig_name = ""
+
+    def _prepare(self, context):
+        from . import rig
+
+        request = _request(context.scene.vmdm)
+        target = rig.find_smpl_rig(context)
+        self._rig_name = target.name if target else ""
+        return request
+
+    def _finish(self, context, motions):
+        from . import bake, rig
+
+        _ensure_object_mode(context)
+        target = bpy.data.objects.get(self._rig_name) if self._rig_name else None
+        if target is None or not rig.is_smpl_rig(target):
+            target = rig.create_smpl_rig()
+        actions = [bake.bake(m, target) for m in motions]
+        target.animation_data.action = actions[0]
+        names = ", ".join(a.name for a in actions)
+        self.report({"INFO"}, f"Baked {len(actions)} motion(s) onto '{target.name}': {names}")
+        return {"FINISHED"}
+
+    def execute(self, context):
+        """Synchronous: scripts, redo, and ``blender -b``."""
+        from . import api
+
+        try:
+            request = self._prepare(context)
+            motions = api.generate(**request)
+            return self._finish(context, motions)
+        except Exception as e:
+            return report_error(self, e, "Generate motion")
+
+    def invoke(self, context, event):
+        if bpy.app.background:
+            return self.execute(context)
+        if SampleJob.current is not None:
+            self.report({"WARNING"}, "vMDM is already generating (Esc cancels it)")
+            return {"CANCELLED"}
+        try:
+            self._job = SampleJob(self._prepare(context))
+        except Exception as e:
+            return report_error(self, e, "Generate motion")
+        SampleJob.current = self._job
+        self._job.thread.start()
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _stop(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+        SampleJob.current = None
+        _tag_redraw(context)
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == "ESC" and event.value == "PRESS":
+            job.token.cancel()  # the worker stops at its next step and raises SamplingCancelled
+            return {"RUNNING_MODAL"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}  # the UI stays usable while sampling
+        if job.thread.is_alive():
+            context.window_manager.progress_update(int(1000 * job.fraction))
+            context.workspace.status_text_set(f"vMDM: sampling {job.done}/{job.total} steps (Esc to cancel)")
+            _tag_redraw(context)
+            return {"RUNNING_MODAL"}
+        self._stop(context)
+        if job.cancelled:
+            self.report({"WARNING"}, "Generation cancelled")
+            return {"CANCELLED"}
+        if job.error is not None:
+            return report_error(self, job.error, "Generate motion")
+        try:
+            return self._finish(context, job.motions)
+        except Exception as e:
+            return report_error(self, e, "Bake motion")
+
+    def cancel(self, context):  # Blender ends the modal operator (file load, window closed)
+        if self._job is not None:
+            self._job.token.cancel()
+            self._job.thread.join()
+            self._stop(context)
+
+
+class VMDM_OT_cancel_generation(bpy.types.Operator):
+    """Stop the running generation"""
+    bl_idname = "vmdm.cancel_generation"
+    bl_label = "Cancel"
+
+    def execute(self, context):
+        if SampleJob.current is None:
+            self.report({"WARNING"}, "Nothing is being generated")
+            return {"CANCELLED"}
+        SampleJob.current.token.cancel()
+        return {"FINISHED"}
+
+
+class VMDM_OT_reload_model(bpy.types.Operator):
+    """Read the model file again (after training wrote a new checkpoint), and retry importing vmdm"""
+    bl_idname = "vmdm.reload_model"
+    bl_label = "Reload Model"
+
+    def execute(self, context):
+        runtime.clear_caches()
+        ok, msg = runtime.vmdm_status()
+        if not ok:
+            self.report({"ERROR"}, msg)
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+# --- Import / retarget / export ----------------------------------------------------------------
+
+RETARGET_PRESETS = [
+    ("bandai-namco", "Bandai-Namco", "Bandai-Namco Research Motion dataset BVH"),
+    ("100style", "100STYLE", "100STYLE BVH"),
+    ("cmu", "CMU", "CMU mocap (BVH conversions, or ASF/AMC with the .asf file)"),
+    ("mixamo", "Mixamo", "Mixamo-named BVH"),
+    ("generic", "Generic", "Common joint names (Hips, LeftUpLeg, ...)"),
+    ("FILE", "Preset File", "A retarget preset .json (see presets/retarget)"),
+]
+
+
+class VMDM_OT_import_bvh_retargeted(bpy.types.Operator, ImportHelper):
+    """Import a BVH (or CMU AMC) clip retargeted onto the SMPL rig by vMDM's retargeter"""
+    bl_idname = "vmdm.import_bvh_retargeted"
+    bl_label = "Import BVH (retargeted)"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".bvh"
+    filter_glob: StringProperty(default="*.bvh;*.amc", options={"HIDDEN"})
+    preset: EnumProperty(name="Preset", items=RETARGET_PRESETS, default="bandai-namco",
+                         description="How the file's joints map onto SMPL")
+    preset_file: StringProperty(name="Preset File", subtype="FILE_PATH", description="With Preset = Preset File")
+    asf_file: StringProperty(name="ASF File", subtype="FILE_PATH", description="The skeleton of an .amc file")
+
+    def execute(self, context):
+        from . import bake, rig
+
+        vmdm_preset = bpy.path.abspath(self.preset_file) if self.preset == "FILE" else self.preset
+        if self.preset == "FILE" and not os.path.isfile(vmdm_preset):
+            self.report({"ERROR"}, f"Import BVH: preset file not found: '{self.preset_file}'")
+            return {"CANCELLED"}
+        path = bpy.path.abspath(self.filepath)
+        asf = bpy.path.abspath(self.asf_file) if self.asf_file else None
+        try:
+            vmdm = runtime.get_vmdm()
+            if not os.path.isfile(path):
+                raise FileNotFoundError(f"no such file: '{path}'")
+            motion = vmdm.retarget(path, vmdm_preset, asf=asf)
+            _ensure_object_mode(context)
+            target = rig.find_smpl_rig(context) or rig.create_smpl_rig()
+            name = bake.action_name(prefix=os.path.splitext(os.path.basename(path))[0])
+            action = bake.bake(motion, target, name=name)
+        except Exception as e:
+            return report_error(self, e, "Import BVH")
+        self.report({"INFO"}, f"Imported '{os.path.basename(path)}' onto '{target.name}' as '{action.name}' "
+                              f"({motion.num_frames} frames at {motion.fps:g} fps)")
+        return {"FINISHED"}
+
+
+class VMDM_OT_retarget_to_rig(bpy.types.Operator):
+    """Transfer the SMPL rig's action onto the active armature by matching bone directions.
+    Select the SMPL rig and your armature, yours active (or set the SMPL rig in the panel)"""
+    bl_idname = "vmdm.retarget_to_rig"
+    bl_label = "Retarget to Rig"
+    bl_options = {"REGISTER", "UNDO"}
+
+    bone_map: StringProperty(name="Bone Map", default="",
+                             description="Preset name or .json file; empty: the panel's choice")
+
+    def execute(self, context):
+        from . import retarget_rig, rig
+
+        settings = context.scene.vmdm
+        try:
+            target = context.active_object
+            if target is None or target.type != "ARMATURE" or rig.is_smpl_rig(target):
+                target = next((o for o in context.selected_objects
+                               if o.type == "ARMATURE" and not rig.is_smpl_rig(o)), None)
+            if target is None:
+                raise ValueError("select your armature (the target) as the active object")
+            source = settings.retarget_source if rig.is_smpl_rig(settings.retarget_source) else None
+            source = source or next((o for o in context.selected_objects if rig.is_smpl_rig(o) and o != target), None)
+            if source is None:
+                raise ValueError("select the SMPL rig too, or set 'SMPL Rig' in the panel")
+            _ensure_object_mode(context)
+            bone_map = self.bone_map or settings.bone_map
+            action, info = retarget_rig.retarget_to_rig(
+                source, target, bpy.path.abspath(bone_map) if bone_map.endswith(".json") else bone_map,
+                twist=settings.retarget_twist)
+        except Exception as e:
+            return report_error(self, e, "Retarget to rig")
+        missing = f"; not in the rig: {', '.join(info['missing'])}" if info["missing"] else ""
+        self.report({"INFO"}, f"Retargeted onto '{target.name}' as '{action.name}' "
+                              f"({len(info['mapped'])} bones{missing})")
+        return {"FINISHED"}
+
+
+class VMDM_OT_export_fbx(bpy.types.Operator, ExportHelper):
+    """Export the active armature and its action as FBX (settings that other tools read back)"""
+    bl_idname = "vmdm.export_fbx"
+    bl_label = "Export FBX"
+
+    filename_ext = ".fbx"
+    filter_glob: StringProperty(default="*.fbx", options={"HIDDEN"})
+
+    def execute(self, context):
+        from . import export
+
+        try:
+            target = _armature_target(context)
+            if target is None:
+                raise ValueError("select the armature to export")
+            _ensure_object_mode(context)
+            export.export_fbx(bpy.path.abspath(self.filepath), target)
+        except Exception as e:
+            return report_error(self, e, "Export FBX")
+        self.report({"INFO"}, f"Wrote {self.filepath}")
+        return {"FINISHED"}
+
+
+class VMDM_OT_export_blend(bpy.types.Operator, ExportHelper):
+    """Save a copy of this file (the open file keeps its name)"""
+    bl_idname = "vmdm.export_blend"
+    bl_label = "Save .blend Copy"
+
+    filename_ext = ".blend"
+    filter_glob: StringProperty(default="*.blend", options={"HIDDEN"})
+
+    def execute(self, context):
+        from . import export
+
+        try:
+            _ensure_object_mode(context)
+            export.save_blend(bpy.path.abspath(self.filepath))
+        except Exception as e:
+            return report_error(self, e, "Save .blend")
+        self.report({"INFO"}, f"Wrote {self.filepath}")
+        return {"FINISHED"}
+
+
+classes = (
+    VMDM_OT_create_smpl_rig,
+    VMDM_OT_generate_motion,
+    VMDM_OT_cancel_generation,
+    VMDM_OT_reload_model,
+    VMDM_OT_import_bvh_retargeted,
+    VMDM_OT_retarget_to_rig,
+    VMDM_OT_export_fbx,
+    VMDM_OT_export_blend,
+)

@@ -1,0 +1,113 @@
+"""Sidebar (N panel) tab "vMDM": Generate Motion, plus import/retarget and export sub-panels."""
+
+import bpy
+
+from . import props, runtime
+
+
+def _wrap(layout, text, icon="ERROR", width=48):
+    """Blender labels do not wrap: split long messages into lines."""
+    words, line, first = text.split(), "", True
+    for w in words:
+        if line and len(line) + len(w) + 1 > width:
+            layout.label(text=line, icon=icon if first else "BLANK1")
+            line, first = w, False
+        else:
+            line = f"{line} {w}" if line else w
+    if line:
+        layout.label(text=line, icon=icon if first else "BLANK1")
+
+
+class VMDM_PT_generate(bpy.types.Panel):
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "vMDM"
+    bl_label = "Generate Motion"
+
+    def draw(self, context):
+        from .operators import SampleJob
+
+        layout = self.layout
+        settings = context.scene.vmdm
+        ok, msg = runtime.vmdm_status()
+        if not ok:
+            _wrap(layout.box(), msg)
+            return
+        layout.prop(settings, "model_path")
+        try:
+            meta = runtime.model_meta(bpy.path.abspath(settings.model_path))
+        except runtime.VmdmUnavailable as e:
+            meta = None
+            _wrap(layout.box(), str(e))
+        if meta is not None:
+            row = layout.row()
+            row.label(text=f"{meta['representation']} / {meta['objective']}, {meta['window']} frames "
+                           f"at {meta['fps']:g} fps", icon="INFO")
+            row.operator("vmdm.reload_model", text="", icon="FILE_REFRESH")
+            col = layout.column(align=True)
+            for slot, (field, _) in enumerate(props.label_fields(settings)):
+                col.prop(settings, f"label_{slot}", text=field.capitalize())
+        col = layout.column(align=True)
+        col.prop(settings, "frames")
+        row = col.row(align=True)
+        row.prop(settings, "sampler", text="")
+        sub = row.row(align=True)
+        sub.enabled = settings.sampler == "ddim"
+        sub.prop(settings, "steps")
+        col.prop(settings, "guidance")
+        col.prop(settings, "smooth")
+        col.prop(settings, "seed")
+        col.prop(settings, "num")
+
+        from .rig import find_smpl_rig
+
+        target = find_smpl_rig(context)
+        layout.label(text=f"Onto: {target.name}" if target else "Onto: a new SMPL rig", icon="ARMATURE_DATA")
+        job = SampleJob.current
+        if job is not None:
+            row = layout.row()
+            row.label(text=f"Sampling {100 * job.fraction:.0f}% (Esc to cancel)", icon="TIME")
+            row.operator("vmdm.cancel_generation", text="", icon="CANCEL")
+        else:
+            row = layout.row()
+            row.scale_y = 1.5
+            row.enabled = meta is not None
+            row.operator("vmdm.generate_motion", icon="PLAY")
+        layout.operator("vmdm.create_smpl_rig", icon="OUTLINER_OB_ARMATURE")
+
+
+class VMDM_PT_import_retarget(bpy.types.Panel):
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "vMDM"
+    bl_label = "Import & Retarget"
+    bl_parent_id = "VMDM_PT_generate"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.vmdm
+        layout.operator("vmdm.import_bvh_retargeted", icon="IMPORT")
+        box = layout.box()
+        box.label(text="Retarget to Rig (your armature active)")
+        box.prop(settings, "retarget_source")
+        box.prop(settings, "bone_map")
+        box.prop(settings, "retarget_twist")
+        box.operator("vmdm.retarget_to_rig", icon="CON_ARMATURE")
+
+
+class VMDM_PT_export(bpy.types.Panel):
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "vMDM"
+    bl_label = "Export"
+    bl_parent_id = "VMDM_PT_generate"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        row = self.layout.row(align=True)
+        row.operator("vmdm.export_fbx", icon="EXPORT")
+        row.operator("vmdm.export_blend", icon="FILE_BLEND")
+
+
+classes = (VMDM_PT_generate, VMDM_PT_import_retarget, VMDM_PT_export)

@@ -1,0 +1,123 @@
+"""Settings: the add-on preferences and the Scene's ``vmdm`` PropertyGroup (saved in the .blend,
+so a scene says how its motions were made)."""
+import os
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+
+from . import runtime
+
+MAX_LABEL_FIELDS = 4  # label fields a model may have (content, style, action, ...)
+ANY = "__any__"
+
+_items_keepalive = {}  # Blender does not keep the strings of dynamic enum items alive itself
+
+
+def label_fields(settings):
+    """[(field, values)] of the model at the settings' path, sorted by field; [] when unreadable."""
+    try:
+        meta = runtime.model_meta(bpy.path.abspath(settings.model_path))
+    except runtime.VmdmUnavailable:
+        return []
+    return sorted(meta["labels"].items())[:MAX_LABEL_FIELDS]
+
+
+def _label_items(slot):
+    def items(self, context):
+        fields = label_fields(self)
+        key = (self.model_path, slot, tuple((f, tuple(v)) for f, v in fields))
+        if key not in _items_keepalive:
+            out = [(ANY, "any", "Unconditioned: the model chooses", 0)]
+            if slot < len(fields):
+                field, values = fields[slot]
+                # Stable numbers: the .blend stores the number, so keep it tied to the vocabulary order.
+                out += [(v, v, f"{field} = {v}", i + 1) for i, v in enumerate(values)]
+            _items_keepalive[key] = out
+        return _items_keepalive[key]
+
+    return items
+
+
+def _prefs_changed(self, context):
+    runtime.forget_import_failure()
+
+
+def bone_map_items(self, context):
+    from . import retarget_rig
+
+    key = "bone_maps"
+    if key not in _items_keepalive:
+        out = [("auto", "Auto-detect", "The preset whose bone names fit the target best")]
+        out += [(name, name.replace("_", " ").title(), f"bone_maps/{name}.json")
+                for name in retarget_rig.bone_map_presets()]
+        _items_keepalive[key] = out
+    return _items_keepalive[key]
+
+
+def _is_armature(self, obj):
+    return obj.type == "ARMATURE"
+
+
+class VMDM_PG_settings(bpy.types.PropertyGroup):
+    model_path: StringProperty(name="Model", subtype="FILE_PATH", default=runtime.DEFAULT_MODEL_PATH,
+                               description="A vMDM checkpoint (checkpoint.pt written by 'vmdm train')")
+    label_0: EnumProperty(name="Label 1", items=_label_items(0))
+    label_1: EnumProperty(name="Label 2", items=_label_items(1))
+    label_2: EnumProperty(name="Label 3", items=_label_items(2))
+    label_3: EnumProperty(name="Label 4", items=_label_items(3))
+    frames: IntProperty(name="Frames", default=0, min=0, soft_max=600,
+                        description="Frames per motion; 0 = the model's training window")
+    sampler: EnumProperty(name="Sampler", default="ddim", items=[
+        ("ddim", "DDIM", "Few steps (Steps below), deterministic with eta 0"),
+        ("ddpm", "DDPM", "Ancestral sampling with all 1000 steps (slow)"),
+    ])
+    steps: IntProperty(name="Steps", default=50, min=1, max=1000, description="DDIM denoising steps")
+    guidance: FloatProperty(name="Guidance", default=1.0, min=0.0, soft_max=10.0,
+                            description="Classifier-free guidance scale (1 = conditional only)")
+    seed: IntProperty(name="Seed", default=0, min=0, description="Variation i uses seed + i")
+    smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=5.0,
+                          description="Temporal Gaussian filter sigma in frames (0 = off)")
+    num: IntProperty(name="Variations", default=1, min=1, soft_max=16, description="Motions to generate, one Action each")
+    bone_map: EnumProperty(name="Bone Map", items=bone_map_items,
+                           description="How SMPL joints map to the target rig's bones")
+    retarget_twist: BoolProperty(name="Transfer Twist", default=False,
+                                 description="Also copy each bone's twist about its own axis from SMPL (head turns, "
+                                             "forearm roll); off: only bone directions, twist follows the parent")
+    retarget_source: PointerProperty(name="SMPL Rig", type=bpy.types.Object, poll=_is_armature,
+                                     description="The SMPL armature whose action is transferred (empty: the selected SMPL rig)")
+
+    def labels(self):
+        """{field: value} of the chosen labels ('any' ones left out)."""
+        out = {}
+        for slot, (field, values) in enumerate(label_fields(self)):
+            value = getattr(self, f"label_{slot}")
+            if value and value != ANY:
+                out[field] = value
+        return out
+
+
+class VMDM_AddonPreferences(bpy.types.AddonPreferences):
+    bl_idname = runtime.ADDON_PACKAGE
+
+    vmdm_python_path: StringProperty(
+        name="vmdm python path", subtype="DIR_PATH", default=runtime.DEFAULT_VMDM_PATH, update=_prefs_changed,
+        description="Folder that contains the vmdm package (the build's python folder, <repo>/build/python)")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.prop(self, "vmdm_python_path")
+        ok, msg = runtime.vmdm_status()
+        layout.label(text=msg if ok else "vmdm not found (see the vMDM panel)", icon="CHECKMARK" if ok else "ERROR")
+        if not os.path.isdir(bpy.path.abspath(self.vmdm_python_path)):
+            layout.label(text="This folder does not exist.", icon="ERROR")
+
+
+classes = (VMDM_PG_settings, VMDM_AddonPreferences)
+
+
+def register_props():
+    bpy.types.Scene.vmdm = PointerProperty(type=VMDM_PG_settings)
+
+
+def unregister_props():
+    del bpy.types.Scene.vmdm

@@ -1,0 +1,112 @@
+"""Batch baking: generate motions with a vMDM model and write one .fbx or .blend file per motion.
+
+    blender -b --python scripts/batch_bake.py -- --model M --label content=walk --num 20 --out DIR --format fbx
+
+Motion i uses seed SEED + i and is written to DIR/<labels>_seed<S>.<ext>, so every file can be
+made again on its own, and a rerun only makes the files that are missing (existing ones are
+skipped unless --overwrite).  Files are written atomically (a temporary file, then rename): an
+interrupted run leaves no half-written file.  A summary is printed at the end; the exit status is
+1 when any motion failed.
+"""
+import argparse
+import os
+import sys
+import time
+
+import bpy
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.realpath(__file__))), "addon"))
+
+from vmdm_blender import api, bake, export, runtime  # noqa: E402
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="blender -b --python scripts/batch_bake.py --",
+                                description="Generate motions with a vMDM model and bake each to its own .fbx or .blend.")
+    p.add_argument("--model", default=runtime.DEFAULT_MODEL_PATH, help="checkpoint (default: %(default)s)")
+    p.add_argument("--label", action="append", default=[], metavar="FIELD=VALUE",
+                   help="condition, repeatable (e.g. --label content=walk --label style=tired)")
+    p.add_argument("--num", type=int, default=1, help="number of motions (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first motion; motion i uses seed + i")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--format", choices=("fbx", "blend"), default="fbx")
+    p.add_argument("--overwrite", action="store_true", help="replace files that exist (default: skip them)")
+    p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim")
+    p.add_argument("--steps", type=int, default=50, help="DDIM steps (default: %(default)s)")
+    p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance scale")
+    p.add_argument("--smooth", type=float, default=1.0, help="Gaussian smoothing sigma in frames (0 = off)")
+    p.add_argument("--frames", type=int, default=0, help="frames per motion (0: the model's window)")
+    return p.parse_args(argv)
+
+
+def main(argv):
+    args = parse_args(argv)
+    try:
+        labels = dict(kv.split("=", 1) for kv in args.label)
+    except ValueError:
+        print(f"batch_bake: --label takes FIELD=VALUE, got {args.label}", file=sys.stderr)
+        return 2
+    try:
+        vocab = runtime.model_meta(args.model)["labels"]
+        bad = [f"{k}={v}" for k, v in labels.items() if v not in vocab.get(k, [])]
+        if bad:
+            raise ValueError(f"labels not in the model: {', '.join(bad)} (fields: "
+                             + "; ".join(f"{k}: {', '.join(v)}" for k, v in vocab.items()) + ")")
+    except (runtime.VmdmUnavailable, ValueError) as e:
+        print(f"batch_bake: {e}", file=sys.stderr)
+        return 2
+
+    jobs = []
+    for i in range(args.num):
+        seed = args.seed + i
+        path = os.path.join(args.out, f"{bake.action_name(labels, seed)}.{args.format}")
+        jobs.append((seed, path))
+    todo = [(s, p) for s, p in jobs if args.overwrite or not os.path.exists(p)]
+    skipped = len(jobs) - len(todo)
+
+    start = time.perf_counter()
+    times = {"sample": 0.0, "bake": 0.0, "write": 0.0}
+    written, failed = [], []
+    if todo:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        rig = api.create_smpl_rig()
+    for seed, path in todo:
+        try:
+            t0 = time.perf_counter()
+            motion = api.generate(args.model, labels, num=1, seed=seed, frames=args.frames, sampler=args.sampler,
+                                  steps=args.steps, guidance=args.guidance, smooth=args.smooth)[0]
+            t1 = time.perf_counter()
+            action = bake.bake(motion, rig)
+            t2 = time.perf_counter()
+            if args.format == "fbx":
+                export.export_fbx(path, rig)
+            else:
+                export.save_blend(path)
+            t3 = time.perf_counter()
+            # Each file holds only its own motion: drop this action before the next one.
+            rig.animation_data.action = None
+            bpy.data.actions.remove(action)
+            times["sample"] += t1 - t0
+            times["bake"] += t2 - t1
+            times["write"] += t3 - t2
+            written.append(path)
+            print(f"batch_bake: wrote {path}")
+        except Exception as e:  # keep going: one bad motion should not lose the others
+            failed.append((path, f"{type(e).__name__}: {e}"))
+            print(f"batch_bake: FAILED {path}: {e}", file=sys.stderr)
+    total = time.perf_counter() - start
+    print(f"batch_bake summary: {len(jobs)} motion(s) -> {os.path.abspath(args.out)} ({args.format}): "
+          f"{len(written)} written, {skipped} skipped (exist; --overwrite replaces them), {len(failed)} failed; "
+          f"{total:.2f} s (sampling {times['sample']:.2f} s, baking {times['bake']:.3f} s, "
+          f"writing {times['write']:.2f} s)")
+    for path, why in failed:
+        print(f"  failed: {path}: {why}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
+    code = main(argv)
+    sys.stdout.flush()
+    if code:
+        sys.exit(code)

@@ -1,0 +1,37 @@
+"""Blender side of test_addon.py::test_addon_installs_and_finds_vmdm: the add-on enabled the way
+Preferences > Add-ons does it (addon_utils, from a scripts folder where it is symlinked), with
+nothing about vmdm on PYTHONPATH.
+
+Usage: blender -b --python addon_find_vmdm.py -- OUT.json [VMDM_PYTHON_PATH_PREFERENCE]
+With a preference given (a wrong folder), vmdm must not import and the operators must say so.
+"""
+import json
+import sys
+
+import addon_utils
+import bpy
+
+args = sys.argv[sys.argv.index("--") + 1:]
+out_path, pref = args[0], (args[1] if len(args) > 1 else None)
+mod = addon_utils.enable("vmdm_blender", default_set=True, handle_error=None)
+result = {"enabled": mod is not None, "addon_file": getattr(mod, "__file__", None)}
+from vmdm_blender import runtime  # noqa: E402
+
+prefs = bpy.context.preferences.addons["vmdm_blender"].preferences
+result["default_pref"] = prefs.vmdm_python_path
+if pref is not None:
+    prefs.vmdm_python_path = pref
+ok, msg = runtime.vmdm_status()
+result.update(vmdm_ok=ok, message=msg)
+if ok:
+    import vmdm
+
+    result["vmdm_file"] = vmdm._core.__file__
+try:
+    bpy.ops.vmdm.create_smpl_rig()
+    result["create_rig"] = "FINISHED"
+except RuntimeError as e:
+    result["create_rig"] = str(e)
+result["bl_info_blender"] = list(mod.bl_info["blender"]) if mod else None
+json.dump(result, open(out_path, "w"), indent=1)
+print(result)

@@ -1,0 +1,192 @@
+"""The Blender add-on (addon/vmdm_blender), tested inside headless Blender (tests/blender/addon_*.py).
+
+A tiny model is trained here once per session (`vmdm prepare` + `vmdm train --preset tiny`, about
+10 s): its motions are poor, which does not matter for baking, FBX, operators or timing.
+Measured numbers are printed (run pytest with -s to see them) for the project's notes.
+"""
+import json
+import os
+import subprocess
+import time
+
+import pytest
+
+from conftest import BUILD_PY, ROOT, run_blender
+
+VMDM = BUILD_PY.parent / "bin" / "vmdm"
+BLENDER_TESTS = ROOT / "tests" / "blender"
+CLIP = "dataset-1_walk-left_happy_001.bvh"  # 149 frames at 30 fps, sideways steps and arm swings
+
+
+@pytest.fixture(scope="session")
+def bandai(shared_dir):
+    d = shared_dir / "data" / "bandai-namco" / "dataset-1"
+    if not (d / "data" / CLIP).is_file():
+        pytest.skip(f"SKIPPED: {d / 'data' / CLIP} not found")
+    return d
+
+
+@pytest.fixture(scope="session")
+def clip(bandai):
+    return bandai / "data" / CLIP
+
+
+@pytest.fixture(scope="session")
+def tiny_model(bandai, tmp_path_factory):
+    """A checkpoint trained for 20 steps on Bandai-Namco dataset-1 (labels content and style)."""
+    if not VMDM.exists():
+        pytest.fail(f"{VMDM} is not built")
+    d = tmp_path_factory.mktemp("tiny_model")
+    for args in (["prepare", "--source", "bandai-namco", "--input", bandai, "--out", d / "data.npz", "--no-progress"],
+                 ["train", "--data", d / "data.npz", "--out", d / "run", "--rep", "rp6jr", "--preset", "tiny",
+                  "--steps", "20", "--batch", "8", "--no-progress"]):
+        proc = subprocess.run([str(VMDM), *map(str, args)], capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, f"vmdm {args[0]} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
+    return d / "run" / "checkpoint.pt"
+
+
+def test_bake_matches_fk_and_survives_fbx(blender, tiny_model, clip, tmp_path):
+    out = tmp_path / "fk.json"
+    run_blender(blender, BLENDER_TESTS / "addon_bake_fk.py", tiny_model, clip, out, tmp_path)
+    results = json.loads(out.read_text())
+    assert len(results) == 3
+    for r in results:
+        print(f"bake vs vmdm.fk, {r['action']} ({r['frames']} frames): max bone-head error {r['err_blender'] * 1e3:.4f} mm "
+              f"evaluated by Blender, {r['err_fbx'] * 1e3:.4f} mm after FBX export + Blender's FBX import")
+        assert r["err_blender"] <= 1e-3
+        assert r["bones_after_fbx"] == 24
+        assert r["err_fbx"] <= 1e-3
+        assert r["motion_range"] > 0.3  # the motions move: the comparison is not trivial
+        assert r["fps"] == [30, 1.0]
+
+
+def test_retarget_onto_rigify_metarig_and_mixamo_rig(blender, clip, tmp_path):
+    """Direction matching as Blender evaluates both rigs, for the swing (default) and with twist.
+    The Mixamo rig is A-posed, scaled 1.15, Y-up centimetres under a rotated object."""
+    out = tmp_path / "retarget.json"
+    run_blender(blender, BLENDER_TESTS / "addon_retarget.py", clip, out)
+    results = json.loads(out.read_text())
+    assert set(results) == {"rigify_metarig", "rigify_metarig_twist", "mixamo", "mixamo_twist"}
+    for name, r in results.items():
+        print(f"retarget onto {name}: mean bone-direction error {r['mean_deg']:.4f} deg, max {r['max_deg']:.4f} deg "
+              f"({r['bones']} bones x {r['frames']} frames), hips facing max {r['facing_max_deg']:.3f} deg, "
+              f"bone twist vs SMPL mean {r['twist_mean_deg']:.1f} deg, root scale {r['scale']:.3f}")
+        assert r["missing"] == []
+        assert r["bones"] == 24
+        assert r["mean_deg"] <= 5.0
+        assert r["max_deg"] <= 5.0
+        assert r["facing_max_deg"] <= 5.0
+        if name.endswith("_twist"):
+            assert r["twist_mean_deg"] <= 5.0
+        travel_target, travel_smpl = r["pelvis_travel"]
+        assert travel_target == pytest.approx(travel_smpl * r["scale"], rel=0.02)
+    assert results["mixamo"]["scale"] == pytest.approx(1.15, rel=1e-3)  # the test rig is SMPL scaled by 1.15
+
+
+def test_operators_succeed_and_report_errors(blender, tiny_model, clip, tmp_path):
+    out = tmp_path / "ops.json"
+    run_blender(blender, BLENDER_TESTS / "addon_operators.py", tiny_model, clip, tmp_path, out)
+    results = json.loads(out.read_text())
+    failed = {k: r for k, r in results.items() if not r["ok"]}
+    assert not failed, json.dumps(failed, indent=1)
+    for key in ("generate_missing_model", "import_bad_file", "retarget_nothing_selected", "export_fbx_nothing_selected"):
+        print(f"{key}: {results[key]['message'].strip()}")
+    assert len(results) >= 20
+
+
+@pytest.mark.parametrize("vmdm_path", [None, "/nonexistent/vmdm/python"])
+def test_addon_installs_and_finds_vmdm(blender, tmp_path, vmdm_path):
+    """Enabled as Preferences does it, from a user scripts folder where the add-on is a symlink,
+    with vmdm NOT on PYTHONPATH: the default preference (<repo>/build/python) finds it; a wrong
+    preference gives the panel's message and the operators report it."""
+    addons = tmp_path / "scripts" / "addons"
+    addons.mkdir(parents=True)
+    (addons / "vmdm_blender").symlink_to(ROOT / "addon" / "vmdm_blender")
+    out = tmp_path / "find.json"
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VMDM_PYTHON_PATH")}
+    env["BLENDER_USER_SCRIPTS"] = str(tmp_path / "scripts")
+    if BUILD_PY.resolve() != (ROOT / "build" / "python").resolve():
+        env["VMDM_PYTHON_PATH"] = str(BUILD_PY)  # VMDM_BUILD elsewhere: the default would not be it
+    cmd = [blender, "-b", "--factory-startup", "-noaudio", "--python-exit-code", "1",
+           "--python", str(BLENDER_TESTS / "addon_find_vmdm.py"), "--", str(out)] + ([vmdm_path] if vmdm_path else [])
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["enabled"] and r["bl_info_blender"] == [3, 4, 0]
+    if vmdm_path is None:
+        assert r["vmdm_ok"], r["message"]
+        assert r["vmdm_file"].startswith(str(BUILD_PY.resolve())) or r["vmdm_file"].startswith(str(BUILD_PY))
+        assert r["create_rig"] == "FINISHED"
+    else:
+        assert not r["vmdm_ok"]
+        assert vmdm_path in r["message"] and "vmdm python path" in r["message"]
+        assert r["create_rig"].startswith("Error:") and "Traceback" not in r["create_rig"]
+
+
+def test_bake_speed(blender, tmp_path):
+    out = tmp_path / "speed.json"
+    run_blender(blender, BLENDER_TESTS / "addon_speed.py", out)
+    r = json.loads(out.read_text())
+    print(f"bake speed, 64 frames x 24 bones ({r['keys_per_bake']} keys): median {r['median_ms']:.2f} ms, "
+          f"best {r['best_ms']:.2f} ms over {r['repeats']} bakes (target < 50 ms)")
+    assert r["keys_per_bake"] == 64 * (24 * 4 + 3)
+    assert r["median_ms"] < 50.0
+
+
+def _batch(blender, *args):
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), env.get("PYTHONPATH", "")])
+    cmd = [blender, "-b", "--factory-startup", "-noaudio", "--python", str(ROOT / "scripts" / "batch_bake.py"), "--",
+           *map(str, args)]
+    t = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    summary = [line for line in proc.stdout.splitlines() if line.startswith("batch_bake summary")]
+    return proc, time.perf_counter() - t, summary[0] if summary else ""
+
+
+def test_batch_bake_20_fbx_then_skip_then_overwrite(blender, tiny_model, tmp_path):
+    out = tmp_path / "batch"
+    proc, seconds, summary = _batch(blender, "--model", tiny_model, "--label", "content=walk", "--num", 20,
+                                    "--out", out, "--format", "fbx", "--steps", 50)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    print(f"batch of 20 motions to FBX (tiny model, DDIM 50 steps): {seconds:.2f} s wall including Blender start-up; "
+          f"{summary}")
+    files = sorted(out.glob("*.fbx"))
+    assert [f.name for f in files] == sorted(f"walk_seed{i}.fbx" for i in range(20))
+    assert not list(out.glob(".*"))  # no temporary files left
+    assert "20 written, 0 skipped" in summary
+    mtimes = {f: f.stat().st_mtime_ns for f in files}
+
+    proc, _, summary = _batch(blender, "--model", tiny_model, "--label", "content=walk", "--num", 21, "--out", out,
+                              "--format", "fbx", "--steps", 5)
+    assert proc.returncode == 0 and "1 written, 20 skipped" in summary, summary
+    assert all(f.stat().st_mtime_ns == m for f, m in mtimes.items())  # existing files untouched
+
+    proc, _, summary = _batch(blender, "--model", tiny_model, "--label", "content=walk", "--num", 2, "--out", out,
+                              "--format", "blend", "--steps", 5, "--overwrite", "--seed", 3)
+    assert proc.returncode == 0 and "2 written, 0 skipped" in summary, summary
+    assert sorted(f.name for f in out.glob("*.blend")) == ["walk_seed3.blend", "walk_seed4.blend"]
+
+
+def test_batch_bake_reports_bad_labels_and_has_help(blender, tiny_model, tmp_path):
+    proc, _, _ = _batch(blender, "--model", tiny_model, "--label", "content=flying", "--out", tmp_path)
+    assert proc.returncode == 2
+    assert "content=flying" in proc.stderr and "walk" in proc.stderr
+    proc, _, _ = _batch(blender, "--help")
+    assert proc.returncode == 0 and "--overwrite" in proc.stdout and "--format" in proc.stdout
+
+
+def test_blend_samples_open_and_are_small(blender, tmp_path):
+    samples = sorted((ROOT / "blend_samples").glob("*.blend"))
+    if not samples:
+        pytest.skip("SKIPPED: no blend_samples yet (scripts/make_blend_samples.py makes them)")
+    out = tmp_path / "samples.json"
+    run_blender(blender, BLENDER_TESTS / "addon_blend_samples.py", out, *samples)
+    r = json.loads(out.read_text())
+    readme = (ROOT / "blend_samples" / "README.md").read_text()
+    for path in samples:
+        info = r[str(path)]
+        print(f"{path.name}: {path.stat().st_size / 1024:.0f} KiB, armatures {info['armatures']}, actions {info['actions']}")
+        assert path.stat().st_size < 1024 * 1024
+        assert info["animated_armatures"] >= 1
+        assert path.name in readme

@@ -1,0 +1,126 @@
+"""End to end on a tiny model: vmdm prepare -> train -> sample (CLI and Python), retarget, errors."""
+import json
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import vmdm
+from conftest import ROOT
+
+VMDM = ROOT / "build" / "bin" / "vmdm"
+
+
+def run(*args, check=True):
+    p = subprocess.run([str(VMDM), *map(str, args)], capture_output=True, text=True, timeout=600)
+    if check and p.returncode != 0:
+        raise AssertionError(f"vmdm {' '.join(map(str, args))} failed:\n{p.stdout}\n{p.stderr}")
+    return p
+
+
+@pytest.fixture(scope="module")
+def tiny_model(shared_dir, tmp_path_factory):
+    d = tmp_path_factory.mktemp("tiny")
+    run("prepare", "--source", "bandai-namco", "--input", shared_dir / "data" / "bandai-namco" / "dataset-1",
+        "--out", d / "data.npz", "--no-progress")
+    run("train", "--data", d / "data.npz", "--out", d / "run", "--rep", "rp6jr", "--preset", "tiny", "--steps", "12",
+        "--batch", "8", "--no-progress")
+    return d / "run" / "checkpoint.pt"
+
+
+def test_train_writes_checkpoint_log_and_plot(tiny_model):
+    run_dir = tiny_model.parent
+    rows = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == list(range(1, 13))
+    assert {"diffusion", "pos", "vel", "foot", "total"} <= set(rows[0])
+    assert (run_dir / "loss.png").stat().st_size > 1000
+
+
+def test_python_sampling_labels_determinism_and_progress(tiny_model):
+    m = vmdm.load_model(tiny_model)
+    assert m.representation == "rp6jr"
+    assert "walk" in m.labels["content"] and "tired" in m.labels["style"]
+    calls = []
+    motions = m.sample(num=3, labels={"content": "walk", "style": "tired"}, steps=8, seed=7, guidance=2.0,
+                       progress=lambda done, total: calls.append((done, total)))
+    assert len(motions) == 3 and calls[-1] == (8, 8)
+    mo = motions[0]
+    assert mo.poses.shape == (64, 24, 3) and mo.trans.shape == (64, 3) and mo.fps == 30
+    assert mo.labels == {"content": "walk", "style": "tired"}
+    np.testing.assert_allclose(mo.positions, vmdm.fk(mo.poses, mo.trans), atol=1e-5)
+    again = m.sample(num=3, labels={"content": "walk", "style": "tired"}, steps=8, seed=7, guidance=2.0)
+    np.testing.assert_array_equal(again[0].poses, mo.poses)
+    other = m.sample(num=1, labels={"content": "walk"}, steps=8, seed=8)
+    assert not np.allclose(other[0].poses, mo.poses)
+    assert m.sample(num=1, steps=4, frames=32)[0].num_frames == 32
+
+
+def test_unknown_label_lists_the_valid_ones(tiny_model):
+    m = vmdm.load_model(tiny_model)
+    with pytest.raises(ValueError, match="bow, bye"):
+        m.sample(labels={"content": "swim"}, steps=2)
+    with pytest.raises(ValueError, match="content, style"):
+        m.sample(labels={"mood": "happy"}, steps=2)
+
+
+def test_cancel_from_another_thread_and_gil_released(tiny_model):
+    m = vmdm.load_model(tiny_model)
+    token = vmdm.CancelToken()
+    ticks = []
+
+    def other():  # runs while the sampler holds no GIL
+        t0 = time.time()
+        while time.time() - t0 < 0.5:
+            ticks.append(1)
+            time.sleep(0.01)
+        token.cancel()
+
+    th = threading.Thread(target=other)
+    th.start()
+    with pytest.raises(vmdm.SamplingCancelled):
+        m.sample(num=2, sampler="ddpm", cancel=token)
+    th.join()
+    assert len(ticks) > 10
+
+
+def test_cli_sample_npz_and_bvh(tiny_model, tmp_path):
+    p = run("sample", "--model", tiny_model, "--out", tmp_path / "s.npz", "--num", "2", "--steps", "5",
+            "--label", "content=run", "--seed", "3", "--no-progress")
+    assert "generated 2 motion(s)" in p.stdout
+    z = np.load(tmp_path / "s.npz")
+    assert z["poses"].shape == (2, 64, 24, 3) and z["positions"].shape == (2, 64, 24, 3)
+    assert json.loads(str(z["labels"])) == {"content": "run"}
+    assert json.loads(str(z["settings"]))["steps"] == 5
+    run("sample", "--model", tiny_model, "--out", tmp_path / "s.bvh", "--num", "2", "--steps", "3", "--no-progress")
+    bvh = vmdm.read_bvh(tmp_path / "s_001.bvh")
+    assert bvh["world_positions"].shape == (64, 24, 3)
+    bad = run("sample", "--model", tiny_model, "--out", tmp_path / "x.npz", "--label", "content=swim", check=False)
+    assert bad.returncode != 0 and "this model knows" in bad.stderr
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path):
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(vmdm.CheckpointError, match="junk.pt"):
+        vmdm.load_model(tmp_path / "junk.pt")
+    p = run("sample", "--model", tmp_path / "junk.pt", "--out", tmp_path / "o.npz", check=False)
+    assert p.returncode != 0 and "junk.pt" in p.stderr
+
+
+def test_retarget_cli_and_python(shared_dir, tmp_path):
+    clip = shared_dir / "data" / "bandai-namco" / "dataset-1" / "data" / "dataset-1_walk_normal_001.bvh"
+    p = run("retarget", "--input", clip, "--preset", "bandai-namco", "--out", tmp_path / "w.npz")
+    assert "bone-direction error" in p.stdout
+    z = np.load(tmp_path / "w.npz")
+    motion, report = vmdm.retarget(clip, "bandai-namco", report=True)
+    np.testing.assert_allclose(z["poses"], motion.poses, atol=1e-5)
+    assert max(report["limb_angle_deg"].values()) < 5.0
+    bad = run("retarget", "--input", clip, "--preset", "nope", "--out", tmp_path / "x.npz", check=False)
+    assert bad.returncode != 0 and "bandai-namco" in bad.stderr
+
+
+def test_every_command_has_help():
+    for cmd in ([], ["prepare"], ["train"], ["sample"], ["retarget"], ["info"], ["bench"], ["bench", "train"]):
+        p = run(*cmd, "--help")
+        assert "Usage" in p.stdout or "usage" in p.stdout.lower()
