@@ -19,7 +19,6 @@ create_smpl_rig = _rig.create_smpl_rig
 is_smpl_rig = _rig.is_smpl_rig
 bone_map_presets = _retarget.bone_map_presets
 save_blend = _export.save_blend
-export_fbx = _export.export_fbx
 
 DEFAULT_MODEL_PATH = runtime.DEFAULT_MODEL_PATH
 
@@ -74,6 +73,16 @@ def import_bvh_retargeted(path, preset, rig=None, asf=None):
     motion = vmdm.retarget(path, preset, asf=asf)
     name = _bake.action_name(prefix=os.path.splitext(os.path.basename(path))[0])
     return bake(motion, rig, name=name)
+
+
+def export_fbx(path, rig=None, **overrides):
+    """Writes ``rig`` (default: the active armature, else an SMPL rig in the scene) and its current
+    action to ``path`` (export.FBX_SETTINGS; ``overrides`` change them).  Returns the path."""
+    if rig is None:
+        active = bpy.context.active_object
+        rig = active if active is not None and active.type == "ARMATURE" else next(
+            (o for o in bpy.context.scene.objects if is_smpl_rig(o)), None)
+    return _export.export_fbx(path, rig, **overrides)
 
 
 def retarget_to_rig(source_rig, target_rig, bone_map="auto", twist=False):

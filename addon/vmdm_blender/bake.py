@@ -62,9 +62,11 @@ def action_name(labels=None, seed=None, prefix=""):
     """'walk_tired_seed3' from labels and seed (Blender adds .001 if the name is taken)."""
     parts = [prefix] if prefix else []
     parts += [str(v) for v in (labels or {}).values() if v not in (None, "", "none")]
+    if not parts:
+        parts = ["vmdm"]  # unconditioned
     if seed is not None:
         parts.append(f"seed{seed}")
-    name = "_".join(parts) or "vmdm_motion"
+    name = "_".join(parts)
     return re.sub(r"[^\w.\-]+", "-", name)[:60]
 
 

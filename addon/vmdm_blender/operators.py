@@ -96,10 +96,13 @@ def _request(settings):
 
 
 def _tag_redraw(context):
+    """Redraws the sidebars (where the progress shows), not the whole 3D views."""
     for window in context.window_manager.windows:
         for area in window.screen.areas:
             if area.type == "VIEW_3D":
-                area.tag_redraw()
+                for region in area.regions:
+                    if region.type == "UI":
+                        region.tag_redraw()
 
 
 class VMDM_OT_generate_motion(bpy.types.Operator):

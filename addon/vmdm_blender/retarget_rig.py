@@ -199,7 +199,8 @@ def _nearest_mapped_ancestor(bone, mapped):
 
 def retarget_to_rig(source, target, bone_map="auto", name=None, scene=None, twist=False):
     """Bakes the action playing on the SMPL rig ``source`` onto the armature ``target`` as a new
-    Action (assigned to it).  Returns (action, info) with info = {"mapped": [...], "missing": [...]}."""
+    Action (assigned to it).  Returns (action, info), info = {"mapped": SMPL joints used, "missing":
+    bone-map entries the target lacks, "scale": the root path scale}."""
     vmdm = runtime.get_vmdm()
     scene = scene or bpy.context.scene
     if not rigmod.is_smpl_rig(source):

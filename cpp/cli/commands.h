@@ -13,6 +13,7 @@ void add_train_command(CLI::App& app);
 void add_sample_command(CLI::App& app);
 void add_bench_command(CLI::App& app);
 void add_retarget_command(CLI::App& app);
+void add_export_command(CLI::App& app);
 
 // The command line as typed (for the files' metadata).
 const std::string& command_line();

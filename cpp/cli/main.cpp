@@ -46,6 +46,7 @@ int main(int argc, char** argv) {
     vmdm::cli::add_sample_command(app);
     vmdm::cli::add_retarget_command(app);
     vmdm::cli::add_bench_command(app);
+    vmdm::cli::add_export_command(app);
     try {
         app.parse(argc, argv);  // subcommand callbacks run here
     } catch (const CLI::ParseError& e) {

@@ -123,6 +123,32 @@ def test_addon_installs_and_finds_vmdm(blender, tmp_path, vmdm_path):
         assert r["create_rig"].startswith("Error:") and "Traceback" not in r["create_rig"]
 
 
+def test_generate_modal_in_ui(blender, tiny_model, tmp_path):
+    """The Generate button's path in Blender with a window: the modal operator samples in a thread
+    while the UI runs (timer ticks on the main thread), shows progress, bakes at the end, and Esc
+    cancels without baking.  Needs a display: runs under xvfb-run (Debian package xvfb)."""
+    import shutil
+
+    xvfb = shutil.which("xvfb-run")
+    if xvfb is None:
+        pytest.skip("SKIPPED: xvfb-run not installed (apt-get install xvfb) - the modal UI path is not tested")
+    out = tmp_path / "modal.json"
+    env = dict(os.environ, TEMP=str(tmp_path), TMPDIR=str(tmp_path))
+    env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])
+    cmd = [xvfb, "-a", blender, "--factory-startup", "-noaudio", "--enable-event-simulate",
+           "--python", str(BLENDER_TESTS / "addon_modal_ui.py"), "--", str(tiny_model), str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert out.exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["ok"], r.get("error")
+    print(f"modal Generate: {r['ticks_while_sampling']} UI timer ticks while sampling, progress seen up to "
+          f"{100 * r['max_fraction']:.0f}%, Esc at {100 * r['fraction_at_esc']:.0f}% cancelled it")
+    assert r["invoke"] == ["RUNNING_MODAL"]
+    assert len(r["actions_after_first"]) == 2 and r["rig"]
+    assert r["ticks_while_sampling"] >= 3 and r["max_fraction"] > 0
+    assert r["fraction_at_esc"] < 1.0 and r["actions_after_cancel"] == r["actions_after_first"]
+
+
 def test_bake_speed(blender, tmp_path):
     out = tmp_path / "speed.json"
     run_blender(blender, BLENDER_TESTS / "addon_speed.py", out)

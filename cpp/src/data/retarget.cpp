@@ -258,13 +258,17 @@ Motion retarget_to_smpl(const SourceMotion& source, const RetargetPreset& preset
     if (source.num_frames < 1) throw std::invalid_argument("retarget: " + source.source_path + " has no frames");
     const auto& smpl = Skeleton::smpl24();
     auto plan = make_plan(source, preset);
-    // Rest alignment: the SMPL global orientations that fit the source's rest pose.
-    auto rest_targets = make_targets(rest_pose_of(source), plan);
-    auto rest_fit = inverse_kinematics(rest_targets.positions, smpl, plan.has_target);
-    auto rest_global = forward_kinematics(rest_fit.local_rotations, rest_fit.trans, smpl).global_rotations;  // (1,24,3,3)
-
+    auto rest_targets = make_targets(rest_pose_of(source), plan);  // for the leg-length scale
     auto targets = make_targets(source, plan);
-    auto hints = at::matmul(targets.hint_rotations, rest_global);  // source orientation carried from rest
+    // Twist calibration on the first frame: there the SMPL orientations are those of the plain IK
+    // (no twist relative to the parent, hinges bent the natural way), and every later frame turns
+    // each joint as its source joint turned since. The source's own rest pose is no good for this:
+    // Bandai-Namco's (bones along X) leaves the twist about each bone arbitrary, which showed as
+    // 90-180 degree twists of the spine and thighs.
+    auto first = inverse_kinematics(targets.positions.narrow(0, 0, 1), smpl, plan.has_target);
+    auto natural = forward_kinematics(first.local_rotations, first.trans, smpl).global_rotations;  // (1, 24, 3, 3)
+    auto calibration = at::matmul(targets.hint_rotations.narrow(0, 0, 1).transpose(-1, -2), natural);
+    auto hints = at::matmul(targets.hint_rotations, calibration);
     IKOptions ik_options;
     ik_options.refine_iterations = options.ik_refine_iterations;
     auto fit = inverse_kinematics(targets.positions, smpl, plan.has_target, hints, ik_options);

@@ -9,9 +9,10 @@
 // Method, independent of the source's rest pose and local axes (T-pose, A-pose, Bandai-Namco's
 // bones-along-X): the mapped source joints give target joint positions per frame; the SMPL
 // rotations are solved by inverse_kinematics (ik.h), matching world bone directions. The twist
-// about each bone comes from the mapped source joint's world orientation composed with a constant
-// rest alignment (the SMPL orientation that fits the source's rest pose), so twists transfer and
-// nothing flips between frames. The root trajectory is scaled by SMPL leg length / source leg
+// about each bone comes from the mapped source joint's world orientation, calibrated on the first
+// frame (where the SMPL pose is the plain IK solution: no twist relative to the parent), so twists
+// transfer as the source turns, nothing flips between frames, and the source's rest pose and
+// joint axes never matter. The root trajectory is scaled by SMPL leg length / source leg
 // length, and the height is set so the feet touch the floor where the source's feet do (5th
 // percentile of the per-frame lowest foot joint, scaled).
 #pragma once
