@@ -31,9 +31,7 @@ bench: build
 	$(BUILD)/bin/bench_geometry
 
 demo: build
-	@echo "make demo: the bundled model and the Blender bake are not built yet (see the README's status)."
-	@echo "The geometry core is ready: try  PYTHONPATH=$(BUILD)/python $(PYTHON) -c 'import vmdm; print(vmdm.__version__)'"
-	@exit 1
+	blender -b --factory-startup -noaudio --python-exit-code 1 --python scripts/demo.py -- --model models/default.pt --out out
 
 clean:
 	rm -rf $(BUILD)

@@ -52,3 +52,56 @@ def main(argv):
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv))
+
+
+# --- stick-figure previews ---------------------------------------------------------------------
+
+SMPL_PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
+
+
+def stick_figure_video(motions, out_path, titles=None, fps=30, spacing=1.5):
+    """Renders motions (each (F, 24, 3) joint positions, vMDM axes: Y up) side by side as a 3-D stick
+    figure animation; ``.gif`` (Pillow) or ``.mp4`` (ffmpeg) by the extension. Returns out_path."""
+    import numpy as np
+    plt = _pyplot()
+    from matplotlib import animation
+
+    motions = [np.asarray(m, dtype=float) for m in motions]
+    frames = min(len(m) for m in motions)
+    fig = plt.figure(figsize=(3.2 * len(motions), 3.6))
+    axes, lines = [], []
+    for i, m in enumerate(motions):
+        ax = fig.add_subplot(1, len(motions), i + 1, projection="3d")
+        # vMDM (x, y, z) with Y up -> plot (x, z, y) so the figure stands upright; the view follows
+        # the pelvis (a 2 m box around it) and the pelvis path is drawn on the floor.
+        ax.set_zlim(0, 2.0)
+        ax.plot(m[:, 0, 0], m[:, 0, 2], np.zeros(len(m)), lw=0.8, color="0.6")
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=15, azim=-60)
+        ax.set_xticks([]), ax.set_yticks([]), ax.set_zticks([])
+        if titles:
+            ax.set_title(titles[i], fontsize=9)
+        segs = [ax.plot([], [], [], lw=2, color="C0" if j not in (1, 4, 7, 10, 13, 16, 18, 20, 22) else "C3")[0]
+                for j in range(1, 24)]
+        axes.append(ax)
+        lines.append(segs)
+
+    def draw(f):
+        out = []
+        for ax, m, segs in zip(axes, motions, lines):
+            p = m[f]
+            ax.set_xlim(p[0, 0] - 1.0, p[0, 0] + 1.0)
+            ax.set_ylim(p[0, 2] - 1.0, p[0, 2] + 1.0)
+            for j, seg in zip(range(1, 24), segs):
+                a, b = p[SMPL_PARENTS[j]], p[j]
+                seg.set_data_3d([a[0], b[0]], [a[2], b[2]], [a[1], b[1]])
+                out.append(seg)
+        return out
+
+    anim = animation.FuncAnimation(fig, draw, frames=frames, interval=1000 / fps, blit=False)
+    if str(out_path).endswith(".mp4"):
+        anim.save(out_path, writer=animation.FFMpegWriter(fps=fps))
+    else:
+        anim.save(out_path, writer=animation.PillowWriter(fps=fps))
+    plt.close(fig)
+    return out_path
