@@ -5,6 +5,8 @@ PYTHON := /usr/bin/python3
 export PYTHONPATH := $(CURDIR)/$(BUILD)/python:$(CURDIR)/addon
 # LibTorch's OpenMP pool and OpenBLAS's pthread pool must not fight over the cores (SPEC §8).
 export OMP_WAIT_POLICY ?= PASSIVE
+# ccache hits across clones in other folders (CI builds a fresh clone).
+export CCACHE_BASEDIR ?= $(CURDIR)
 
 .PHONY: all deps configure build test test-cpp test-python bench demo clean
 
