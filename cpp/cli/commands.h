@@ -13,6 +13,8 @@ void add_train_command(CLI::App& app);
 void add_sample_command(CLI::App& app);
 void add_bench_command(CLI::App& app);
 void add_retarget_command(CLI::App& app);
+void add_train_evaluator_command(CLI::App& app);
+void add_eval_command(CLI::App& app);
 void add_export_command(CLI::App& app);
 
 // The command line as typed (for the files' metadata).

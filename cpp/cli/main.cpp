@@ -44,6 +44,8 @@ int main(int argc, char** argv) {
     vmdm::cli::add_info_command(app);
     vmdm::cli::add_train_command(app);
     vmdm::cli::add_sample_command(app);
+    vmdm::cli::add_train_evaluator_command(app);
+    vmdm::cli::add_eval_command(app);
     vmdm::cli::add_retarget_command(app);
     vmdm::cli::add_bench_command(app);
     vmdm::cli::add_export_command(app);

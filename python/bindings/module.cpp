@@ -11,6 +11,7 @@ void bind_io(py::module_& m);
 void bind_npz(py::module_& m);
 void bind_data(py::module_& m);
 void bind_diffusion(py::module_& m);
+void bind_eval(py::module_& m);
 }
 
 PYBIND11_MODULE(_core, m) {
@@ -24,4 +25,5 @@ PYBIND11_MODULE(_core, m) {
     vmdm::py_bind::bind_npz(m);
     vmdm::py_bind::bind_data(m);
     vmdm::py_bind::bind_diffusion(m);
+    vmdm::py_bind::bind_eval(m);
 }

@@ -1,0 +1,307 @@
+#include "vmdm/eval/evaluate.h"
+
+#include <ATen/CPUGeneratorImpl.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <map>
+#include <sstream>
+#include <stdexcept>
+
+#include "vmdm/eval/metrics.h"
+#include "vmdm/geometry/representations.h"
+#include "vmdm/geometry/smoothing.h"
+
+namespace vmdm {
+
+namespace {
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+nlohmann::json nan_null(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
+
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+// The set-level metrics (no reference needed): diversity, smoothness, foot skating.
+void score_alone(SetMetrics& m, const EvalSet& set, double fps, const EvalConfig& config) {
+    m.count = set.features.size(0);
+    m.fid = m.kid = m.kid_std = m.precision = m.recall = kNaN;  // need a reference: score_set fills them
+    m.diversity = diversity(set.features, config.diversity_size, config.seed);
+    m.smoothness = smoothness(set.positions.flatten(2), config.smoothness_alpha);
+    m.smoothness_features = set.rep_features.defined() ? smoothness(set.rep_features, config.smoothness_alpha) : kNaN;
+    auto fs = foot_skating(set.positions, fps, config.contact_height);
+    m.foot_skating = fs.speed;
+    m.contact_fraction = fs.contact_fraction;
+    m.accuracy = kNaN;
+    if (set.logits.defined()) {
+        auto keep = (set.class_ids >= 0).nonzero().flatten();
+        m.accuracy_count = keep.size(0);
+        if (m.accuracy_count > 0)
+            m.accuracy = recognition_accuracy(set.logits.index_select(0, keep), set.class_ids.index_select(0, keep));
+    }
+}
+
+std::vector<int64_t> split_indices(const TrainingData& data, int split) {
+    std::vector<int64_t> idx;
+    for (int64_t n = 0; n < data.num_windows; ++n)
+        if (data.split[n] == split) idx.push_back(n);
+    return idx;
+}
+
+// Features of the model's representation for some windows of the data (undefined when the data
+// cannot give them, e.g. rotation features of position-only data).
+at::Tensor representation_features(const TrainingData& data, const at::Tensor& windows, const at::Tensor& positions,
+                                   Representation rep) {
+    if (rep == Representation::JP) return positions.flatten(2);
+    if (!data.rotations) return {};
+    const int64_t N = data.num_windows, W = data.window, J = data.num_joints;
+    auto poses = at::from_blob(const_cast<float*>(data.poses.data()), {N, W, J, 3}, at::kFloat).index_select(0, windows);
+    auto trans = at::from_blob(const_cast<float*>(data.trans.data()), {N, W, 3}, at::kFloat).index_select(0, windows);
+    return encode(rep, poses, trans, J == 22 ? Skeleton::humanml22() : Skeleton::smpl24());
+}
+}  // namespace
+
+nlohmann::json SetMetrics::to_json() const {
+    return {{"count", count},
+            {"fid", nan_null(fid)},
+            {"kid", nan_null(kid)},
+            {"kid_std", nan_null(kid_std)},
+            {"precision", nan_null(precision)},
+            {"recall", nan_null(recall)},
+            {"diversity", nan_null(diversity)},
+            {"smoothness", nan_null(smoothness)},
+            {"smoothness_features", nan_null(smoothness_features)},
+            {"foot_skating", nan_null(foot_skating)},
+            {"contact_fraction", nan_null(contact_fraction)},
+            {"accuracy", nan_null(accuracy)},
+            {"accuracy_count", accuracy_count}};
+}
+
+SetMetrics score_set(const at::Tensor& reference, const EvalSet& set, double fps, const EvalConfig& config) {
+    SetMetrics m;
+    score_alone(m, set, fps, config);
+    m.fid = fid(reference, set.features);
+    auto k = kid(reference, set.features, config.kid_subsets, config.kid_subset_size, config.seed);
+    m.kid = k.mean;
+    m.kid_std = k.std;
+    auto pr = precision_recall(reference, set.features, config.k);
+    m.precision = pr.precision;
+    m.recall = pr.recall;
+    return m;
+}
+
+nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const TrainingData& data, const EvalConfig& config,
+                              const EvalProgress& progress) {
+    const auto t_start = std::chrono::steady_clock::now();
+    const auto& meta = model.meta;
+    // The three must describe the same kind of window, or the comparison means nothing.
+    if (data.num_joints != evaluator.num_joints || meta.skeleton_ref().num_joints() != evaluator.num_joints)
+        throw std::invalid_argument("eval: joint counts differ (data " + std::to_string(data.num_joints) + ", model " +
+                                    std::to_string(meta.skeleton_ref().num_joints()) + ", evaluator " +
+                                    std::to_string(evaluator.num_joints) + ")");
+    if (data.window != evaluator.window)
+        throw std::invalid_argument("eval: the data's windows have " + std::to_string(data.window) + " frames, the evaluator was trained on " +
+                                    std::to_string(evaluator.window));
+    if (std::abs(data.fps - evaluator.fps) > 1e-6 || std::abs(meta.fps - data.fps) > 1e-6)
+        throw std::invalid_argument("eval: fps differ (data " + std::to_string(data.fps) + ", model " + std::to_string(meta.fps) +
+                                    ", evaluator " + std::to_string(evaluator.fps) + ")");
+    if (config.num < config.k + 1) throw std::invalid_argument("eval: --num must be > k (" + std::to_string(config.k) + ")");
+    const auto test_idx = split_indices(data, 1), train_idx = split_indices(data, 0);
+    if (static_cast<int64_t>(test_idx.size()) < config.k + 1 || static_cast<int64_t>(train_idx.size()) < config.k + 1)
+        throw std::invalid_argument("eval: the data needs more than " + std::to_string(config.k) +
+                                    " windows in each split (train " + std::to_string(train_idx.size()) + ", test " +
+                                    std::to_string(test_idx.size()) + ")");
+    for (const auto& field : meta.label_fields)
+        if (!data.labels.count(field))
+            throw std::invalid_argument("eval: the model is conditioned on '" + field + "', which the data does not have");
+
+    // --- conditioning labels, drawn from the test split ---
+    auto gen = at::detail::createCPUGenerator(config.seed);
+    auto draws = at::randint(static_cast<int64_t>(test_idx.size()), {config.num}, gen, at::kLong);
+    std::map<std::map<std::string, std::string>, int64_t> groups;
+    for (int64_t i = 0; i < config.num; ++i) {
+        const int64_t n = test_idx[draws[i].item<int64_t>()];
+        std::map<std::string, std::string> labels;
+        for (const auto& field : meta.label_fields) {
+            const auto& value = data.vocab.at(field).at(data.labels.at(field)[n]);
+            meta.label_id(field, value);  // a value the model never saw: a clear error listing the valid ones
+            labels[field] = value;
+        }
+        ++groups[labels];
+    }
+
+    // --- sampling, one chunk of equal labels at a time ---
+    const auto t_sample = std::chrono::steady_clock::now();
+    std::vector<at::Tensor> gen_positions, gen_features;
+    std::vector<int64_t> gen_classes;
+    int64_t chunk = 0, done = 0;
+    nlohmann::json label_counts = nlohmann::json::array();
+    for (const auto& [labels, count] : groups) {
+        label_counts.push_back({{"labels", labels}, {"count", count}});
+        const int64_t cls = evaluator.class_id(labels);
+        for (int64_t left = count; left > 0; ++chunk) {
+            SampleConfig sc = config.sample;
+            sc.num = std::min(left, std::max<int64_t>(1, config.batch));
+            sc.labels = labels;
+            sc.seed = config.sample.seed + static_cast<uint64_t>(chunk);
+            sc.frames = data.window;
+            auto r = sample(model, sc);
+            for (const auto& m : r.motions)
+                gen_positions.push_back(at::tensor(m.positions, at::kDouble).view({m.num_frames, m.num_joints, 3}).to(at::kFloat));
+            gen_features.push_back(r.features.to(at::kCPU).to(at::kFloat));
+            gen_classes.insert(gen_classes.end(), sc.num, cls);
+            left -= sc.num;
+            done += sc.num;
+            if (progress) progress(done, config.num);
+        }
+    }
+    const double sample_seconds = seconds_since(t_sample);
+
+    // --- evaluator features of the three sets ---
+    const auto t_metrics = std::chrono::steady_clock::now();
+    auto test_t = at::tensor(test_idx, at::kLong);
+    auto train_all = at::tensor(train_idx, at::kLong);
+    const int64_t n_real = std::min<int64_t>(config.num, train_all.size(0));
+    auto train_t = train_all.index_select(0, at::randperm(train_all.size(0), gen, at::kLong).narrow(0, 0, n_real));
+    auto all_positions = split_positions(data, -1);
+    auto class_ids = window_class_ids(data, evaluator);
+
+    EvalSet g, real, test;
+    g.positions = at::stack(gen_positions);
+    g.rep_features = at::cat(gen_features);
+    auto go = evaluator.forward(g.positions);
+    g.features = go.features;
+    const bool conditioned_on_evaluator_fields = std::all_of(evaluator.fields.begin(), evaluator.fields.end(), [&](const std::string& f) {
+        return std::find(meta.label_fields.begin(), meta.label_fields.end(), f) != meta.label_fields.end();
+    });
+    if (conditioned_on_evaluator_fields) {
+        g.logits = go.logits;
+        g.class_ids = at::tensor(gen_classes, at::kLong);
+    }
+    for (auto* set : {&real, &test}) {
+        auto idx = set == &real ? train_t : test_t;
+        set->positions = all_positions.index_select(0, idx);
+        set->rep_features = representation_features(data, idx, set->positions, meta.representation);
+        auto o = evaluator.forward(set->positions);
+        set->features = o.features;
+        set->logits = o.logits;
+        set->class_ids = class_ids.index_select(0, idx);
+    }
+
+    SetMetrics model_m = score_set(test.features, g, data.fps, config);
+    SetMetrics real_m = score_set(test.features, real, data.fps, config);
+    SetMetrics test_m;
+    score_alone(test_m, test, data.fps, config);
+    // The real column's accuracy is the evaluator's on the held-out test windows (on the training
+    // windows it would only say how well the evaluator memorised them).
+    real_m.accuracy = test_m.accuracy;
+    real_m.accuracy_count = test_m.accuracy_count;
+    const double metric_seconds = seconds_since(t_metrics);
+
+    nlohmann::json settings = {
+        {"num", config.num},
+        {"sampler", config.sample.sampler},
+        {"steps", config.sample.sampler == "ddpm" ? model.schedule.num_steps() : config.sample.steps},
+        {"eta", config.sample.eta},
+        {"guidance", config.sample.guidance},
+        {"smooth_sigma", config.sample.smooth_sigma},
+        {"sample_seed", config.sample.seed},
+        {"sample_seeds", "sample_seed + chunk index, chunks in the order of label_groups, at most " + std::to_string(config.batch) + " motions each"},
+        {"seed", config.seed},
+        {"batch", config.batch},
+        {"frames", data.window},
+        {"kid_subsets", config.kid_subsets},
+        {"kid_subset_size", config.kid_subset_size},
+        {"k", config.k},
+        {"diversity_size", config.diversity_size},
+        {"smoothness_alpha", config.smoothness_alpha},
+        {"contact_height", config.contact_height},
+        {"label_groups", label_counts},
+        {"model_representation", representation_name(meta.representation)},
+        {"model_objective", objective_name(meta.objective)},
+        {"model_step", meta.step},
+        {"model_label_fields", meta.label_fields},
+        {"real_train_windows", n_real},
+        {"test_windows", static_cast<int64_t>(test_idx.size())},
+    };
+    nlohmann::json ev = {{"fields", evaluator.fields},
+                         {"classes", evaluator.classes.size()},
+                         {"feature_dim", evaluator.net.feature_dim},
+                         {"train", evaluator.train_info}};
+    if (!conditioned_on_evaluator_fields) ev["accuracy_note"] = "the model is not conditioned on every evaluator field: no recognition accuracy";
+    return {{"format", "vmdm.eval"},
+            {"settings", settings},
+            {"model", model_m.to_json()},
+            {"real", real_m.to_json()},
+            {"reference", test_m.to_json()},
+            {"evaluator", ev},
+            {"timings", {{"sample_seconds", sample_seconds},
+                         {"seconds_per_motion", sample_seconds / static_cast<double>(config.num)},
+                         {"metric_seconds", metric_seconds},
+                         {"total_seconds", seconds_since(t_start)}}}};
+}
+
+std::string format_eval_table(const nlohmann::json& r) {
+    auto cell = [](const nlohmann::json& v, const char* fmt) {
+        if (v.is_null()) return std::string("-");
+        char buf[64];
+        std::snprintf(buf, sizeof buf, fmt, v.get<double>());
+        return std::string(buf);
+    };
+    struct Row {
+        const char* key;
+        const char* name;
+        const char* fmt;
+    };
+    const Row rows[] = {{"fid", "FID (lower is better)", "%.4f"},
+                        {"kid", "KID (lower is better)", "%.5f"},
+                        {"precision", "precision", "%.3f"},
+                        {"recall", "recall", "%.3f"},
+                        {"diversity", "diversity", "%.4f"},
+                        {"smoothness", "smoothness, positions", "%.4f"},
+                        {"smoothness_features", "smoothness, features", "%.4f"},
+                        {"foot_skating", "foot skating (m/s)", "%.4f"},
+                        {"contact_fraction", "foot contact fraction", "%.3f"},
+                        {"accuracy", "recognition accuracy", "%.3f"}};
+    std::ostringstream out;
+    const auto& s = r.at("settings");
+    char line[256];
+    std::snprintf(line, sizeof line, "%-24s %12s %14s %12s\n", "metric", "model", "real floor", "test split");
+    out << line;
+    out << std::string(65, '-') << "\n";
+    for (const auto& row : rows) {
+        // FID, KID, precision and recall compare a set with the test split; the test split itself has none.
+        const bool set_level = std::string(row.key) != "fid" && std::string(row.key) != "kid" &&
+                               std::string(row.key) != "precision" && std::string(row.key) != "recall";
+        std::snprintf(line, sizeof line, "%-24s %12s %14s %12s\n", row.name, cell(r["model"][row.key], row.fmt).c_str(),
+                      cell(r["real"][row.key], row.fmt).c_str(), set_level ? cell(r["reference"][row.key], row.fmt).c_str() : "");
+        out << line;
+    }
+    out << std::string(65, '-') << "\n";
+    out << "model: " << s["num"] << " samples (" << s["model_representation"].get<std::string>() << ", "
+        << s["model_objective"].get<std::string>() << ", step " << s["model_step"] << "), sampler "
+        << s["sampler"].get<std::string>() << " " << s["steps"] << " steps, guidance " << s["guidance"] << ", smoothing sigma "
+        << s["smooth_sigma"] << ", seeds " << s["sample_seed"] << "+chunk; vs " << s["test_windows"] << " test windows\n";
+    out << "real floor: " << s["real_train_windows"] << " train windows vs the same test windows (accuracy: the test windows)\n";
+    out << "KID over " << s["kid_subsets"] << " subsets of up to " << s["kid_subset_size"] << "; k = " << s["k"]
+        << "; diversity S_d = " << s["diversity_size"] << "; smoothness alpha = " << s["smoothness_alpha"]
+        << "; contact height " << s["contact_height"] << " m; seed " << s["seed"] << "\n";
+    const auto& e = r.at("evaluator");
+    out << "evaluator: " << e["classes"] << " classes of";
+    for (const auto& f : e["fields"]) out << " " << f.get<std::string>();
+    if (e["train"].contains("test_accuracy") && !e["train"]["test_accuracy"].is_null())
+        out << ", test accuracy " << cell(e["train"]["test_accuracy"], "%.3f") << " (chance " << cell(e["train"]["chance_uniform"], "%.3f")
+            << ", majority " << cell(e["train"]["chance_majority"], "%.3f") << ")";
+    out << "\n";
+    const auto& t = r.at("timings");
+    std::snprintf(line, sizeof line, "time: sampling %.1f s (%.3f s/motion), metrics %.1f s\n", t["sample_seconds"].get<double>(),
+                  t["seconds_per_motion"].get<double>(), t["metric_seconds"].get<double>());
+    out << line;
+    return out.str();
+}
+
+}  // namespace vmdm

@@ -1,0 +1,358 @@
+#include "vmdm/eval/evaluator.h"
+
+#include <ATen/CPUGeneratorImpl.h>
+#include <torch/torch.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <limits>
+#include <set>
+#include <stdexcept>
+
+#include "vmdm/diffusion/model.h"  // CheckpointError
+
+namespace vmdm {
+
+nlohmann::json EvaluatorNetConfig::to_json() const {
+    return {{"input_dim", input_dim}, {"hidden", hidden}, {"feature_dim", feature_dim},
+            {"kernel", kernel}, {"num_classes", num_classes}, {"dropout", dropout}};
+}
+
+EvaluatorNetConfig EvaluatorNetConfig::from_json(const nlohmann::json& j) {
+    EvaluatorNetConfig c;
+    c.input_dim = j.at("input_dim");
+    c.hidden = j.at("hidden");
+    c.feature_dim = j.at("feature_dim");
+    c.kernel = j.at("kernel");
+    c.num_classes = j.at("num_classes");
+    c.dropout = j.at("dropout");
+    return c;
+}
+
+namespace {
+struct EvaluatorNetImpl : torch::nn::Module {
+    explicit EvaluatorNetImpl(const EvaluatorNetConfig& c) {
+        if (c.input_dim <= 0 || c.num_classes <= 0) throw std::invalid_argument("evaluator: input_dim and num_classes must be > 0");
+        const int64_t pad = c.kernel / 2;
+        auto conv = [&](int64_t in, int64_t stride) {
+            return torch::nn::Conv1d(torch::nn::Conv1dOptions(in, c.hidden, c.kernel).stride(stride).padding(pad));
+        };
+        conv1 = register_module("conv1", conv(c.input_dim, 1));
+        conv2 = register_module("conv2", conv(c.hidden, 2));
+        conv3 = register_module("conv3", conv(c.hidden, 2));
+        drop = register_module("drop", torch::nn::Dropout(c.dropout));
+        fc_feature = register_module("fc_feature", torch::nn::Linear(2 * c.hidden, c.feature_dim));
+        fc_logits = register_module("fc_logits", torch::nn::Linear(c.feature_dim, c.num_classes));
+    }
+    // x (B, W, C) normalised -> features (B, feature_dim).
+    torch::Tensor features(const torch::Tensor& x) {
+        auto h = x.transpose(1, 2);  // Conv1d wants (B, C, W)
+        h = torch::relu(conv1->forward(h));
+        h = torch::relu(conv2->forward(h));
+        h = torch::relu(conv3->forward(h));
+        // Mean and max over time: the mean says what the motion does on average, the max catches
+        // short events (a kick, a wave) that the mean would wash out.
+        auto pooled = torch::cat({h.mean(2), std::get<0>(h.max(2))}, 1);
+        return fc_feature->forward(drop->forward(pooled));
+    }
+    torch::Tensor logits(const torch::Tensor& f) { return fc_logits->forward(torch::relu(f)); }
+
+    torch::nn::Conv1d conv1{nullptr}, conv2{nullptr}, conv3{nullptr};
+    torch::nn::Dropout drop{nullptr};
+    torch::nn::Linear fc_feature{nullptr}, fc_logits{nullptr};
+};
+TORCH_MODULE(EvaluatorNet);
+
+const char* kFormat = "vmdm.evaluator";
+}  // namespace
+
+struct Evaluator::Impl {
+    explicit Impl(const EvaluatorNetConfig& c) : net(c) {}
+    EvaluatorNet net;
+    torch::Device device = torch::kCPU;
+};
+
+Evaluator::Evaluator(EvaluatorNetConfig n, at::Tensor mu, at::Tensor sd)
+    : net(n), mean(std::move(mu)), std(std::move(sd)), feature_mean(at::zeros({n.feature_dim})),
+      feature_std(at::ones({n.feature_dim})), impl_(std::make_unique<Impl>(n)) {
+    if (mean.numel() != net.input_dim || std.numel() != net.input_dim)
+        throw std::invalid_argument("evaluator: normalisation statistics do not match input_dim");
+}
+
+Evaluator::~Evaluator() = default;
+
+at::Tensor Evaluator::input_features(const at::Tensor& positions) {
+    if (!positions.defined() || positions.dim() != 4 || positions.size(3) != 3)
+        throw std::invalid_argument("evaluator: expected positions (N, W, J, 3)");
+    auto p = positions.to(at::kFloat);
+    const int64_t W = p.size(1);
+    auto pelvis = p.select(2, 0);  // (N, W, 3)
+    auto pose = (p - pelvis.unsqueeze(2)).flatten(2);
+    // Displacement from the previous frame (frame 0 repeats frame 1's, so every frame has one).
+    at::Tensor disp = at::zeros_like(pelvis);
+    if (W > 1) {
+        auto d = pelvis.narrow(1, 1, W - 1) - pelvis.narrow(1, 0, W - 1);
+        disp = at::cat({d.narrow(1, 0, 1), d}, 1);
+    }
+    return at::cat({pose, disp, pelvis.narrow(2, 1, 1)}, 2);
+}
+
+Evaluator::Output Evaluator::forward(const at::Tensor& positions, int64_t batch) {
+    if (positions.dim() != 4 || positions.size(2) != num_joints)
+        throw std::invalid_argument("evaluator: expected positions (N, W, " + std::to_string(num_joints) + ", 3)");
+    torch::NoGradGuard no_grad;
+    const bool was_training = impl_->net->is_training();
+    impl_->net->eval();
+    auto m = mean.to(impl_->device), s = std.to(impl_->device);
+    std::vector<at::Tensor> feats, logits;
+    for (int64_t i = 0; i < positions.size(0); i += batch) {
+        auto x = (input_features(positions.narrow(0, i, std::min(batch, positions.size(0) - i)).to(impl_->device)) - m) / s;
+        auto f = impl_->net->features(x);
+        logits.push_back(impl_->net->logits(f).cpu());
+        feats.push_back(((f.cpu() - feature_mean) / feature_std));
+    }
+    impl_->net->train(was_training);
+    if (feats.empty()) return {at::zeros({0, net.feature_dim}), at::zeros({0, net.num_classes})};
+    return {at::cat(feats), at::cat(logits)};
+}
+
+at::Tensor Evaluator::train_logits(const at::Tensor& x) { return impl_->net->logits(impl_->net->features(x)); }
+
+std::vector<at::Tensor> Evaluator::parameters() { return impl_->net->parameters(); }
+void Evaluator::train(bool on) { impl_->net->train(on); }
+void Evaluator::to(const at::Device& device) {
+    impl_->net->to(device);
+    impl_->device = device;
+}
+at::Device Evaluator::device() const { return impl_->device; }
+
+std::string Evaluator::class_name(const std::map<std::string, std::string>& labels) const {
+    std::string name;
+    for (size_t k = 0; k < fields.size(); ++k) {
+        auto it = labels.find(fields[k]);
+        if (it == labels.end()) return "";
+        name += (k ? "/" : "") + it->second;
+    }
+    return name;
+}
+
+int64_t Evaluator::class_id(const std::map<std::string, std::string>& labels) const {
+    const auto name = class_name(labels);
+    auto it = std::find(classes.begin(), classes.end(), name);
+    return name.empty() || it == classes.end() ? -1 : static_cast<int64_t>(it - classes.begin());
+}
+
+void Evaluator::save(const std::string& path) const {
+    nlohmann::json meta = {{"format", kFormat},     {"format_version", kEvaluatorFormatVersion},
+                           {"fields", fields},      {"classes", classes},
+                           {"skeleton", skeleton},  {"num_joints", num_joints},
+                           {"window", window},      {"fps", fps},
+                           {"net", net.to_json()},  {"input", "joints minus pelvis (J*3), pelvis displacement per frame (3), pelvis height (1)"},
+                           {"train", train_info}};
+    torch::serialize::OutputArchive archive;
+    archive.write("meta", c10::IValue(meta.dump()));
+    archive.write("mean", mean.cpu());
+    archive.write("std", std.cpu());
+    archive.write("feature_mean", feature_mean.cpu());
+    archive.write("feature_std", feature_std.cpu());
+    torch::serialize::OutputArchive weights;
+    impl_->net->save(weights);
+    archive.write("model", weights);
+    // A crash mid-write leaves PATH.tmp behind, never a half-written PATH.
+    const std::string tmp = path + ".tmp";
+    archive.save_to(tmp);
+    std::filesystem::rename(tmp, path);
+}
+
+std::unique_ptr<Evaluator> Evaluator::load(const std::string& path, const at::Device& device) {
+    if (!std::filesystem::is_regular_file(path)) throw CheckpointError(path + ": no such evaluator file");
+    torch::serialize::InputArchive archive;
+    try {
+        archive.load_from(path);
+    } catch (const std::exception&) {
+        throw CheckpointError(path + ": not a readable evaluator file (truncated or another kind of file)");
+    }
+    c10::IValue meta_value;
+    if (!archive.try_read("meta", meta_value) || !meta_value.isString()) throw CheckpointError(path + ": not a vMDM evaluator (no meta entry)");
+    nlohmann::json meta;
+    try {
+        meta = nlohmann::json::parse(meta_value.toStringRef());
+    } catch (const std::exception& e) {
+        throw CheckpointError(path + ": corrupt evaluator meta: " + e.what());
+    }
+    if (meta.value("format", "") != kFormat)
+        throw CheckpointError(path + ": not a vMDM evaluator" +
+                              (meta.value("format", "") == "vmdm.checkpoint" ? std::string(" (it is a model checkpoint; train one with `vmdm train-evaluator`)") : ""));
+    if (meta.value("format_version", -1) != kEvaluatorFormatVersion)
+        throw CheckpointError(path + ": evaluator format version " + std::to_string(meta.value("format_version", -1)) +
+                              ", this build reads version " + std::to_string(kEvaluatorFormatVersion));
+    try {
+        at::Tensor mean, std;
+        archive.read("mean", mean);
+        archive.read("std", std);
+        auto ev = std::make_unique<Evaluator>(EvaluatorNetConfig::from_json(meta.at("net")), mean, std);
+        archive.read("feature_mean", ev->feature_mean);
+        archive.read("feature_std", ev->feature_std);
+        ev->fields = meta.at("fields").get<std::vector<std::string>>();
+        ev->classes = meta.at("classes").get<std::vector<std::string>>();
+        ev->skeleton = meta.at("skeleton");
+        ev->num_joints = meta.at("num_joints");
+        ev->window = meta.at("window");
+        ev->fps = meta.at("fps");
+        ev->train_info = meta.value("train", nlohmann::json::object());
+        torch::serialize::InputArchive weights;
+        archive.read("model", weights);
+        ev->impl_->net->load(weights);
+        ev->to(device);
+        ev->train(false);
+        return ev;
+    } catch (const std::exception& e) {
+        throw CheckpointError(path + ": evaluator file does not match its meta data: " + std::string(e.what()).substr(0, 300));
+    }
+}
+
+at::Tensor split_positions(const TrainingData& data, int split) {
+    const int64_t N = data.num_windows, W = data.window, J = data.num_joints;
+    auto all = at::from_blob(const_cast<float*>(data.positions.data()), {N, W, J, 3}, at::kFloat);
+    if (split < 0) return all.clone();
+    std::vector<int64_t> idx;
+    for (int64_t n = 0; n < N; ++n)
+        if (data.split[n] == split) idx.push_back(n);
+    return all.index_select(0, at::tensor(idx, at::kLong));
+}
+
+namespace {
+// The class name of every window for `fields` (values joined with '/'), checking the fields exist.
+std::vector<std::string> window_class_names(const TrainingData& data, const std::vector<std::string>& fields) {
+    if (fields.empty()) throw std::invalid_argument("evaluator: no label field given");
+    std::vector<std::string> names(data.num_windows);
+    for (size_t k = 0; k < fields.size(); ++k) {
+        auto it = data.labels.find(fields[k]);
+        if (it == data.labels.end()) {
+            std::string have;
+            for (const auto& [f, v] : data.labels) have += (have.empty() ? "" : ", ") + f;
+            throw std::invalid_argument("evaluator: the data has no label field '" + fields[k] + "'" +
+                                        (have.empty() ? std::string(" (it has no labels)") : "; its fields are: " + have));
+        }
+        const auto& vocab = data.vocab.at(fields[k]);
+        for (int64_t n = 0; n < data.num_windows; ++n) names[n] += (k ? "/" : "") + vocab.at(it->second[n]);
+    }
+    return names;
+}
+}  // namespace
+
+at::Tensor window_class_ids(const TrainingData& data, const Evaluator& evaluator) {
+    auto names = window_class_names(data, evaluator.fields);
+    std::vector<int64_t> ids(names.size());
+    for (size_t n = 0; n < names.size(); ++n) {
+        auto it = std::find(evaluator.classes.begin(), evaluator.classes.end(), names[n]);
+        ids[n] = it == evaluator.classes.end() ? -1 : static_cast<int64_t>(it - evaluator.classes.begin());
+    }
+    return at::tensor(ids, at::kLong);
+}
+
+EvaluatorTrainResult train_evaluator(const TrainingData& data, const EvaluatorTrainConfig& config, const EvaluatorLog& log) {
+    const auto t0 = std::chrono::steady_clock::now();
+    if (config.steps < 1 || config.batch < 1) throw std::invalid_argument("train-evaluator: steps and batch must be >= 1");
+    // Classes: every combination of the fields' values that some window has (test windows included,
+    // so a test class unseen in training still has an id; it simply cannot be predicted).
+    auto names = window_class_names(data, config.fields);
+    std::set<std::string> unique(names.begin(), names.end());
+    std::vector<std::string> classes(unique.begin(), unique.end());
+    if (classes.size() < 2) throw std::invalid_argument("train-evaluator: the label field(s) have fewer than 2 values in the data");
+    std::vector<int64_t> ids(names.size());
+    for (size_t n = 0; n < names.size(); ++n) ids[n] = std::lower_bound(classes.begin(), classes.end(), names[n]) - classes.begin();
+    std::vector<int64_t> train_idx, test_idx;
+    for (int64_t n = 0; n < data.num_windows; ++n) (data.split[n] == 0 ? train_idx : test_idx).push_back(n);
+    if (train_idx.empty()) throw std::invalid_argument("train-evaluator: the data has no training windows");
+
+    auto positions = split_positions(data, -1);
+    auto labels = at::tensor(ids, at::kLong);
+    auto inputs = Evaluator::input_features(positions);  // (N, W, C)
+    const int64_t C = inputs.size(2);
+    auto train_t = at::tensor(train_idx, at::kLong);
+    auto flat = inputs.index_select(0, train_t).reshape({-1, C});
+    auto mean = flat.mean(0), std = flat.std(0);
+    std = at::where(std < 1e-4, at::ones_like(std), std);  // constant channels (the pelvis relative to itself)
+
+    EvaluatorNetConfig net = config.net;
+    net.input_dim = C;
+    net.num_classes = static_cast<int64_t>(classes.size());
+    torch::manual_seed(config.seed);  // initial weights and dropout masks
+    EvaluatorTrainResult result;
+    result.evaluator = std::make_unique<Evaluator>(net, mean, std);
+    auto& ev = *result.evaluator;
+    ev.fields = config.fields;
+    ev.classes = classes;
+    ev.skeleton = data.num_joints == 22 ? "humanml22" : "smpl24";
+    ev.num_joints = data.num_joints;
+    ev.window = data.window;
+    ev.fps = data.fps;
+    const torch::Device device(config.device);
+    ev.to(device);
+    auto x_train = ((inputs.index_select(0, train_t) - mean) / std).to(device);
+    auto y_train = labels.index_select(0, train_t).to(device);
+    auto test_positions = test_idx.empty() ? at::Tensor() : positions.index_select(0, at::tensor(test_idx, at::kLong));
+    auto y_test = test_idx.empty() ? at::Tensor() : labels.index_select(0, at::tensor(test_idx, at::kLong));
+    auto test_accuracy = [&] {
+        if (!test_positions.defined()) return std::numeric_limits<double>::quiet_NaN();
+        auto logits = ev.forward(test_positions).logits;
+        return logits.argmax(1).eq(y_test).to(at::kDouble).mean().item<double>();
+    };
+
+    torch::optim::Adam opt(ev.parameters(), torch::optim::AdamOptions(config.lr));
+    auto gen = at::detail::createCPUGenerator(config.seed);
+    const int64_t n_train = static_cast<int64_t>(train_idx.size());
+    double loss_sum = 0, correct = 0, seen = 0;
+    ev.train(true);
+    for (int64_t step = 1; step <= config.steps; ++step) {
+        auto idx = at::randint(n_train, {config.batch}, gen, at::kLong).to(device);
+        auto y = y_train.index_select(0, idx);
+        auto logits = ev.train_logits(x_train.index_select(0, idx));
+        auto loss = at::cross_entropy_loss(logits, y);
+        opt.zero_grad();
+        loss.backward();
+        opt.step();
+        loss_sum += loss.item<double>();
+        correct += logits.argmax(1).eq(y).sum().item<double>();
+        seen += static_cast<double>(config.batch);
+        const bool report = step == config.steps || (config.eval_every > 0 && step % config.eval_every == 0);
+        if (report && log) {
+            const double steps_in = config.eval_every > 0 ? std::min<double>(config.eval_every, step) : step;
+            log({{"step", step}, {"loss", loss_sum / steps_in}, {"train_accuracy", correct / seen}, {"test_accuracy", test_accuracy()}});
+            ev.train(true);
+        }
+        if (report) loss_sum = correct = seen = 0;
+    }
+    ev.train(false);
+
+    // Standardise the features with their statistics over the training windows.
+    auto train_out = ev.forward(positions.index_select(0, train_t));
+    ev.feature_mean = train_out.features.mean(0);
+    ev.feature_std = train_out.features.std(0).clamp_min(1e-6);
+    auto train_logits = train_out.logits;
+    result.train_accuracy = train_logits.argmax(1).eq(labels.index_select(0, train_t)).to(at::kDouble).mean().item<double>();
+    result.test_accuracy = test_accuracy();
+    result.chance_uniform = 1.0 / static_cast<double>(classes.size());
+    if (y_test.defined()) result.chance_majority = at::bincount(y_test).max().item<double>() / static_cast<double>(y_test.size(0));
+    result.train_windows = n_train;
+    result.test_windows = static_cast<int64_t>(test_idx.size());
+    result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    auto nan_null = [](double v) { return std::isnan(v) ? nlohmann::json() : nlohmann::json(v); };
+    ev.train_info = {{"steps", config.steps},
+                     {"batch", config.batch},
+                     {"lr", config.lr},
+                     {"seed", config.seed},
+                     {"train_windows", result.train_windows},
+                     {"test_windows", result.test_windows},
+                     {"train_accuracy", result.train_accuracy},
+                     {"test_accuracy", nan_null(result.test_accuracy)},
+                     {"chance_uniform", result.chance_uniform},
+                     {"chance_majority", result.chance_majority},
+                     {"seconds", result.seconds}};
+    return result;
+}
+
+}  // namespace vmdm

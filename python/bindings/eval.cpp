@@ -1,0 +1,54 @@
+// Bindings for cpp/include/vmdm/eval/metrics.h: the evaluation metrics on numpy arrays
+// (feature matrices (N, d); joint positions (N, F, J, 3)). Results are plain floats / tuples / dicts.
+#include <pybind11/stl.h>
+
+#include "numpy_tensor.h"
+#include "vmdm/eval/metrics.h"
+
+namespace vmdm::py_bind {
+
+void bind_eval(py::module_& m) {
+    // std::invalid_argument (bad shapes, too few rows) arrives in Python as ValueError.
+    m.def(
+        "fid", [](py::object real, py::object gen) { return fid(to_tensor(real, "fid(real)"), to_tensor(gen, "fid(gen)")); },
+        py::arg("real"), py::arg("gen"),
+        "Frechet distance between Gaussians fitted to two feature sets (N, d) and (M, d) (paper eq. 13).");
+    m.def(
+        "kid",
+        [](py::object real, py::object gen, int64_t subsets, int64_t subset_size, uint64_t seed) {
+            auto r = kid(to_tensor(real, "kid(real)"), to_tensor(gen, "kid(gen)"), subsets, subset_size, seed);
+            return py::make_tuple(r.mean, r.std);
+        },
+        py::arg("real"), py::arg("gen"), py::arg("subsets") = 1, py::arg("subset_size") = 0, py::arg("seed") = 0,
+        "Kernel Inception Distance: unbiased MMD^2 with k(x, y) = (x.y/d + 1)^3 -> (mean, std over subsets).\n"
+        "subsets=1, subset_size=0: one estimate on the full sets.");
+    m.def(
+        "precision_recall",
+        [](py::object real, py::object gen, int64_t k) {
+            auto r = precision_recall(to_tensor(real, "precision_recall(real)"), to_tensor(gen, "precision_recall(gen)"), k);
+            return py::make_tuple(r.precision, r.recall);
+        },
+        py::arg("real"), py::arg("gen"), py::arg("k") = 3,
+        "Improved precision and recall with k-NN manifolds (Kynkaanniemi et al. 2019) -> (precision, recall).");
+    m.def(
+        "diversity",
+        [](py::object features, int64_t subset_size, uint64_t seed) {
+            return diversity(to_tensor(features, "diversity(features)"), subset_size, seed);
+        },
+        py::arg("features"), py::arg("subset_size") = 200, py::arg("seed") = 0,
+        "Mean distance between two random subsets of subset_size rows of one feature set (paper eq. 15).");
+    m.def(
+        "foot_skating",
+        [](py::object positions, double fps, double contact_height) {
+            auto r = foot_skating(to_tensor(positions, "foot_skating(positions)"), fps, contact_height);
+            py::dict d;
+            d["speed"] = r.speed;
+            d["contact_fraction"] = r.contact_fraction;
+            return d;
+        },
+        py::arg("positions"), py::arg("fps"), py::arg("contact_height") = 0.05,
+        "Mean horizontal speed (m/s) of the foot joints 7, 8, 10, 11 in frames where they touch the floor,\n"
+        "for positions (N, F, J, 3) -> {'speed', 'contact_fraction'}.");
+}
+
+}  // namespace vmdm::py_bind

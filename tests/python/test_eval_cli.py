@@ -1,0 +1,97 @@
+"""End to end on a tiny setup: vmdm prepare -> train -> train-evaluator -> eval; the metric bindings."""
+import json
+import re
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from vmdm import _core
+
+VMDM = ROOT / "build" / "bin" / "vmdm"
+
+
+def run(*args, check=True):
+    p = subprocess.run([str(VMDM), *map(str, args)], capture_output=True, text=True, timeout=600)
+    if check and p.returncode != 0:
+        raise AssertionError(f"vmdm {' '.join(map(str, args))} failed:\n{p.stdout}\n{p.stderr}")
+    return p
+
+
+@pytest.fixture(scope="module")
+def setup(shared_dir, tmp_path_factory):
+    d = tmp_path_factory.mktemp("eval")
+    run("prepare", "--source", "bandai-namco", "--input", shared_dir / "data" / "bandai-namco" / "dataset-1",
+        "--out", d / "data.npz", "--no-progress")
+    run("train", "--data", d / "data.npz", "--out", d / "run", "--rep", "rp6jr", "--preset", "tiny", "--steps", "12",
+        "--batch", "8", "--no-progress")
+    p = run("train-evaluator", "--data", d / "data.npz", "--out", d / "eval.pt", "--steps", "120", "--eval-every", "60")
+    return d, p
+
+
+def test_train_evaluator_reports_accuracy_against_chance(setup):
+    d, p = setup
+    assert (d / "eval.pt").stat().st_size > 10000
+    assert not (d / "eval.pt.tmp").exists()
+    assert "16 classes of content" in p.stdout
+    assert "chance: uniform 0.062" in p.stdout
+    assert p.stderr.count("test acc") == 2  # steps 60 and 120
+    test_acc = float(re.search(r"test (\d\.\d+) \(chance", p.stdout).group(1))
+    assert test_acc > 0.2  # far above the 1/16 of chance even after 120 steps
+
+
+def test_eval_prints_the_table_and_writes_json_with_the_floor(setup):
+    d, _ = setup
+    out = d / "report.json"
+    p = run("eval", "--model", d / "run" / "checkpoint.pt", "--evaluator", d / "eval.pt", "--data", d / "data.npz",
+            "--num", "16", "--steps", "4", "--seed", "5", "--kid-subsets", "5", "--json", out, "--no-progress")
+    for text in ("FID", "KID", "precision", "recall", "diversity", "smoothness", "foot skating",
+                 "recognition accuracy", "real floor", "ddim 4 steps"):
+        assert text in p.stdout, text
+    r = json.loads(out.read_text())
+    assert r["format"] == "vmdm.eval"
+    s = r["settings"]
+    assert (s["num"], s["sampler"], s["steps"], s["sample_seed"]) == (16, "ddim", 4, 5)
+    assert s["model_representation"] == "rp6jr" and s["command"].startswith(str(VMDM))
+    assert sum(g["count"] for g in s["label_groups"]) == 16
+    for col in ("model", "real"):
+        for key in ("fid", "kid", "precision", "recall", "diversity", "smoothness", "foot_skating", "accuracy"):
+            assert isinstance(r[col][key], float), (col, key)
+    # Twelve training steps give noise, far from the data; real training windows are much closer.
+    assert r["model"]["fid"] > r["real"]["fid"]
+    assert r["real"]["accuracy"] == pytest.approx(r["evaluator"]["train"]["test_accuracy"])
+    assert r["reference"]["count"] == s["test_windows"]
+
+
+def test_eval_errors_are_clear(setup):
+    d, _ = setup
+    # A model checkpoint where the evaluator belongs.
+    p = run("eval", "--model", d / "run" / "checkpoint.pt", "--evaluator", d / "run" / "checkpoint.pt",
+            "--data", d / "data.npz", "--num", "4", check=False)
+    assert p.returncode != 0 and "not a vMDM evaluator" in p.stderr and "train-evaluator" in p.stderr
+    p = run("train-evaluator", "--data", d / "data.npz", "--out", d / "x.pt", "--field", "mood", check=False)
+    assert p.returncode != 0 and "no label field 'mood'" in p.stderr and "content" in p.stderr
+
+
+def test_metric_bindings_on_numpy():
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((400, 8))
+    assert abs(_core.fid(x, x)) < 1e-8
+    # Shifted by 1 in every dimension: FID = |shift|^2 = 8 (same covariance).
+    assert _core.fid(x, x + 1.0) == pytest.approx(8.0, rel=1e-9)
+    kid, kid_std = _core.kid(x, x + 1.0)
+    assert kid > 0.5 and kid_std == 0.0
+    assert _core.kid(x, x + 1.0, subsets=10, subset_size=100, seed=1)[1] > 0
+    assert _core.precision_recall(x, x) == (1.0, 1.0)
+    assert _core.precision_recall(x, x + 100.0, k=3) == (0.0, 0.0)
+    d = 64
+    assert _core.diversity(rng.standard_normal((2000, d))) == pytest.approx(np.sqrt(2 * d), rel=0.04)
+    feet = np.zeros((1, 10, 24, 3))
+    feet[..., 0] = np.arange(10)[None, :, None] * 0.02  # every joint slides 2 cm per frame on the floor
+    r = _core.foot_skating(feet, fps=30.0)
+    assert r["speed"] == pytest.approx(0.6) and r["contact_fraction"] == 1.0
+    with pytest.raises(ValueError, match="feature sizes differ"):
+        _core.fid(x, x[:, :3])
+    with pytest.raises(ValueError, match="J >= 12"):
+        _core.foot_skating(np.zeros((1, 10, 5, 3)), fps=30.0)
