@@ -49,3 +49,16 @@ def run_blender(blender_exe, script, *args, timeout=600):
     if proc.returncode != 0:
         raise AssertionError(f"blender failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
     return proc
+
+
+VMDM = ROOT / "build" / "bin" / "vmdm"
+
+
+def run_vmdm(*args, check=True, timeout=600):
+    """Runs the vmdm CLI; raises with its output when it fails (unless check=False)."""
+    import subprocess
+
+    p = subprocess.run([str(VMDM), *map(str, args)], capture_output=True, text=True, timeout=timeout)
+    if check and p.returncode != 0:
+        raise AssertionError(f"vmdm {' '.join(map(str, args))} failed:\n{p.stdout}\n{p.stderr}")
+    return p

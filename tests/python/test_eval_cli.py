@@ -1,22 +1,14 @@
 """End to end on a tiny setup: vmdm prepare -> train -> train-evaluator -> eval; the metric bindings."""
 import json
 import re
-import subprocess
 
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import VMDM, run_vmdm
 from vmdm import _core
 
-VMDM = ROOT / "build" / "bin" / "vmdm"
-
-
-def run(*args, check=True):
-    p = subprocess.run([str(VMDM), *map(str, args)], capture_output=True, text=True, timeout=600)
-    if check and p.returncode != 0:
-        raise AssertionError(f"vmdm {' '.join(map(str, args))} failed:\n{p.stdout}\n{p.stderr}")
-    return p
+run = run_vmdm
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,5 @@
 """End to end on a tiny model: vmdm prepare -> train -> sample (CLI and Python), retarget, errors."""
 import json
-import subprocess
 import threading
 import time
 
@@ -8,16 +7,9 @@ import numpy as np
 import pytest
 
 import vmdm
-from conftest import ROOT
+from conftest import run_vmdm
 
-VMDM = ROOT / "build" / "bin" / "vmdm"
-
-
-def run(*args, check=True):
-    p = subprocess.run([str(VMDM), *map(str, args)], capture_output=True, text=True, timeout=600)
-    if check and p.returncode != 0:
-        raise AssertionError(f"vmdm {' '.join(map(str, args))} failed:\n{p.stdout}\n{p.stderr}")
-    return p
+run = run_vmdm
 
 
 @pytest.fixture(scope="module")
