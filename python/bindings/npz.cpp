@@ -12,23 +12,6 @@ namespace py = pybind11;
 namespace vmdm::py_bind {
 namespace {
 
-std::string descr_of(DType t) {
-    switch (t) {
-        case DType::Bool: return "|b1";
-        case DType::UInt8: return "|u1";
-        case DType::Int8: return "|i1";
-        case DType::Int16: return "<i2";
-        case DType::Int32: return "<i4";
-        case DType::Int64: return "<i8";
-        case DType::UInt16: return "<u2";
-        case DType::UInt32: return "<u4";
-        case DType::UInt64: return "<u8";
-        case DType::Float32: return "<f4";
-        case DType::Float64: return "<f8";
-        case DType::Unicode: return "U";
-    }
-    return "";
-}
 
 py::array to_numpy_array(const NpyArray& a) {
     py::module_ np = py::module_::import("numpy");
@@ -40,7 +23,7 @@ py::array to_numpy_array(const NpyArray& a) {
         return np.attr("array")(items, py::arg("dtype") = "U").attr("reshape")(shape);
     }
     std::vector<py::ssize_t> dims(a.shape.begin(), a.shape.end());
-    return py::array(py::dtype(descr_of(a.dtype)), dims, a.bytes.data());  // copies
+    return py::array(py::dtype(numeric_descr(a.dtype)), dims, a.bytes.data());  // copies
 }
 
 NpyArray from_numpy_array(const py::handle& value, const std::string& name) {
@@ -70,7 +53,7 @@ NpyArray from_numpy_array(const py::handle& value, const std::string& name) {
         throw py::type_error("write_npz: entry '" + name + "' has dtype " + std::string(py::str(arr.dtype())) +
                              "; supported: bool, (u)int8-64, float32, float64, str");
     // C order, little-endian, as the .npy writer expects
-    py::array c = np.attr("ascontiguousarray")(arr, py::arg("dtype") = descr_of(t));
+    py::array c = np.attr("ascontiguousarray")(arr, py::arg("dtype") = numeric_descr(t));
     NpyArray out = NpyArray::empty(t, shape);
     if (!out.bytes.empty()) std::memcpy(out.bytes.data(), c.data(), out.bytes.size());
     return out;

@@ -51,9 +51,6 @@ std::string dtype_name(DType t) {
     return "?";
 }
 
-namespace {
-
-// numpy's descr for a numeric dtype as written (little-endian).
 std::string numeric_descr(DType t) {
     switch (t) {
         case DType::Bool: return "|b1";
@@ -71,6 +68,8 @@ std::string numeric_descr(DType t) {
     }
     throw std::logic_error("numeric_descr: not numeric");
 }
+
+namespace {
 
 bool mul_overflows(int64_t a, int64_t b, int64_t* out) { return __builtin_mul_overflow(a, b, out); }
 

@@ -52,6 +52,8 @@ enum class DType { Bool, UInt8, Int8, Int16, Int32, Int64, UInt16, UInt32, UInt6
 size_t dtype_itemsize(DType t);
 // numpy-style name: "bool", "uint8", ..., "float64", "str".
 std::string dtype_name(DType t);
+// numpy's descr of a numeric dtype as written, little-endian ("<f4", "|u1", ...); throws for Unicode.
+std::string numeric_descr(DType t);
 
 template <class T> constexpr DType dtype_of();
 template <> constexpr DType dtype_of<bool>() { return DType::Bool; }
