@@ -7,6 +7,7 @@ Usage: blender --factory-startup --enable-event-simulate --python addon_modal_ui
 """
 import json
 import sys
+import threading
 import time
 import traceback
 
@@ -19,6 +20,28 @@ model, out_path = sys.argv[sys.argv.index("--") + 1:][:2]
 vmdm_blender.register()
 state = {"phase": "start", "ticks_while_sampling": 0, "max_fraction": 0.0, "t0": time.time()}
 result = {}
+
+# The worker waits at its first progress report until the main thread has shown that it runs
+# meanwhile (first job) or until Esc reached the operator (second job): the test then holds on a
+# fast machine too, where 300 tiny-model steps end before the UI's first tick.  A UI blocked by the
+# worker would leave the gate shut: the wait times out and the test fails.
+ui_ran = threading.Event()
+_report_progress = operators.SampleJob._progress
+
+
+def gated_progress(job, done, total):
+    _report_progress(job, done, total)
+    if done > 0 and not getattr(job, "gate_passed", False):
+        job.gate_passed = True
+        if state["phase"] == "sampling":
+            job.gate_ok = ui_ran.wait(60)
+        else:
+            deadline = time.time() + 60
+            while not job.token.cancelled and time.time() < deadline:
+                time.sleep(0.01)
+
+
+operators.SampleJob._progress = gated_progress
 
 
 def view3d_override():
@@ -61,10 +84,13 @@ def step():
         if job is not None:
             s["ticks_while_sampling"] += 1  # the main thread runs while the worker samples
             s["max_fraction"] = max(s["max_fraction"], job.fraction)
+            if s["ticks_while_sampling"] >= 3 and job.fraction > 0:
+                ui_ran.set()
             return 0.05
         rig = rigmod.find_smpl_rig(bpy.context) or next((o for o in scene.objects if rigmod.is_smpl_rig(o)), None)
         result.update(actions_after_first=sorted(bpy.data.actions.keys()), rig=rig.name if rig else None,
-                      ticks_while_sampling=s["ticks_while_sampling"], max_fraction=s["max_fraction"])
+                      ticks_while_sampling=s["ticks_while_sampling"], max_fraction=s["max_fraction"],
+                      ui_ran_while_sampling=ui_ran.is_set())
         scene.vmdm.num, scene.vmdm.steps, scene.vmdm.seed = 3, 1000, 50
         with bpy.context.temp_override(**view3d_override()):
             bpy.ops.vmdm.generate_motion("INVOKE_DEFAULT")

@@ -145,7 +145,7 @@ def test_generate_modal_in_ui(blender, tiny_model, tmp_path):
           f"{100 * r['max_fraction']:.0f}%, Esc at {100 * r['fraction_at_esc']:.0f}% cancelled it")
     assert r["invoke"] == ["RUNNING_MODAL"]
     assert len(r["actions_after_first"]) == 2 and r["rig"]
-    assert r["ticks_while_sampling"] >= 3 and r["max_fraction"] > 0
+    assert r["ui_ran_while_sampling"] and r["ticks_while_sampling"] >= 3 and r["max_fraction"] > 0
     assert r["fraction_at_esc"] < 1.0 and r["actions_after_cancel"] == r["actions_after_first"]
 
 
