@@ -145,8 +145,9 @@ results["export_blend"]["ok"] &= os.path.getsize(blend) > 10000 and bpy.data.fil
 expect_ok("create_smpl_rig", "create_smpl_rig")
 results["create_smpl_rig"]["ok"] &= rigmod.is_smpl_rig(bpy.context.active_object)
 
-# The worker thread of the modal Generate: runs to the end, and stops on cancel.
-job = operators.SampleJob(dict(model_path=model, labels={}, num=3, seed=0, frames=0, sampler="ddim", steps=200,
+# The worker thread of the modal Generate: runs to the end, and stops on cancel (a job long enough
+# on any machine: it is cancelled after its first step).
+job = operators.SampleJob(dict(model_path=model, labels={}, num=16, seed=0, frames=0, sampler="ddim", steps=1000,
                                guidance=1.0, smooth=1.0))
 job.thread.start()
 while job.done == 0 and job.thread.is_alive():

@@ -72,7 +72,7 @@ def test_cancel_from_another_thread_and_gil_released(tiny_model):
     th = threading.Thread(target=other)
     th.start()
     with pytest.raises(vmdm.SamplingCancelled):
-        m.sample(num=2, sampler="ddpm", cancel=token)
+        m.sample(num=64, sampler="ddpm", cancel=token)  # seconds of work even on a fast machine
     th.join()
     assert len(ticks) > 10
 
