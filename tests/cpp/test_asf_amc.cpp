@@ -8,25 +8,16 @@
 #include <random>
 
 #include "vmdm/io/asf_amc.h"
+#include "test_support.h"
 
 namespace fs = std::filesystem;
+using vmdm::test::shared_dir;
+using vmdm::test::rot;
+using vmdm::test::expect_near;
 using Eigen::Matrix3d;
 using Eigen::Vector3d;
 
 namespace {
-
-fs::path shared_dir() {
-    if (const char* env = std::getenv("VMDM_SHARED")) return env;
-    return fs::path(VMDM_SOURCE_DIR) / ".." / "shared";
-}
-
-Matrix3d rot(int axis, double degrees) {
-    return Eigen::AngleAxisd(degrees * M_PI / 180.0, Vector3d::Unit(axis)).toRotationMatrix();
-}
-
-void expect_near(const Vector3d& a, const Vector3d& b, double tol = 1e-12) {
-    EXPECT_LT((a - b).norm(), tol) << "got " << a.transpose() << ", expected " << b.transpose();
-}
 
 // Root, bone "up" (0 1 0, length 1, dof rz) and its child "side" (1 0 0, length 2, axis `side_axis`,
 // dof `side_dof`).

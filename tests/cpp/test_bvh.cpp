@@ -10,21 +10,16 @@
 
 #include "vmdm/geometry/skeleton.h"
 #include "vmdm/io/bvh.h"
+#include "test_support.h"
 
 namespace fs = std::filesystem;
+using vmdm::test::shared_dir;
+using vmdm::test::rot;
+using vmdm::test::expect_near;
 using Eigen::Matrix3d;
 using Eigen::Vector3d;
 
 namespace {
-
-fs::path shared_dir() {
-    if (const char* env = std::getenv("VMDM_SHARED")) return env;
-    return fs::path(VMDM_SOURCE_DIR) / ".." / "shared";
-}
-
-Matrix3d rot(int axis, double degrees) {
-    return Eigen::AngleAxisd(degrees * M_PI / 180.0, Vector3d::Unit(axis)).toRotationMatrix();
-}
 
 // A root with `root_channels` and one child joint "b" at OFFSET (0 1 0) with `child_channels` and an
 // End Site (0 1 0); one motion line.
@@ -40,10 +35,6 @@ std::string chain(const std::string& root_channels, const std::string& child_cha
            root_channels + "\n  JOINT b\n  {\n    OFFSET 0 1 0\n    CHANNELS " + std::to_string(count(child_channels)) + " " +
            child_channels + "\n    End Site\n    {\n      OFFSET 0 1 0\n    }\n  }\n}\nMOTION\nFrames: 1\nFrame Time: 0.0333333\n" +
            motion + "\n";
-}
-
-void expect_near(const Vector3d& a, const Vector3d& b, double tol = 1e-12) {
-    EXPECT_LT((a - b).norm(), tol) << "got " << a.transpose() << ", expected " << b.transpose();
 }
 
 // Expects read_bvh_string to throw MotionFileError naming "bad.bvh", the line, and `what`.

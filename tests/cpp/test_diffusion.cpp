@@ -13,8 +13,10 @@
 #include "vmdm/diffusion/sampler.h"
 #include "vmdm/diffusion/trainer.h"
 #include "vmdm/io/bvh.h"
+#include "test_support.h"
 
 namespace fs = std::filesystem;
+using vmdm::test::shared_data;
 using namespace vmdm;
 
 TEST(Schedule, CosineShapeAndBounds) {
@@ -120,11 +122,6 @@ TEST(Sampler, DdimEtaOneMatchesDdpmOnGaussianMixture) {
 }
 
 namespace {
-fs::path shared_data() {
-    if (const char* env = std::getenv("VMDM_SHARED")) return fs::path(env) / "data";
-    return fs::path(VMDM_SOURCE_DIR) / ".." / "shared" / "data";
-}
-
 // A few real Bandai-Namco windows as training data (or skip when the data is absent).
 std::string bandai_windows(const fs::path& dir) {
     auto src = shared_data() / "bandai-namco" / "dataset-1" / "data";

@@ -17,8 +17,10 @@
 #include "vmdm/eval/metrics.h"
 #include "vmdm/geometry/skeleton.h"
 #include "vmdm/io/bvh.h"
+#include "test_support.h"
 
 namespace fs = std::filesystem;
+using vmdm::test::shared_data;
 using namespace vmdm;
 
 namespace {
@@ -186,11 +188,6 @@ TEST(Metrics, RecognitionAccuracy) {
 // --- the evaluator and the eval pipeline on real windows ---
 
 namespace {
-fs::path shared_data() {
-    if (const char* env = std::getenv("VMDM_SHARED")) return fs::path(env) / "data";
-    return fs::path(VMDM_SOURCE_DIR) / ".." / "shared" / "data";
-}
-
 // Twelve real Bandai-Namco clips (walk, run, bow x 4 styles), a quarter of them in the test split;
 // "" when the data is absent.
 std::string labelled_windows(const fs::path& dir) {

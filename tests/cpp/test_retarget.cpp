@@ -9,16 +9,13 @@
 #include "vmdm/data/retarget.h"
 #include "vmdm/io/asf_amc.h"
 #include "vmdm/io/bvh.h"
+#include "test_support.h"
 
 namespace fs = std::filesystem;
+using vmdm::test::shared_data;
 using namespace vmdm;
 
 namespace {
-fs::path shared_data() {
-    if (const char* env = std::getenv("VMDM_SHARED")) return fs::path(env) / "data";
-    return fs::path(VMDM_SOURCE_DIR) / ".." / "shared" / "data";
-}
-
 void print(const std::string& what, const RetargetReport& r) {
     std::cout << what << ": mean bone-direction error " << r.mean_angle_deg << " deg;";
     for (const auto& [limb, a] : r.limb_angle_deg) std::cout << " " << limb << " " << a;

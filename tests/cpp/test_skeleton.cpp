@@ -6,13 +6,10 @@
 #include <nlohmann/json.hpp>
 
 #include "vmdm/geometry/skeleton.h"
+#include "test_support.h"
 
 namespace fs = std::filesystem;
-
-static fs::path shared_dir() {
-    if (const char* env = std::getenv("VMDM_SHARED")) return env;
-    return fs::path(VMDM_SOURCE_DIR) / ".." / "shared";
-}
+using vmdm::test::shared_dir;
 
 TEST(Skeleton, Smpl24Structure) {
     const auto& s = vmdm::Skeleton::smpl24();

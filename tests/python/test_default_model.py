@@ -1,0 +1,60 @@
+"""models/default.pt, the model the add-on and `make demo` use: it is what its model card says, it is
+small enough to ship, and what it generates for a label moves like that label on a human body."""
+import json
+import re
+
+import numpy as np
+import pytest
+
+import vmdm
+from conftest import ROOT
+
+MODEL = ROOT / "models" / "default.pt"
+CARD = (ROOT / "models" / "README.md").read_text()
+
+
+def card_field(name):
+    m = re.search(rf"^\| {re.escape(name)} \| (.+) \|$", CARD, re.M)
+    assert m, f"models/README.md has no '{name}' row"
+    return m.group(1)
+
+
+def test_default_model_is_what_its_card_says():
+    assert MODEL.stat().st_size <= 25 * 2**20
+    meta = vmdm.load_model(MODEL).meta
+    rep, obj = re.match(r"`(\w+)`.*? / `(\w+)`", card_field("representation / objective")).groups()
+    assert (meta["representation"], meta["objective"]) == (rep, obj)
+    assert f"{meta['step']:,} steps" in card_field("training")
+    conditioning = card_field("conditioning")
+    for field in ("content", "style"):  # conditioned on both, with the vocabulary sizes the card gives
+        assert f"{field} ({len(meta['labels'][field])} values)" in conditioning
+    params = int(re.search(r"([\d,]+) parameters", card_field("architecture")).group(1).replace(",", ""))
+    # weights in float32 and small extras; optimizer state (exported away) would triple the file
+    assert 4 * params < MODEL.stat().st_size < 1.3 * 4 * params
+
+
+@pytest.fixture(scope="module")
+def samples():
+    model = vmdm.load_model(MODEL)
+    return {c: model.sample(num=4, labels={"content": c}, steps=20, seed=0) for c in ("walk", "run", "bow")}
+
+
+def test_default_model_motions_stand_on_the_floor_with_human_proportions(samples):
+    for content, motions in samples.items():
+        for m in motions:
+            p = m.positions
+            assert p.shape == (64, 24, 3) and np.isfinite(p).all()
+            height = p[:, 15, 1] - p[:, [10, 11], 1].min(1)  # head above the lower foot
+            assert 1.2 < np.median(height) < 1.9, (content, np.median(height))
+            feet = p[:, [7, 8, 10, 11], 1].min(1)  # the lowest foot joint, near the floor (y = 0)
+            assert np.abs(np.median(feet)) < 0.12, (content, np.median(feet))
+
+
+def test_default_model_follows_the_content_label(samples):
+    """Walks and runs travel; a bow stays in place; runs travel faster than walks."""
+    def speed(m):  # horizontal pelvis travel, metres per second
+        return np.linalg.norm(m.positions[-1, 0, [0, 2]] - m.positions[0, 0, [0, 2]]) / (m.num_frames / m.fps)
+
+    v = {c: float(np.median([speed(m) for m in ms])) for c, ms in samples.items()}
+    print("median pelvis speed (m/s):", v)
+    assert v["walk"] > 0.5 and v["run"] > v["walk"] and v["bow"] < 0.4 * v["walk"]
