@@ -176,8 +176,16 @@ def write_markdown(rows, scores, cfg, out, scale, data, md_path):
     img = os.path.relpath(out, md_path.parent)
     img = "" if img == "." else img + "/"
     seeds = max((len(r.get("eval_seeds", [0])) for r in rows), default=1)
-    command = f"/usr/bin/python3 scripts/experiments.py --scale {scale}" + (
-        f" --steps {cfg['steps']}" if cfg["steps"] != SCALES[scale]["steps"] else "")
+    def rel(path):
+        try:
+            return os.path.relpath(path, ROOT) if pathlib.Path(path).resolve().is_relative_to(ROOT) else str(path)
+        except ValueError:
+            return str(path)
+
+    command = (f"/usr/bin/python3 scripts/experiments.py --scale {scale}"
+               + (f" --steps {cfg['steps']}" if cfg["steps"] != SCALES[scale]["steps"] else "")
+               + (" --jobs 2" if rows and rows[0].get("cores") == 1 else "")
+               + f" --out {rel(out)} --data {pathlib.Path(data).name}" + f" --markdown {rel(md_path)}")
     floors = {json.dumps(r["floor"], sort_keys=True) for r in rows}
     lines = [f"# Results ({scale} scale)", "",
              f"Data: `{pathlib.Path(data).name}` (by default Bandai-Namco dataset-1, `vmdm prepare --source bandai-namco`). "
