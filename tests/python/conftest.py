@@ -62,3 +62,24 @@ def run_vmdm(*args, check=True, timeout=600):
     if check and p.returncode != 0:
         raise AssertionError(f"vmdm {' '.join(map(str, args))} failed:\n{p.stdout}\n{p.stderr}")
     return p
+
+
+TINY_MODEL_STEPS = 20
+
+
+@pytest.fixture(scope="session")
+def bandai_data(shared_dir, tmp_path_factory):
+    """Bandai-Namco dataset-1 prepared by `vmdm prepare` (labels content and style), once per session."""
+    out = tmp_path_factory.mktemp("bandai_data") / "data.npz"
+    run_vmdm("prepare", "--source", "bandai-namco", "--input", shared_dir / "data" / "bandai-namco" / "dataset-1",
+             "--out", out, "--no-progress")
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_model(bandai_data, tmp_path_factory):
+    """A tiny rp6jr checkpoint trained TINY_MODEL_STEPS steps on bandai_data: RUN/checkpoint.pt, log, plot."""
+    run_dir = tmp_path_factory.mktemp("tiny_model") / "run"
+    run_vmdm("train", "--data", bandai_data, "--out", run_dir, "--rep", "rp6jr", "--preset", "tiny",
+             "--steps", TINY_MODEL_STEPS, "--batch", "8", "--no-progress")
+    return run_dir / "checkpoint.pt"

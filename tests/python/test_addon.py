@@ -13,7 +13,6 @@ import pytest
 
 from conftest import BUILD_PY, ROOT, run_blender
 
-VMDM = BUILD_PY.parent / "bin" / "vmdm"
 BLENDER_TESTS = ROOT / "tests" / "blender"
 CLIP = "dataset-1_walk-left_happy_001.bvh"  # 149 frames at 30 fps, sideways steps and arm swings
 
@@ -29,20 +28,6 @@ def bandai(shared_dir):
 @pytest.fixture(scope="session")
 def clip(bandai):
     return bandai / "data" / CLIP
-
-
-@pytest.fixture(scope="session")
-def tiny_model(bandai, tmp_path_factory):
-    """A checkpoint trained for 20 steps on Bandai-Namco dataset-1 (labels content and style)."""
-    if not VMDM.exists():
-        pytest.fail(f"{VMDM} is not built")
-    d = tmp_path_factory.mktemp("tiny_model")
-    for args in (["prepare", "--source", "bandai-namco", "--input", bandai, "--out", d / "data.npz", "--no-progress"],
-                 ["train", "--data", d / "data.npz", "--out", d / "run", "--rep", "rp6jr", "--preset", "tiny",
-                  "--steps", "20", "--batch", "8", "--no-progress"]):
-        proc = subprocess.run([str(VMDM), *map(str, args)], capture_output=True, text=True, timeout=600)
-        assert proc.returncode == 0, f"vmdm {args[0]} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
-    return d / "run" / "checkpoint.pt"
 
 
 def test_bake_matches_fk_and_survives_fbx(blender, tiny_model, clip, tmp_path):

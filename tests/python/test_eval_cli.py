@@ -12,12 +12,11 @@ run = run_vmdm
 
 
 @pytest.fixture(scope="module")
-def setup(shared_dir, tmp_path_factory):
+def setup(bandai_data, tiny_model, tmp_path_factory):
+    """(folder with data.npz, run/checkpoint.pt and eval.pt, the train-evaluator output)."""
     d = tmp_path_factory.mktemp("eval")
-    run("prepare", "--source", "bandai-namco", "--input", shared_dir / "data" / "bandai-namco" / "dataset-1",
-        "--out", d / "data.npz", "--no-progress")
-    run("train", "--data", d / "data.npz", "--out", d / "run", "--rep", "rp6jr", "--preset", "tiny", "--steps", "12",
-        "--batch", "8", "--no-progress")
+    (d / "data.npz").symlink_to(bandai_data)
+    (d / "run").symlink_to(tiny_model.parent, target_is_directory=True)
     p = run("train-evaluator", "--data", d / "data.npz", "--out", d / "eval.pt", "--steps", "120", "--eval-every", "60")
     return d, p
 

@@ -7,25 +7,15 @@ import numpy as np
 import pytest
 
 import vmdm
-from conftest import run_vmdm
+from conftest import TINY_MODEL_STEPS, run_vmdm
 
 run = run_vmdm
-
-
-@pytest.fixture(scope="module")
-def tiny_model(shared_dir, tmp_path_factory):
-    d = tmp_path_factory.mktemp("tiny")
-    run("prepare", "--source", "bandai-namco", "--input", shared_dir / "data" / "bandai-namco" / "dataset-1",
-        "--out", d / "data.npz", "--no-progress")
-    run("train", "--data", d / "data.npz", "--out", d / "run", "--rep", "rp6jr", "--preset", "tiny", "--steps", "12",
-        "--batch", "8", "--no-progress")
-    return d / "run" / "checkpoint.pt"
 
 
 def test_train_writes_checkpoint_log_and_plot(tiny_model):
     run_dir = tiny_model.parent
     rows = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
-    assert [r["step"] for r in rows] == list(range(1, 13))
+    assert [r["step"] for r in rows] == list(range(1, TINY_MODEL_STEPS + 1))
     assert {"diffusion", "pos", "vel", "foot", "total"} <= set(rows[0])
     assert (run_dir / "loss.png").stat().st_size > 1000
 
