@@ -62,10 +62,11 @@ def evaluate_cell(row, seeds, cfg, data, evaluator, out, core=None):
     and stores the mean and standard deviation over the seeds in the row."""
     import statistics
 
-    reports = []
+    reports, new = [], 0
     for seed in seeds:
         report = out / "runs" / (f"{row['cell']}.eval.json" if seed == 0 else f"{row['cell']}.eval.s{seed}.json")
         if not report.exists():
+            new += 1
             vmdm("eval", "--model", out / "runs" / row["cell"] / "checkpoint.pt", "--evaluator", evaluator, "--data", data,
                  "--num", cfg["num"], "--steps", cfg["ddim"], "--seed", seed, "--json", report, "--no-progress", core=core)
         reports.append(json.loads(report.read_text()))
@@ -73,8 +74,10 @@ def evaluate_cell(row, seeds, cfg, data, evaluator, out, core=None):
     row["model"] = {k: statistics.fmean(r["model"][k] for r in reports) for k in METRICS}
     row["model_std"] = {k: statistics.pstdev([r["model"][k] for r in reports]) for k in METRICS}
     row["floor"] = {k: reports[0]["real"][k] for k in METRICS}
-    row["evaluator_test_accuracy"] = reports[0]["evaluator"]["train"]["test_accuracy"]
-    return row
+    evaluator_info = reports[0]["evaluator"]
+    row["evaluator"] = {"fields": evaluator_info["fields"], "test_accuracy": evaluator_info["train"]["test_accuracy"],
+                        "chance": evaluator_info["train"]["chance_uniform"]}
+    return new
 
 
 def run_cell(name, rep, objective, geo, cfg, data, evaluator, out, results, seeds, core=None):
@@ -177,23 +180,21 @@ def write_markdown(rows, scores, cfg, out, scale, data, md_path):
     img = "" if img == "." else img + "/"
     seeds = max((len(r.get("eval_seeds", [0])) for r in rows), default=1)
     def rel(path):
-        try:
-            return os.path.relpath(path, ROOT) if pathlib.Path(path).resolve().is_relative_to(ROOT) else str(path)
-        except ValueError:
-            return str(path)
+        return os.path.relpath(path, ROOT) if pathlib.Path(path).resolve().is_relative_to(ROOT) else str(path)
 
     command = (f"/usr/bin/python3 scripts/experiments.py --scale {scale}"
                + (f" --steps {cfg['steps']}" if cfg["steps"] != SCALES[scale]["steps"] else "")
                + (" --jobs 2" if rows and rows[0].get("cores") == 1 else "")
                + f" --out {rel(out)} --data {pathlib.Path(data).name}" + f" --markdown {rel(md_path)}")
     floors = {json.dumps(r["floor"], sort_keys=True) for r in rows}
+    ev = rows[0]["evaluator"]
     lines = [f"# Results ({scale} scale)", "",
              f"Data: `{pathlib.Path(data).name}` (by default Bandai-Namco dataset-1, `vmdm prepare --source bandai-namco`). "
              f"Budget per cell: {cfg['steps']} training steps, preset `{cfg['preset']}`, batch {cfg['batch']}. "
              f"Evaluation: {cfg['num']} generated motions per seed, DDIM {cfg['ddim']} steps, no guidance, "
              + (f"mean ± standard deviation over sampling seeds 0–{seeds - 1}" if seeds > 1 else "sampling seed 0")
-             + f". Evaluator test accuracy {rows[0].get('evaluator_test_accuracy', float('nan')):.3f} (content, "
-             f"chance 0.0625). Command: `{command}`. "
+             + f". Evaluator ({', '.join(ev['fields'])}) test accuracy {ev['test_accuracy']:.3f}, chance "
+             f"{ev['chance']:.3g}. Command: `{command}`. "
              "The first row of each table is the real-vs-real floor: the training split against the test split "
              "under the same evaluator (for diversity, smoothness and foot skating it is the real data's value). "
              "Bold: the best cell of a column (lowest FID, KID; highest precision, recall, accuracy; nearest the "
@@ -288,11 +289,11 @@ def main():
     on_cores(train_and_evaluate, todo, a.jobs)
     rows = [json.loads(line) for line in results.read_text().splitlines()]
 
-    def more_seeds(row, core):  # a cell evaluated with fewer seeds before (its reports are reused)
-        evaluate_cell(row, seeds, cfg, data, evaluator, out, core)
-        print(f"{row['cell']}: evaluated with seeds {seeds}", flush=True)
+    def summarise(row, core):  # the row's numbers from its eval reports; seeds missing there are run now
+        if evaluate_cell(row, seeds, cfg, data, evaluator, out, core):
+            print(f"{row['cell']}: evaluated with seeds {seeds}", flush=True)
 
-    on_cores(more_seeds, [r for r in rows if r.get("scale") == cfg and r.get("eval_seeds") != seeds], a.jobs)
+    on_cores(summarise, [r for r in rows if r.get("scale") == cfg], a.jobs)
     results.write_text("".join(json.dumps(r) + "\n" for r in rows))
     order = [c[0] for c in cells]
     rows = sorted(done_cells(results, cfg).values(), key=lambda r: order.index(r["cell"]) if r["cell"] in order else 99)

@@ -1,6 +1,5 @@
 """models/default.pt, the model the add-on and `make demo` use: it is what its model card says, it is
 small enough to ship, and what it generates for a label moves like that label on a human body."""
-import json
 import re
 
 import numpy as np
