@@ -32,8 +32,10 @@ test: build
 bench: build
 	$(BUILD)/bin/bench_geometry
 
+# Under xvfb-run when it is there, so Workbench gets an OpenGL context even where EGL has none.
 demo: build
-	blender -b --factory-startup -noaudio --python-exit-code 1 --python scripts/demo.py -- --model models/default.pt --out out
+	$$(command -v xvfb-run >/dev/null && echo xvfb-run -a) blender -b --factory-startup -noaudio --python-exit-code 1 \
+	    --python scripts/demo.py -- --model models/default.pt --out out
 
 clean:
 	rm -rf $(BUILD)

@@ -5,7 +5,8 @@
 Motion i uses seed SEED + i and is written to DIR/<labels>_seed<S>.<ext>, so every file can be
 made again on its own, and a rerun only makes the files that are missing (existing ones are
 skipped unless --overwrite).  Files are written atomically (a temporary file, then rename): an
-interrupted run leaves no half-written file.  A summary is printed at the end; the exit status is
+interrupted run leaves no half-written file.  The rig has a mannequin body in .blend files, and
+in FBX files with --mannequin (--no-mannequin: a bare armature everywhere).  A summary is printed at the end; the exit status is
 1 when any motion failed.
 """
 import argparse
@@ -36,6 +37,8 @@ def parse_args(argv):
     p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance scale")
     p.add_argument("--smooth", type=float, default=1.0, help="Gaussian smoothing sigma in frames (0 = off)")
     p.add_argument("--frames", type=int, default=0, help="frames per motion (0: the model's window)")
+    p.add_argument("--mannequin", action=argparse.BooleanOptionalAction, default=None,
+                   help="give the rig a mannequin body and write it (default: in .blend files, not in FBX)")
     return p.parse_args(argv)
 
 
@@ -67,9 +70,10 @@ def main(argv):
     start = time.perf_counter()
     times = {"sample": 0.0, "bake": 0.0, "write": 0.0}
     written, failed = [], []
+    mannequin = args.format == "blend" if args.mannequin is None else args.mannequin
     if todo:
         bpy.ops.wm.read_factory_settings(use_empty=True)
-        rig = api.create_smpl_rig()
+        rig = api.create_smpl_rig(mannequin=mannequin, ground=args.format == "blend")
     for seed, path in todo:
         try:
             t0 = time.perf_counter()
@@ -79,7 +83,7 @@ def main(argv):
             action = bake.bake(motion, rig)
             t2 = time.perf_counter()
             if args.format == "fbx":
-                export.export_fbx(path, rig)
+                export.export_fbx(path, rig, mannequin=mannequin)
             else:
                 export.save_blend(path)
             t3 = time.perf_counter()

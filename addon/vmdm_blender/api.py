@@ -1,10 +1,11 @@
 """Scripting API for bpy scripts (``import vmdm_blender.api as vb``).
 
-    rig = vb.create_smpl_rig()
+    rig = vb.create_smpl_rig()                    # with a mannequin and the ground (mannequin=False, ground=False: without)
     for motion in vb.generate("models/default.pt", {"content": "walk"}, num=3, seed=0):
         vb.bake(motion, rig)                      # one new Action per motion
     vb.retarget_to_rig(rig, bpy.data.objects["metarig"], "rigify_metarig")
-    vb.export_fbx("/tmp/walk.fbx", rig)
+    vb.export_fbx("/tmp/walk.fbx", rig)           # mannequin=True: with the body, skinned
+    vb.configure_render(engine="AUTO"); vb.frame_camera([rig]); vb.render_frames("/tmp/frames", range(1, 65))
 
 Errors are ordinary exceptions (ValueError, OSError, vmdm's); the operators turn them into
 Blender reports.
@@ -13,12 +14,19 @@ import os
 
 import bpy
 
-from . import bake as _bake, export as _export, retarget_rig as _retarget, rig as _rig, runtime
+from . import bake as _bake, export as _export, mannequin as _mannequin, retarget_rig as _retarget, rig as _rig, runtime
+from . import stage as _stage
 
 create_smpl_rig = _rig.create_smpl_rig
 is_smpl_rig = _rig.is_smpl_rig
 bone_map_presets = _retarget.bone_map_presets
 save_blend = _export.save_blend
+create_mannequin = _mannequin.create_mannequin
+find_mannequin = _mannequin.find_mannequin
+ensure_ground = _stage.ensure_ground
+frame_camera = _stage.frame_camera
+configure_render = _stage.configure_render
+render_frames = _stage.render_frames
 
 DEFAULT_MODEL_PATH = runtime.DEFAULT_MODEL_PATH
 
@@ -75,14 +83,15 @@ def import_bvh_retargeted(path, preset, rig=None, asf=None):
     return bake(motion, rig, name=name)
 
 
-def export_fbx(path, rig=None, **overrides):
+def export_fbx(path, rig=None, mannequin=False, **overrides):
     """Writes ``rig`` (default: the active armature, else an SMPL rig in the scene) and its current
-    action to ``path`` (export.FBX_SETTINGS; ``overrides`` change them).  Returns the path."""
+    action to ``path``, with its mannequin if ``mannequin`` (export.FBX_SETTINGS; ``overrides``
+    change them).  Returns the path."""
     if rig is None:
         active = bpy.context.active_object
         rig = active if active is not None and active.type == "ARMATURE" else next(
             (o for o in bpy.context.scene.objects if is_smpl_rig(o)), None)
-    return _export.export_fbx(path, rig, **overrides)
+    return _export.export_fbx(path, rig, mannequin=mannequin, **overrides)
 
 
 def retarget_to_rig(source_rig, target_rig, bone_map="auto", twist=False):

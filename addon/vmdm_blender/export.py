@@ -11,6 +11,10 @@ FBX settings are chosen to survive other tools (Unity, Unreal, Maya, MotionBuild
   vMDM's own axes: Y up, the character facing +Z, its left at +X.  Units: Blender's metres with the
   exporter's default unit handling (``apply_scale_options='FBX_SCALE_NONE'``, UnitScaleFactor from
   the scene), so other tools read the rig at its real size.
+
+The rig's mannequin (mannequin.py) goes into an FBX only when asked (``mannequin=True``: a mesh
+skinned to the armature, one cluster per bone); other meshes parented to the rig always go.  A
+.blend copy keeps the mannequins unless ``mannequin=False``.
 """
 import os
 
@@ -43,11 +47,14 @@ def _temp_path(path):
     return os.path.join(d, f".{stem}.tmp-{os.getpid()}{ext}")
 
 
-def export_fbx(path, rig, frame_range=None, **overrides):
-    """Writes ``rig`` (with its child meshes) and its current action to ``path``.
+def export_fbx(path, rig, frame_range=None, mannequin=False, **overrides):
+    """Writes ``rig`` (with its child meshes, its mannequin only with ``mannequin``) and its
+    current action to ``path``.
 
     frame_range: (first, last); default the assigned action's range.  ``overrides`` change
     FBX_SETTINGS (e.g. ``global_scale``).  Returns the path."""
+    from .mannequin import is_mannequin
+
     if rig is None or rig.type != "ARMATURE":
         raise ValueError("export needs an armature")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -61,7 +68,7 @@ def export_fbx(path, rig, frame_range=None, **overrides):
     try:
         for o in kept[0]:
             o.select_set(False)
-        for o in [rig] + [c for c in rig.children if c.type == "MESH"]:
+        for o in [rig] + [c for c in rig.children if c.type == "MESH" and (mannequin or not is_mannequin(c))]:
             o.select_set(True)
         view_layer.objects.active = rig
         if frame_range is not None:
@@ -83,16 +90,27 @@ def export_fbx(path, rig, frame_range=None, **overrides):
     return path
 
 
-def save_blend(path, compress=True):
-    """Saves a copy of the current file to ``path`` (the open file keeps its own name)."""
+def save_blend(path, compress=True, mannequin=True):
+    """Saves a copy of the current file to ``path`` (the open file keeps its own name); without
+    ``mannequin``, the copy leaves out the rigs' mannequins (they stay in the open file)."""
+    from .mannequin import is_mannequin
+
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = _temp_path(path)
+    # Objects in no collection are not written: unlink the mannequins for the save, then put them back.
+    unlinked = [] if mannequin else [(o, list(o.users_collection)) for o in bpy.data.objects if is_mannequin(o)]
     try:
+        for obj, collections in unlinked:
+            for c in collections:
+                c.objects.unlink(obj)
         result = bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True, compress=compress, check_existing=False)
         if "FINISHED" not in result:
             raise RuntimeError(f"could not save {path}")
         os.replace(tmp, path)
     finally:
+        for obj, collections in unlinked:
+            for c in collections:
+                c.objects.link(obj)
         if os.path.exists(tmp):
             os.remove(tmp)
     return path

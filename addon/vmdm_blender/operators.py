@@ -6,7 +6,7 @@ import threading
 import traceback
 
 import bpy
-from bpy.props import EnumProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import runtime
@@ -34,7 +34,8 @@ def _armature_target(context):
 
 
 class VMDM_OT_create_smpl_rig(bpy.types.Operator):
-    """Add an SMPL armature (24 bones, T rest pose, Z up) at the world origin"""
+    """Add an SMPL armature (24 bones, T rest pose, Z up) at the world origin, with a mannequin
+    and the ground plane as the panel's settings say"""
     bl_idname = "vmdm.create_smpl_rig"
     bl_label = "Create SMPL Rig"
     bl_options = {"REGISTER", "UNDO"}
@@ -44,10 +45,36 @@ class VMDM_OT_create_smpl_rig(bpy.types.Operator):
 
         try:
             _ensure_object_mode(context)
-            obj = rig.create_smpl_rig()
+            obj = rig.create_smpl_rig(**context.scene.vmdm.rig_options())
         except Exception as e:
             return report_error(self, e, "Create SMPL rig")
         self.report({"INFO"}, f"Created SMPL rig '{obj.name}'")
+        return {"FINISHED"}
+
+
+class VMDM_OT_add_mannequin(bpy.types.Operator):
+    """Give the selected SMPL rigs a mannequin body (rigs that have one keep it)"""
+    bl_idname = "vmdm.add_mannequin"
+    bl_label = "Add Mannequin"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from . import mannequin, rig
+
+        rigs = [o for o in {context.active_object, *context.selected_objects} if rig.is_smpl_rig(o)]
+        if not rigs:
+            self.report({"ERROR"}, "Add mannequin: select an SMPL rig")
+            return {"CANCELLED"}
+        made = []
+        try:
+            _ensure_object_mode(context)
+            for r in rigs:
+                if mannequin.find_mannequin(r) is None:
+                    mannequin.create_mannequin(r)
+                    made.append(r.name)
+        except Exception as e:
+            return report_error(self, e, "Add mannequin")
+        self.report({"INFO"}, f"Mannequin added to {', '.join(made)}" if made else "The selected rigs have mannequins")
         return {"FINISHED"}
 
 
@@ -63,7 +90,7 @@ class SampleJob:
         vmdm = runtime.get_vmdm()
         self.request = request
         self.token = vmdm.CancelToken()
-        self.done, self.total = 0, max(1, request["num"] * (request["steps"] if request["sampler"] == "ddim" else 1000))
+        self.done, self.total = 0, max(1, request["steps"] if request["sampler"] == "ddim" else 1000)
         self.motions, self.error, self.cancelled = None, None, False
         self.thread = threading.Thread(target=self._run, name="vmdm-sample", daemon=True)
 
@@ -130,7 +157,7 @@ class VMDM_OT_generate_motion(bpy.types.Operator):
         _ensure_object_mode(context)
         target = bpy.data.objects.get(self._rig_name) if self._rig_name else None
         if target is None or not rig.is_smpl_rig(target):
-            target = rig.create_smpl_rig()
+            target = rig.create_smpl_rig(**context.scene.vmdm.rig_options())
         actions = [bake.bake(m, target) for m in motions]
         target.animation_data.action = actions[0]
         names = ", ".join(a.name for a in actions)
@@ -271,7 +298,7 @@ class VMDM_OT_import_bvh_retargeted(bpy.types.Operator, ImportHelper):
                 raise FileNotFoundError(f"no such file: '{path}'")
             motion = vmdm.retarget(path, vmdm_preset, asf=asf)
             _ensure_object_mode(context)
-            target = rig.find_smpl_rig(context) or rig.create_smpl_rig()
+            target = rig.find_smpl_rig(context) or rig.create_smpl_rig(**context.scene.vmdm.rig_options())
             name = bake.action_name(prefix=os.path.splitext(os.path.basename(path))[0])
             action = bake.bake(motion, target, name=name)
         except Exception as e:
@@ -326,6 +353,8 @@ class VMDM_OT_export_fbx(bpy.types.Operator, ExportHelper):
 
     filename_ext = ".fbx"
     filter_glob: StringProperty(default="*.fbx", options={"HIDDEN"})
+    include_mannequin: BoolProperty(name="Include Mannequin", default=False,
+                                    description="Also write the rig's mannequin, as a mesh skinned to the armature")
 
     def execute(self, context):
         from . import export
@@ -335,7 +364,7 @@ class VMDM_OT_export_fbx(bpy.types.Operator, ExportHelper):
             if target is None:
                 raise ValueError("select the armature to export")
             _ensure_object_mode(context)
-            export.export_fbx(bpy.path.abspath(self.filepath), target)
+            export.export_fbx(bpy.path.abspath(self.filepath), target, mannequin=self.include_mannequin)
         except Exception as e:
             return report_error(self, e, "Export FBX")
         self.report({"INFO"}, f"Wrote {self.filepath}")
@@ -349,13 +378,15 @@ class VMDM_OT_export_blend(bpy.types.Operator, ExportHelper):
 
     filename_ext = ".blend"
     filter_glob: StringProperty(default="*.blend", options={"HIDDEN"})
+    include_mannequin: BoolProperty(name="Include Mannequins", default=True,
+                                    description="Keep the rigs' mannequins in the copy (off: the rigs alone)")
 
     def execute(self, context):
         from . import export
 
         try:
             _ensure_object_mode(context)
-            export.save_blend(bpy.path.abspath(self.filepath))
+            export.save_blend(bpy.path.abspath(self.filepath), mannequin=self.include_mannequin)
         except Exception as e:
             return report_error(self, e, "Save .blend")
         self.report({"INFO"}, f"Wrote {self.filepath}")
@@ -364,6 +395,7 @@ class VMDM_OT_export_blend(bpy.types.Operator, ExportHelper):
 
 classes = (
     VMDM_OT_create_smpl_rig,
+    VMDM_OT_add_mannequin,
     VMDM_OT_generate_motion,
     VMDM_OT_cancel_generation,
     VMDM_OT_reload_model,

@@ -74,6 +74,10 @@ class VMDM_PT_generate(bpy.types.Panel):
             row.enabled = meta is not None
             row.operator("vmdm.generate_motion", icon="PLAY")
         layout.operator("vmdm.create_smpl_rig", icon="OUTLINER_OB_ARMATURE")
+        row = layout.row(align=True)
+        row.prop(settings, "add_mannequin", toggle=True, icon="OUTLINER_OB_MESH")
+        row.prop(settings, "add_ground", toggle=True, icon="MESH_GRID")
+        row.operator("vmdm.add_mannequin", text="", icon="ADD")
 
 
 class VMDM_PT_import_retarget(bpy.types.Panel):

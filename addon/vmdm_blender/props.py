@@ -83,8 +83,18 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
     retarget_twist: BoolProperty(name="Transfer Twist", default=False,
                                  description="Also copy each bone's twist about its own axis from SMPL (head turns, "
                                              "forearm roll); off: only bone directions, twist follows the parent")
+    add_mannequin: BoolProperty(name="Mannequin", default=True,
+                                description="Give new SMPL rigs a mannequin body (one rigid part per bone), so the "
+                                            "motion can be seen and rendered")
+    add_ground: BoolProperty(name="Ground Plane", default=True,
+                             description="With a new SMPL rig, add a checkered ground plane at the motions' floor "
+                                         "(z = 0), once per scene")
     retarget_source: PointerProperty(name="SMPL Rig", type=bpy.types.Object, poll=_is_armature,
                                      description="The SMPL armature whose action is transferred (empty: the selected SMPL rig)")
+
+    def rig_options(self):
+        """Keyword arguments for rig.create_smpl_rig from these settings."""
+        return dict(mannequin=self.add_mannequin, ground=self.add_ground)
 
     def labels(self):
         """{field: value} of the chosen labels ('any' ones left out)."""

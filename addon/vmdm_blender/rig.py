@@ -60,9 +60,10 @@ def find_smpl_rig(context):
     return None
 
 
-def create_smpl_rig(name="SMPL", collection=None):
+def create_smpl_rig(name="SMPL", collection=None, mannequin=True, ground=True):
     """Creates and returns an SMPL armature object in its rest (T) pose, linked to ``collection``
-    (default: the active collection) and made active."""
+    (default: the active collection) and made active; with ``mannequin``, its mannequin mesh
+    (mannequin.py), with ``ground``, the scene's ground plane unless it has one (stage.py)."""
     names, parents, rest = smpl_skeleton()
     context = bpy.context
     if context.object is not None and context.object.mode != "OBJECT":
@@ -104,4 +105,12 @@ def create_smpl_rig(name="SMPL", collection=None):
     bpy.ops.object.mode_set(mode="OBJECT")
     for pb in obj.pose.bones:
         pb.rotation_mode = "QUATERNION"
+    if mannequin:
+        from . import mannequin as body
+
+        body.create_mannequin(obj)
+    if ground:
+        from . import stage
+
+        stage.ensure_ground(context.scene)
     return obj

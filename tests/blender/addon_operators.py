@@ -89,7 +89,8 @@ select(rig)
 expect_ok("generate_onto_selected_rig", "generate_motion", "INVOKE_DEFAULT")  # background: runs synchronously
 results["existing_action_untouched"] = dict(
     ok=keep_name in bpy.data.actions and [tuple(k.co) for fc in keep.fcurves for k in fc.keyframe_points] == snapshot
-    and keep.use_fake_user and rig.animation_data.action != keep and len(bpy.data.objects) == 1)
+    and keep.use_fake_user and rig.animation_data.action != keep
+    and sum(1 for o in bpy.data.objects if o.type == "ARMATURE") == 1)
 
 # Undo removes what Generate made.
 n_actions, rig_name = len(bpy.data.actions), rig.name
