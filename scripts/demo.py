@@ -4,10 +4,11 @@ Blender renders (out/demo.mp4, out/demo.gif, one frame as out/demo_frame.png), a
 they are.
 
     blender -b --factory-startup --python scripts/demo.py -- [--model models/default.pt] [--out out]
-        [--preview blender|matplotlib|none] [--engine auto|workbench|cycles] [--size 480x270] [--frame-step 2]
+        [--preview blender|matplotlib|none] [--engine auto|workbench|cycles] [--size WxH] [--frame-step N]
 
-The preview renders with Workbench when Blender can make an OpenGL context, else with Cycles on
-the CPU (few samples, no denoising); --preview matplotlib draws the stick-figure video instead.
+The preview renders with Workbench when Blender can make an OpenGL context (480x270, every 2nd
+frame), else with Cycles on the CPU (8 samples, no denoising, 384x216, every 4th frame: ~1 s a
+frame on 2 cores); --preview matplotlib draws the stick-figure video instead.
 """
 import argparse
 import os
@@ -38,16 +39,23 @@ def parse_args(argv):
                     help="blender: rendered by Blender (default); matplotlib: stick figures")
     ap.add_argument("--engine", choices=("auto", "workbench", "cycles"), default="auto",
                     help="auto: Workbench when OpenGL works, else Cycles (CPU)")
-    ap.add_argument("--size", default="480x270", help="preview resolution WIDTHxHEIGHT")
-    ap.add_argument("--frame-step", type=int, default=2, help="render every Nth frame (the video plays at fps / N)")
+    ap.add_argument("--size", help="preview resolution WIDTHxHEIGHT (default: 480x270 Workbench, 384x216 Cycles)")
+    ap.add_argument("--frame-step", type=int, help="render every Nth frame, played at fps / N (default: 2 Workbench, "
+                                                   "4 Cycles)")
     ap.add_argument("--samples", type=int, default=8, help="Cycles samples per pixel")
     args = ap.parse_args(argv)
-    try:
-        args.size = tuple(int(v) for v in args.size.lower().split("x"))
-        assert len(args.size) == 2 and min(args.size) > 0
-    except (ValueError, AssertionError):
-        ap.error(f"--size takes WIDTHxHEIGHT, got '{args.size}'")
+    if args.size is not None:
+        try:
+            args.size = tuple(int(v) for v in args.size.lower().split("x"))
+            assert len(args.size) == 2 and min(args.size) > 0
+        except (ValueError, AssertionError):
+            ap.error(f"--size takes WIDTHxHEIGHT, got '{args.size}'")
+    if args.frame_step is not None and args.frame_step < 1:
+        ap.error("--frame-step must be at least 1")
     return args
+
+
+PREVIEW_DEFAULTS = {"WORKBENCH": ((480, 270), 2), "CYCLES": ((384, 216), 4)}  # size, frame step
 
 
 def add_caption(text, x, scene):
@@ -60,7 +68,7 @@ def add_caption(text, x, scene):
     curve.body = text
     curve.size = 0.4
     obj = bpy.data.objects.new(curve.name, curve)
-    obj.location = (x + 0.2, 0.7, 0.002)
+    obj.location = (x + 0.2, 1.3, 0.002)
     obj.rotation_euler = (0.0, 0.0, math.radians(90.0))
     curve.materials.append(stage.material("vMDM Caption", (0.08, 0.08, 0.09, 1.0)))
     scene.collection.objects.link(obj)
@@ -85,13 +93,13 @@ def blender_preview(args, scene, engine):
     import vmdm_blender.api as vb
 
     t = time.time()
-    frames = list(range(scene.frame_start, scene.frame_end + 1, max(1, args.frame_step)))
+    frames = list(range(scene.frame_start, scene.frame_end + 1, args.frame_step))
     frames_dir = os.path.join(args.out, "demo_frames")
     shutil.rmtree(frames_dir, ignore_errors=True)
     paths = vb.render_frames(frames_dir, frames, scene)
     still = os.path.join(args.out, "demo_frame.png")
     shutil.copyfile(paths[len(paths) // 2], still)
-    fps = scene.render.fps / scene.render.fps_base / max(1, args.frame_step)
+    fps = scene.render.fps / scene.render.fps_base / args.frame_step
     outputs = encode(frames_dir, fps, os.path.join(args.out, "demo.mp4"), os.path.join(args.out, "demo.gif"))
     shutil.rmtree(frames_dir, ignore_errors=True)
     print(f"demo: rendered {len(frames)} frames at {args.size[0]}x{args.size[1]} with {engine.title()} "
@@ -136,7 +144,10 @@ def main(argv):
         captions.append(add_caption(titles[-1], SPACING * i, scene))
     # demo.blend opens ready to render (F12); without a Blender preview, no OpenGL probe is needed.
     engine = vb.configure_render(scene, engine=args.engine.upper() if args.preview == "blender" else "WORKBENCH",
-                                 resolution=args.size, samples=args.samples)
+                                 samples=args.samples)
+    size, step = PREVIEW_DEFAULTS[engine]
+    args.size, args.frame_step = args.size or size, args.frame_step or step
+    scene.render.resolution_x, scene.render.resolution_y = args.size
     vb.frame_camera(rigs + captions, scene=scene, direction=VIEW_DIRECTION)  # demo.blend opens with a camera on all of them
     blend = os.path.join(args.out, "demo.blend")
     fbx = os.path.join(args.out, "demo.fbx")

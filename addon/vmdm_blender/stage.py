@@ -201,10 +201,10 @@ def configure_render(scene=None, engine="AUTO", resolution=(640, 360), samples=1
         bg = scene.world.node_tree.nodes.get("Background")
         if bg is not None:
             bg.inputs["Color"].default_value = (*BACKGROUND, 1.0)
-            bg.inputs["Strength"].default_value = 1.0
+            bg.inputs["Strength"].default_value = 0.5
         if not any(o.type == "LIGHT" for o in scene.objects):
             sun = bpy.data.objects.new("vMDM Sun", bpy.data.lights.new("vMDM Sun", "SUN"))
-            sun.data.energy = 3.0
+            sun.data.energy = 1.5
             sun.data.angle = math.radians(3.0)
             sun.rotation_euler = (math.radians(40.0), 0.0, math.radians(30.0))
             scene.collection.objects.link(sun)
