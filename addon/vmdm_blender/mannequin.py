@@ -213,5 +213,4 @@ def create_mannequin(rig, name=None):
     mod.object = rig
     mod.use_vertex_groups = True
     mod.use_bone_envelopes = False
-    obj.hide_select = False
     return obj

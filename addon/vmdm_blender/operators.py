@@ -27,10 +27,11 @@ def _ensure_object_mode(context):
 
 
 def _armature_target(context):
-    """The active armature, else a selected one, else None."""
-    if context.active_object is not None and context.active_object.type == "ARMATURE":
-        return context.active_object
-    return next((o for o in context.selected_objects if o.type == "ARMATURE"), None)
+    """The active armature (or the rig of the active mannequin), else a selected one, else None."""
+    from .rig import rig_of
+
+    candidates = [rig_of(o) for o in [context.active_object, *context.selected_objects] if o is not None]
+    return next((o for o in candidates if o.type == "ARMATURE"), None)
 
 
 class VMDM_OT_create_smpl_rig(bpy.types.Operator):
@@ -330,7 +331,8 @@ class VMDM_OT_retarget_to_rig(bpy.types.Operator):
             if target is None:
                 raise ValueError("select your armature (the target) as the active object")
             source = settings.retarget_source if rig.is_smpl_rig(settings.retarget_source) else None
-            source = source or next((o for o in context.selected_objects if rig.is_smpl_rig(o) and o != target), None)
+            selected = [rig.rig_of(o) for o in context.selected_objects]
+            source = source or next((o for o in selected if rig.is_smpl_rig(o) and o != target), None)
             if source is None:
                 raise ValueError("select the SMPL rig too, or set 'SMPL Rig' in the panel")
             _ensure_object_mode(context)

@@ -50,13 +50,18 @@ def is_smpl_rig(obj):
     return all(n in bones for n in names)
 
 
+def rig_of(obj):
+    """``obj``, or the rig whose mannequin it is (clicking on the body selects the mesh)."""
+    from .mannequin import is_mannequin
+
+    return obj.parent if is_mannequin(obj) and obj.parent is not None else obj
+
+
 def find_smpl_rig(context):
-    """The active object if it is an SMPL rig, else a selected one, else None."""
-    if is_smpl_rig(context.active_object):
-        return context.active_object
-    for obj in context.selected_objects:
-        if is_smpl_rig(obj):
-            return obj
+    """The active object if it is an SMPL rig (or its mannequin), else a selected one, else None."""
+    for obj in [context.active_object, *context.selected_objects]:
+        if obj is not None and is_smpl_rig(rig_of(obj)):
+            return rig_of(obj)
     return None
 
 

@@ -175,6 +175,19 @@ bpy.ops.vmdm.generate_motion()
 gen_rig = bpy.context.view_layer.objects.active
 gen_err = follow_errors(gen_rig, mannequin.find_mannequin(gen_rig), [1, 20, 40, scene.frame_end]) \
     if mannequin_ok(gen_rig) else {}
+# Clicking on the body selects the mannequin: Generate then bakes onto its rig, not a new one.
+for o in bpy.context.selected_objects:
+    o.select_set(False)
+gen_body = mannequin.find_mannequin(gen_rig) if mannequin_ok(gen_rig) else None
+if gen_body is not None:
+    gen_body.select_set(True)
+    bpy.context.view_layer.objects.active = gen_body
+    n_rigs, first_action = sum(1 for o in bpy.data.objects if o.type == "ARMATURE"), gen_rig.animation_data.action
+    bpy.ops.vmdm.generate_motion()
+    check("generate_onto_selected_mannequin", sum(1 for o in bpy.data.objects if o.type == "ARMATURE") == n_rigs
+          and gen_rig.animation_data.action != first_action)
+else:
+    check("generate_onto_selected_mannequin", False)
 check("generate_rig_has_mannequin", mannequin_ok(gen_rig) and gen_err["centre_err"] < 1e-3
       and gen_err["vertex_err"] < 1e-3 and len(grounds()) == 1, **gen_err)
 if clip:
