@@ -158,6 +158,14 @@ bpy.context.view_layer.objects.active = bare
 bpy.ops.vmdm.add_mannequin()
 bpy.ops.vmdm.add_mannequin()  # a second time: still one
 check("add_mannequin_operator", mannequin_ok(bare) and sum(1 for c in bare.children if mannequin.is_mannequin(c)) == 1)
+for o in bpy.context.selected_objects:
+    o.select_set(False)
+bpy.context.view_layer.objects.active = None
+try:
+    bpy.ops.vmdm.add_mannequin()
+    check("add_mannequin_reports_no_rig", False)
+except RuntimeError as e:  # an ERROR report, not a traceback
+    check("add_mannequin_reports_no_rig", "select an SMPL rig" in str(e) and "Traceback" not in str(e), message=str(e))
 
 other = bpy.data.scenes.new("Other")
 other_ground = stage.ensure_ground(other)

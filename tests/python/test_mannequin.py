@@ -43,7 +43,7 @@ def test_mannequin_follows_bones_and_options(blender, tmp_path):
           f"frames {f['frames']}: part centres within {f['centre_err'] * 1e3:.5f} mm of their bones' transforms, "
           f"vertices within {f['vertex_err'] * 1e3:.5f} mm, capsule centres {f['axis_err'] * 1e3:.5f} mm off the bone axes")
     expected = {"vertex_groups_are_smpl_bones", "parts_follow_bones", "ground_once", "api_skip", "setting_skip",
-                "add_mannequin_operator", "ground_per_scene", "generate_rig_has_mannequin", "generate_onto_selected_mannequin", "blend_save_keeps_open_file",
+                "add_mannequin_operator", "add_mannequin_reports_no_rig", "ground_per_scene", "generate_rig_has_mannequin", "generate_onto_selected_mannequin", "blend_save_keeps_open_file",
                 "fbx_option", "blend_option", "batch_blend_has_mannequin", "batch_fbx_has_mannequin"}
     if CLIP.is_file():
         expected.add("bvh_rig_has_mannequin")
