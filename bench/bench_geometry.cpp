@@ -12,6 +12,6 @@ int main(int argc, char** argv) {
             std::cout << "bench_geometry: FK and encode/decode throughput (frames/s), 64 x 64 frames, JSON on stdout\n";
             return 0;
         }
-    vmdm::configure_threads();
+    vmdm::configure_runtime();
     std::cout << vmdm::bench_fk().dump(2) << std::endl;
 }

@@ -38,11 +38,12 @@ def push_undo(message):
 
 
 def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddim", steps=50, eta=0.0,
-             guidance=1.0, smooth=1.0, progress=None, cancel=None):
-    """Samples ``num`` motions; motion i uses seed ``seed + i`` (so any one of them can be made
-    again alone) and gets a ``.seed`` attribute.  labels: {field: value}; fields left out or set to
-    None are unconditioned.  progress(done, total) counts denoising steps over all motions; cancel
-    is a vmdm.CancelToken.  Runs without Blender data: safe to call from a worker thread."""
+             guidance=1.0, smooth=1.0, progress=None, cancel=None, precision="fp32"):
+    """Samples ``num`` motions in one batched call; motion i uses seed ``seed + i`` (so any one of
+    them can be made again alone) and gets a ``.seed`` attribute.  labels: {field: value}; fields
+    left out or set to None are unconditioned.  progress(done, total) counts denoising steps; cancel
+    is a vmdm.CancelToken; precision "fp32" or "bf16".  Runs without Blender data: safe to call
+    from a worker thread."""
     model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
     labels = {k: v for k, v in (labels or {}).items() if v not in (None, "")}
     vocab = model.labels
@@ -51,15 +52,11 @@ def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddi
             raise ValueError(f"the model has no label field '{field}' (fields: {', '.join(vocab) or 'none'})")
         if value not in vocab[field]:
             raise ValueError(f"'{value}' is not a {field} of this model (known: {', '.join(vocab[field])})")
-    motions = []
-    for i in range(num):
-        step_progress = None
-        if progress is not None:
-            step_progress = lambda done, total, i=i: progress(i * total + done, num * total)  # noqa: E731
-        m = model.sample(num=1, labels=labels, sampler=sampler, steps=steps, eta=eta, guidance=guidance,
-                         seed=seed + i, smooth=smooth, frames=frames, progress=step_progress, cancel=cancel)[0]
+    motions = model.sample(num=num, labels=labels, sampler=sampler, steps=steps, eta=eta, guidance=guidance,
+                           seed=seed, smooth=smooth, frames=frames, progress=progress, cancel=cancel,
+                           precision=precision)
+    for i, m in enumerate(motions):
         m.seed = seed + i
-        motions.append(m)
     return motions
 
 

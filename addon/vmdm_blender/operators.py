@@ -120,7 +120,7 @@ def _request(settings):
     runtime.model_meta(path)  # a clear message now rather than from the worker thread
     return dict(model_path=path, labels=settings.labels(), num=settings.num, seed=settings.seed,
                 frames=settings.frames, sampler=settings.sampler, steps=settings.steps,
-                guidance=settings.guidance, smooth=settings.smooth)
+                guidance=settings.guidance, smooth=settings.smooth, precision=settings.precision)
 
 
 def _tag_redraw(context):

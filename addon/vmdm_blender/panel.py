@@ -55,6 +55,7 @@ class VMDM_PT_generate(bpy.types.Panel):
         sub.enabled = settings.sampler == "ddim"
         sub.prop(settings, "steps")
         col.prop(settings, "guidance")
+        col.prop(settings, "precision")
         col.prop(settings, "smooth")
         col.prop(settings, "seed")
         col.prop(settings, "num")

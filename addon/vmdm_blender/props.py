@@ -74,6 +74,10 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
     steps: IntProperty(name="Steps", default=50, min=1, max=1000, description="DDIM denoising steps")
     guidance: FloatProperty(name="Guidance", default=1.0, min=0.0, soft_max=10.0,
                             description="Classifier-free guidance scale (1 = conditional only)")
+    precision: EnumProperty(name="Precision", default="fp32", items=[
+        ("fp32", "FP32", "Full precision"),
+        ("bf16", "BF16", "Network products in bfloat16: about twice as fast on CPUs with AVX-512-BF16 or AMX"),
+    ])
     seed: IntProperty(name="Seed", default=0, min=0, description="Variation i uses seed + i")
     smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=5.0,
                           description="Temporal Gaussian filter sigma in frames (0 = off)")

@@ -15,7 +15,7 @@ namespace vmdm::cli {
 
 namespace {
 struct EvalArgs {
-    std::string model, evaluator, data, json, device = "cpu";
+    std::string model, evaluator, data, json, device = "cpu", precision = "fp32";
     EvalConfig config;
     bool no_progress = false;
 };
@@ -49,9 +49,13 @@ void add_eval_command(CLI::App& app) {
     cmd->add_option("--contact-height", a->config.contact_height, "foot skating: contact height above the floor, m")->capture_default_str();
     cmd->add_option("--json", a->json, "write the report as JSON");
     cmd->add_option("--device", a->device, "cpu or cuda (where LibTorch has CUDA)")->capture_default_str();
+    cmd->add_option("--precision", a->precision, "fp32 or bf16 (the sampler's matrix products)")
+        ->check(CLI::IsMember({"fp32", "bf16"}))
+        ->capture_default_str();
     cmd->add_flag("--no-progress", a->no_progress, "no progress line");
     cmd->callback([a] {
-        configure_threads();
+        configure_runtime();
+        a->config.sample.precision = precision_from_name(a->precision);
         const at::Device device(a->device);
         auto model = MotionModel::load(a->model, device);
         auto evaluator = Evaluator::load(a->evaluator, device);

@@ -99,7 +99,7 @@ void add_prepare_command(CLI::App& app) {
     cmd->add_flag("--no-progress", args->no_progress, "Do not draw the progress bar");
 
     cmd->callback([args]() {
-        configure_threads();
+        configure_runtime();
         auto& a = *args;
         a.source.up = up_axis_from_name(a.up);
         a.source.humanml3d_fps = a.source.humanact12_fps = a.input_fps;

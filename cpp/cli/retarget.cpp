@@ -33,7 +33,7 @@ void add_retarget_command(CLI::App& app) {
     cmd->add_option("--out", a->out, "output .npz (motion file) or .bvh (SMPL skeleton)")->required();
     cmd->add_option("--length-scale", a->length_scale, "BVH: metres per file unit (default: detect cm/m/mm)");
     cmd->callback([a] {
-        configure_threads();
+        configure_runtime();
         const auto ext = fs::path(a->out).extension().string();
         if (ext != ".npz" && ext != ".bvh") throw std::invalid_argument("--out must end in .npz or .bvh, got '" + a->out + "'");
         const bool amc = fs::path(a->input).extension() == ".amc";

@@ -10,6 +10,7 @@
 #include "vmdm/diffusion/sampler.h"
 #include "vmdm/io/bvh.h"
 #include "vmdm/io/npz.h"
+#include "vmdm/progress.h"
 #include "vmdm/runtime.h"
 
 namespace fs = std::filesystem;
@@ -18,7 +19,7 @@ namespace vmdm::cli {
 
 namespace {
 struct SampleArgs {
-    std::string model, out;
+    std::string model, out, precision = "fp32";
     std::vector<std::string> labels;
     SampleConfig config;
     bool no_progress = false;
@@ -67,9 +68,14 @@ void add_sample_command(CLI::App& app) {
     cmd->add_option("--smooth", a->config.smooth_sigma, "Gaussian filter sigma in frames (0 = off)")->capture_default_str();
     cmd->add_option("--frames", a->config.frames, "frames per motion (default: the model's window)");
     cmd->add_option("--ik-refine", a->config.ik_refine_iterations, "jp models: gradient IK steps after the closed form");
+    cmd->add_option("--precision", a->precision,
+                    "fp32, or bf16: the network's matrix products in bfloat16 (fp32 accumulation), ~2x faster on CPUs "
+                    "with AVX-512-BF16 or AMX")
+        ->check(CLI::IsMember({"fp32", "bf16"}))
+        ->capture_default_str();
     cmd->add_flag("--no-progress", a->no_progress, "no progress bar");
     cmd->callback([a] {
-        configure_threads();
+        configure_runtime();
         for (const auto& l : a->labels) {
             auto eq = l.find('=');
             if (eq == std::string::npos || eq == 0)
@@ -80,17 +86,18 @@ void add_sample_command(CLI::App& app) {
         if (ext != ".npz" && ext != ".bvh") throw std::invalid_argument("--out must end in .npz or .bvh, got '" + a->out + "'");
         auto model = MotionModel::load(a->model);
         auto t0 = std::chrono::steady_clock::now();
+        std::unique_ptr<ProgressBar> bar;
         SampleProgress progress;
         if (!a->no_progress)
             progress = [&](int64_t done, int64_t total) {
-                const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-                std::fprintf(stderr, "\rsample %lld/%lld steps, %.1f steps/s", static_cast<long long>(done),
-                             static_cast<long long>(total), done / std::max(el, 1e-9));
-                if (done == total) std::fprintf(stderr, "\n");
+                if (!bar) bar = std::make_unique<ProgressBar>("sample", total, "steps");
+                bar->tick(done - bar->done());
             };
+        a->config.precision = precision_from_name(a->precision);
         auto result = sample(*model, a->config, progress);
+        bar.reset();
         nlohmann::json settings = {{"model", a->model}, {"sampler", a->config.sampler}, {"steps", a->config.steps},
-                                   {"eta", a->config.eta}, {"guidance", a->config.guidance}, {"seed", a->config.seed},
+                                   {"eta", a->config.eta}, {"guidance", a->config.guidance}, {"seed", a->config.seed}, {"precision", a->precision},
                                    {"smooth", a->config.smooth_sigma}, {"num", a->config.num},
                                    {"frames", result.motions[0].num_frames}, {"labels", a->config.labels},
                                    {"representation", representation_name(model->meta.representation)},

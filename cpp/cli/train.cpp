@@ -43,11 +43,15 @@ void add_train_command(CLI::App& app) {
     cmd->add_option("--labels", *labels, "comma-separated label fields to condition on (default: all in the data; 'none': unconditional)");
     cmd->add_option("--max-windows", c->max_windows, "use only the first N training windows");
     cmd->add_option("--checkpoint-every", c->checkpoint_every, "steps between checkpoints (0: only at the end)")->capture_default_str();
+    cmd->add_option("--precision", c->precision,
+                    "fp32, or bf16: matrix products in bfloat16 with fp32 master weights and accumulation (autocast)")
+        ->check(CLI::IsMember({"fp32", "bf16"}))
+        ->capture_default_str();
     cmd->add_option("--device", c->device, "cpu or cuda (where LibTorch has CUDA)")->capture_default_str();
     cmd->add_flag("--resume", c->resume, "continue the run in --out from its checkpoint");
     cmd->add_flag("--no-progress", *no_progress, "no progress bar");
     cmd->callback([c, no_geo, no_progress, labels] {
-        configure_threads();
+        configure_runtime();
         c->geo_loss = !*no_geo;
         c->progress = !*no_progress;
         c->label_fields.clear();

@@ -41,7 +41,7 @@ void add_train_evaluator_command(CLI::App& app) {
     cmd->add_option("--device", a->config.device, "cpu or cuda (where LibTorch has CUDA)")->capture_default_str();
     cmd->add_flag("--quiet", a->quiet, "no progress lines");
     cmd->callback([a] {
-        configure_threads();
+        configure_runtime();
         a->config.fields.clear();
         std::string rest = a->fields;
         while (!rest.empty()) {

@@ -2,13 +2,31 @@
 
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
+#include <sys/resource.h>
+#include <unistd.h>
 
+#include <algorithm>
+#include <array>
+#include <atomic>
 #include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <map>
+#include <memory>
 
+#include "vmdm/data/prepare.h"
+#include "vmdm/diffusion/gemm.h"
 #include "vmdm/diffusion/sampler.h"
 #include "vmdm/diffusion/trainer.h"
 #include "vmdm/geometry/kinematics.h"
 #include "vmdm/geometry/representations.h"
+#include "vmdm/runtime.h"
+
+#ifndef VMDM_SOURCE_DIR_STR
+#define VMDM_SOURCE_DIR_STR "."
+#endif
+
+namespace fs = std::filesystem;
 
 namespace vmdm {
 
@@ -27,23 +45,182 @@ double best_seconds(int repeats, Fn&& fn) {
     return best;
 }
 
-std::unique_ptr<MotionModel> random_model(const std::string& preset, Representation rep, Objective objective) {
+double median(std::vector<double> v) {
+    if (v.empty()) return 0;
+    std::sort(v.begin(), v.end());
+    return v[v.size() / 2];
+}
+
+// CPU seconds (user, system) of this process so far, and its peak RSS in MiB.
+struct Usage {
+    double user = 0, sys = 0, max_rss_mib = 0;
+    static Usage now() {
+        rusage r{};
+        getrusage(RUSAGE_SELF, &r);
+        return {r.ru_utime.tv_sec + r.ru_utime.tv_usec * 1e-6, r.ru_stime.tv_sec + r.ru_stime.tv_usec * 1e-6, r.ru_maxrss / 1024.0};
+    }
+};
+nlohmann::json usage_between(const Usage& a, const Usage& b) {
+    const double user = b.user - a.user, sys = b.sys - a.sys;
+    return {{"user_cpu_s", user}, {"system_cpu_s", sys}, {"system_share", sys / std::max(1e-9, user + sys)},
+            {"peak_rss_mib", b.max_rss_mib}};
+}
+
+// A randomly initialised model of the benchmark's shape: rp6jr (150 features, the paper's
+// representation), v objective, two label fields (timing does not depend on the weights).
+std::unique_ptr<MotionModel> random_model(const std::string& preset) {
     ModelMeta meta;
-    meta.representation = rep;
-    meta.objective = objective;
+    meta.representation = Representation::RP6JR;
+    meta.objective = Objective::V;
     meta.net = DenoiserConfig::preset(preset);
-    meta.net.feature_dim = feature_dim(rep, 24);
+    meta.net.feature_dim = feature_dim(meta.representation, 24);
     meta.label_fields = {"content", "style"};
     meta.vocabularies = {std::vector<std::string>(10, "c"), std::vector<std::string>(7, "s")};
+    for (int i = 0; i < 10; ++i) meta.vocabularies[0][i] += std::to_string(i);
+    for (int i = 0; i < 7; ++i) meta.vocabularies[1][i] += std::to_string(i);
     meta.net.label_sizes = {10, 7};
+    at::manual_seed(0);
     return std::make_unique<MotionModel>(meta, at::zeros({meta.net.feature_dim}), at::ones({meta.net.feature_dim}));
+}
+
+// Runs a shell command, returns its stdout (empty on failure) and exit status.
+std::pair<std::string, int> run_command(const std::string& cmd) {
+    std::string out;
+    FILE* pipe = ::popen(cmd.c_str(), "r");
+    if (!pipe) return {"", -1};
+    std::array<char, 4096> buf{};
+    while (size_t n = std::fread(buf.data(), 1, buf.size(), pipe)) out.append(buf.data(), n);
+    const int status = ::pclose(pipe);
+    return {out, status};
+}
+
+// One run of bench/reference_pytorch.py; its JSON or {"error": ...}.
+nlohmann::json reference(const std::string& args) {
+    const std::string script = std::string(VMDM_SOURCE_DIR_STR) + "/bench/reference_pytorch.py";
+    auto [out, status] = run_command("OMP_WAIT_POLICY=PASSIVE /usr/bin/python3 '" + script + "' " + args + " 2>/dev/null");
+    auto last = out.find_last_of('{');
+    if (last == std::string::npos) return {{"error", "reference_pytorch.py " + args + " failed (status " + std::to_string(status) + ")"}};
+    try {
+        return nlohmann::json::parse(out.substr(last));
+    } catch (...) {
+        return {{"error", "reference_pytorch.py " + args + " printed no JSON"}};
+    }
+}
+
+struct SampleTiming {
+    double seconds_per_run = 0;
+    double seconds_per_step = 0;
+    std::string timed;
+};
+
+// Times the real sample(): the per-step cost from `timed` steps (median; the run is cancelled
+// after them), the fixed cost (set-up, smoothing, decoding) from a one-step run; the whole run
+// is timed directly when the estimate is under `budget`.
+SampleTiming time_sample(MotionModel& model, SampleConfig config, int timed, double budget) {
+    const int64_t total = config.sampler == "ddpm" ? model.schedule.num_steps() : config.steps;
+    std::vector<double> stamps;
+    std::atomic<bool> cancel{false};
+    auto progress = [&](int64_t done, int64_t) {
+        stamps.push_back(now());
+        if (static_cast<int64_t>(stamps.size()) > timed) cancel = true;
+    };
+    stamps.push_back(now());
+    try {
+        sample(model, config, progress, &cancel);
+    } catch (const SamplingCancelled&) {
+    }
+    std::vector<double> steps;
+    for (size_t i = 2; i < stamps.size(); ++i) steps.push_back(stamps[i] - stamps[i - 1]);  // the first step warms up
+    SampleTiming r;
+    r.seconds_per_step = median(steps);
+    if (budget <= 0) return r;  // the per-step cost alone
+    SampleConfig one = config;
+    one.sampler = "ddim";
+    one.steps = 1;
+    double t0 = now();
+    sample(model, one);
+    const double fixed = std::max(0.0, now() - t0 - r.seconds_per_step);
+    const double estimate = fixed + r.seconds_per_step * total;
+    if (estimate <= budget) {
+        t0 = now();
+        sample(model, config);
+        r.seconds_per_run = now() - t0;
+        r.timed = "full run";
+    } else {
+        r.seconds_per_run = estimate;
+        r.timed = "median of " + std::to_string(steps.size()) + " steps x " + std::to_string(total) + " + fixed cost";
+    }
+    return r;
+}
+
+// Synthetic training data of the SMPL-24 shape (random poses, FK positions, random contacts and
+// labels), written where the real trainer reads it.
+std::string synthetic_training_data(const fs::path& dir, int64_t windows) {
+    const int64_t W = 64, J = 24;
+    at::manual_seed(0);
+    auto poses = at::randn({windows, W, J, 3}) * 0.3;
+    auto trans = at::randn({windows, W, 3}).cumsum(1) * 0.01;
+    auto positions = forward_kinematics_axis_angle(poses, trans, Skeleton::smpl24()).positions.contiguous();
+    TrainingData d;
+    d.num_windows = windows;
+    d.window = static_cast<int>(W);
+    d.num_joints = static_cast<int>(J);
+    auto copy = [](const at::Tensor& t) {
+        auto c = t.to(at::kFloat).contiguous();
+        return std::vector<float>(c.data_ptr<float>(), c.data_ptr<float>() + c.numel());
+    };
+    d.poses = copy(poses);
+    d.trans = copy(trans);
+    d.positions = copy(positions);
+    auto contacts = (at::rand({windows, W, 4}) < 0.5).to(at::kByte).contiguous();
+    d.contacts.assign(contacts.data_ptr<uint8_t>(), contacts.data_ptr<uint8_t>() + contacts.numel());
+    d.split.assign(windows, 0);
+    d.clip.resize(windows);
+    d.start.assign(windows, 0);
+    for (int64_t i = 0; i < windows; ++i) d.clip[i] = static_cast<int32_t>(i);
+    d.vocab["content"] = {"a", "b", "c", "d", "e", "f", "g", "h", "i", "j"};
+    d.vocab["style"] = {"a", "b", "c", "d", "e", "f", "g"};
+    for (const auto& [field, n] : std::vector<std::pair<std::string, int>>{{"content", 10}, {"style", 7}})
+        for (int64_t i = 0; i < windows; ++i) d.labels[field].push_back(static_cast<int32_t>(i % n));
+    for (int64_t i = 0; i < windows; ++i) d.clip_names.push_back("synthetic_" + std::to_string(i));
+    d.clip_split.assign(windows, 0);
+    d.meta = R"json({"source": "vmdm bench train (synthetic)"})json";
+    fs::create_directories(dir);
+    const std::string path = (dir / "data.npz").string();
+    save_training_data(path, d);
+    return path;
+}
+
+fs::path scratch_dir(const std::string& name) {
+    auto dir = fs::temp_directory_path() / ("vmdm-bench-" + std::to_string(::getpid()) + "-" + name);
+    fs::create_directories(dir);
+    return dir;
 }
 }  // namespace
 
-double matmul_gflops(int64_t n, int repeats) {
-    auto a = at::randn({n, n}), b = at::randn({n, n});
-    double t = best_seconds(repeats, [&] { at::mm(a, b); });
-    return 2.0 * n * n * n / t / 1e9;
+nlohmann::json gemm_peaks(const std::string& preset, int repeats) {
+    const auto c = DenoiserConfig::preset(preset);
+    const int64_t M = 64 * 65;
+    const std::vector<std::array<int64_t, 2>> shapes{{c.latent, 3 * c.latent}, {c.latent, c.latent}, {c.latent, c.ffn}, {c.ffn, c.latent}};
+    nlohmann::json out = {{"m", M}};
+    double best_f32 = 0, best_bf16 = 0, best_blas = 0;
+    for (const auto& [K, N] : shapes) {
+        auto a = at::randn({M, K}), w = at::randn({N, K});
+        auto a16 = a.to(at::kBFloat16), w16 = w.to(at::kBFloat16);
+        const double flops = 2.0 * M * N * K;
+        const double f32 = flops / best_seconds(repeats, [&] { gemm::linear(a, w); }) / 1e9;
+        const double bf16 = flops / best_seconds(repeats, [&] { gemm::linear(a16, w16); }) / 1e9;
+        const double blas = flops / best_seconds(repeats, [&] { at::mm(a, w.t()); }) / 1e9;
+        const std::string key = std::to_string(M) + "x" + std::to_string(K) + "x" + std::to_string(N);
+        out["shapes"][key] = {{"onednn_fp32", f32}, {"onednn_bf16", bf16}, {"openblas_fp32", blas}};
+        best_f32 = std::max(best_f32, f32);
+        best_bf16 = std::max(best_bf16, bf16);
+        best_blas = std::max(best_blas, blas);
+    }
+    out["peak_gflops"] = {{"onednn_fp32", best_f32}, {"onednn_bf16", best_bf16}, {"openblas_fp32", best_blas}};
+    out["kernels"] = {{"fp32", gemm::kernel_name(M, c.latent, c.ffn, at::kFloat)},
+                      {"bf16", gemm::kernel_name(M, c.latent, c.ffn, at::kBFloat16)}};
+    return out;
 }
 
 nlohmann::json bench_fk(int64_t B, int64_t F, int repeats) {
@@ -66,71 +243,154 @@ nlohmann::json bench_fk(int64_t B, int64_t F, int repeats) {
     return out;
 }
 
-nlohmann::json bench_train(const std::vector<std::string>& presets, int64_t B, int warmup, int steps) {
-    nlohmann::json out = {{"batch", B}, {"window", 64}, {"timed_steps", steps}, {"torch_threads", at::get_num_threads()}};
-    const int64_t W = 64;
-    for (const auto& preset : presets) {
-        double jp_geo = 0;
-        for (auto rep : all_representations()) {
-            for (bool geo : {false, true}) {
-                auto model = random_model(preset, rep, Objective::V);
-                model->net->train(true);
-                std::vector<at::Tensor> params = model->net->parameters();
-                at::manual_seed(0);
-                auto x0 = at::randn({B, W, model->meta.net.feature_dim});
-                auto positions = at::randn({B, W, 24, 3});
-                auto contacts = (at::rand({B, W, 4}) < 0.5).to(at::kFloat);
-                auto labels = at::zeros({B, 2}, at::kLong);
-                TrainConfig cfg;
-                cfg.geo_loss = geo;
-                // Plain SGD-like update (the optimizer's cost is the same for every representation).
-                auto step = [&] {
-                    auto t = at::randint(0, 1000, {B}, at::kLong);
-                    auto eps = at::randn(x0.sizes());
-                    auto terms = diffusion_loss(*model, x0, positions, contacts, labels, t, eps, cfg);
-                    for (auto& p : params)
-                        if (p.grad().defined()) p.mutable_grad().zero_();
-                    terms["total"].backward();
-                };
-                for (int i = 0; i < warmup; ++i) step();
-                double t0 = now();
-                for (int i = 0; i < steps; ++i) step();
-                const double sps = steps / (now() - t0);
-                const std::string key = representation_name(rep) + (geo ? "+geo" : "");
-                out[preset]["steps_per_s"][key] = sps;
-                if (rep == Representation::JP && geo) jp_geo = sps;
-                if (rep != Representation::JP && geo) out[preset]["step_time_ratio_vs_jp_geo"][representation_name(rep)] = jp_geo / sps;
+nlohmann::json bench_sample(const BenchSampleOptions& o) {
+    const int threads = at::get_num_threads();
+    nlohmann::json out = {{"torch_threads", threads},
+                          {"representation", "rp6jr (150 features), 64 frames, labels given, guidance 1, smoothing sigma 1"}};
+    for (const auto& preset : o.presets) {
+        out["gemm"][preset] = gemm_peaks(preset);
+        auto model = random_model(preset);
+        out["forward_gflop_per_sample"][preset] = model->net->forward_flops(1, 64) / 1e9;
+        for (int64_t B : o.batches) {
+            for (const auto& sampler : o.samplers) {
+                const bool ddpm = sampler.rfind("ddpm", 0) == 0;
+                const int64_t total = ddpm ? 1000 : std::stoll(sampler.substr(4));
+                for (const auto& precision : o.precisions) {
+                    SampleConfig c;
+                    c.sampler = ddpm ? "ddpm" : "ddim";
+                    c.steps = total;
+                    c.num = B;
+                    c.labels = {{"content", "c0"}, {"style", "s0"}};
+                    c.precision = precision_from_name(precision);
+                    auto r = time_sample(*model, c, o.timed_steps, o.full_run_budget_s);
+                    const std::string key = preset + "_" + sampler + "_batch" + std::to_string(B) + "_" + precision;
+                    out["cases"][key] = {{"seconds_per_run", r.seconds_per_run}, {"samples_per_s", B / r.seconds_per_run},
+                                         {"seconds_per_step", r.seconds_per_step},
+                                         {"network_gflops", model->net->forward_flops(B, 64) / r.seconds_per_step / 1e9},
+                                         {"timed", r.timed}};
+                }
+                if (o.reference) {
+                    const bool whole = !ddpm && B <= 8;
+                    std::string args = "sample --preset " + preset + " --batch " + std::to_string(B) + " --sampler " +
+                                       (ddpm ? "ddpm" : "ddim") + " --total-steps " + std::to_string(total) +
+                                       (whole ? " --repeats 3" : " --timed-steps " + std::to_string(o.timed_steps));
+                    auto ref = reference(args);
+                    const std::string rkey = preset + "_" + sampler + "_batch" + std::to_string(B);
+                    out["reference"][rkey] = ref;
+                    if (ref.contains("samples_per_s"))
+                        for (const auto& precision : o.precisions) {
+                            const std::string key = rkey + "_" + precision;
+                            out["speedup_vs_reference"][key] =
+                                out["cases"][key]["samples_per_s"].get<double>() / ref["samples_per_s"].get<double>();
+                        }
+                }
             }
         }
+    }
+    if (o.threads && !o.presets.empty()) {
+        // Same case on one thread and on all of them: does the second core pay?
+        const std::string preset = o.presets.back();
+        auto model = random_model(preset);
+        SampleConfig c;
+        c.num = 64;
+        c.steps = 50;
+        c.labels = {{"content", "c0"}};
+        nlohmann::json t;
+        for (const auto& precision : o.precisions) {
+            c.precision = precision_from_name(precision);
+            configure_runtime(1);
+            const double one = time_sample(*model, c, 4, 0).seconds_per_step;
+            configure_runtime(threads);
+            const double all = time_sample(*model, c, 4, 0).seconds_per_step;
+            t[preset + "_ddim50_batch64_" + precision] = {{"seconds_per_step_1_thread", one},
+                                                         {"seconds_per_step_" + std::to_string(threads) + "_threads", all},
+                                                         {"speedup", one / all}};
+        }
+        out["threads_scaling"] = t;
+    }
+    if (o.large_batch > 0 && !o.presets.empty()) {
+        // Kernel share of CPU time and peak RSS at a large batch (4 DDIM steps of the real sampler).
+        const std::string preset = o.presets.back();
+        auto model = random_model(preset);
+        SampleConfig c;
+        c.num = o.large_batch;
+        c.steps = 50;
+        c.labels = {{"content", "c0"}};
+        auto before = Usage::now();
+        auto r = time_sample(*model, c, 3, 0);
+        auto j = usage_between(before, Usage::now());
+        j["preset"] = preset;
+        j["batch"] = o.large_batch;
+        j["seconds_per_step"] = r.seconds_per_step;
+        j["allocator"] = cpu_allocator_stats().installed ? "vmdm caching" : "system (VMDM_CPU_ALLOCATOR=system)";
+        out["large_batch"] = j;
+    }
+    if (!o.model.empty() && !o.cli.empty() && fs::exists(o.model)) {
+        // `vmdm sample --num 1 --steps 50` as a whole process vs the same call on a loaded model.
+        auto model = MotionModel::load(o.model);
+        SampleConfig c;
+        const double api = best_seconds(3, [&] { sample(*model, c); });
+        const auto out_file = scratch_dir("cli") / "one.npz";
+        const std::string cmd = "'" + o.cli + "' sample --model '" + o.model + "' --out '" + out_file.string() + "' --no-progress >/dev/null 2>&1";
+        std::vector<double> runs;
+        for (int i = 0; i < 3; ++i) {
+            const double t0 = now();
+            run_command(cmd);
+            runs.push_back(now() - t0);
+        }
+        fs::remove_all(out_file.parent_path());
+        out["cli_fixed_cost"] = {{"model", o.model}, {"api_seconds", api}, {"cli_seconds", median(runs)},
+                                 {"ratio", median(runs) / api}};
     }
     return out;
 }
 
-nlohmann::json bench_sample(const std::vector<std::string>& presets, const std::vector<int64_t>& batches, int timed_steps) {
-    nlohmann::json out = {{"timed_steps_per_run", timed_steps}, {"torch_threads", at::get_num_threads()},
-                          {"note", "each run times `timed_steps` denoising steps and extrapolates to the full step count"}};
-    out["matmul_peak_gflops"] = matmul_gflops();
-    for (const auto& preset : presets) {
-        auto model = random_model(preset, Representation::JP, Objective::V);
-        model->net->train(false);
-        for (int64_t B : batches) {
-            for (const auto& [sampler, total_steps] : std::vector<std::pair<std::string, int64_t>>{{"ddpm", 1000}, {"ddim", 50}}) {
-                at::NoGradGuard ng;
-                auto x = at::randn({B, 64, model->meta.net.feature_dim});
-                auto labels = at::zeros({B, 2}, at::kLong);
-                auto t = at::full({B}, 500, at::kLong);
-                model->net->forward(x, t, labels);  // warm-up
-                double t0 = now();
-                for (int i = 0; i < timed_steps; ++i) model->net->forward(x, t, labels);
-                const double per_step = (now() - t0) / timed_steps;
-                const double run = per_step * total_steps;
-                const std::string key = sampler + std::to_string(total_steps) + "_batch" + std::to_string(B);
-                out[preset][key] = {{"seconds_per_run", run},
-                                    {"samples_per_s", B / run},
-                                    {"gflops", model->net->forward_flops(B, 64) / per_step / 1e9}};
-            }
+nlohmann::json bench_train(const BenchTrainOptions& o) {
+    nlohmann::json out = {{"batch", o.batch}, {"torch_threads", at::get_num_threads()},
+                          {"case", "real trainer: rp6jr, v objective, geometric losses (FK), Adam; synthetic data"}};
+    const auto dir = scratch_dir("train");
+    const auto data = synthetic_training_data(dir, 256);
+    for (const auto& preset : o.presets) {
+        for (const auto& precision : o.precisions) {
+            TrainConfig c;
+            c.data = data;
+            c.out_dir = (dir / (preset + "_" + precision)).string();
+            c.representation = "rp6jr";
+            c.objective = "v";
+            c.preset = preset;
+            c.batch = o.batch;
+            c.steps = o.warmup + o.steps;
+            c.checkpoint_every = 0;
+            c.progress = false;
+            c.plot = false;
+            c.precision = precision;
+            std::vector<double> stamps;
+            Usage before;
+            auto r = train(c, [&](int64_t step, const std::map<std::string, double>&) {
+                if (step == o.warmup) before = Usage::now();
+                stamps.push_back(now());
+                return true;
+            });
+            std::vector<double> steps;
+            for (size_t i = o.warmup; i < stamps.size(); ++i) steps.push_back(stamps[i] - stamps[i - 1]);
+            const double per_step = median(steps);
+            auto j = usage_between(before, Usage::now());
+            j["seconds_per_step"] = per_step;
+            j["steps_per_s"] = 1 / per_step;
+            j["final_loss"] = r.last_losses["total"];
+            out["cases"][preset + "_batch" + std::to_string(o.batch) + "_" + precision] = j;
+        }
+        if (o.reference) {
+            auto ref = reference("train --preset " + preset + " --batch " + std::to_string(o.batch) + " --steps " + std::to_string(o.steps));
+            const std::string rkey = preset + "_batch" + std::to_string(o.batch);
+            out["reference"][rkey] = ref;
+            if (ref.contains("steps_per_s"))
+                for (const auto& precision : o.precisions)
+                    out["speedup_vs_reference"][rkey + "_" + precision] =
+                        out["cases"][rkey + "_" + precision]["steps_per_s"].get<double>() / ref["steps_per_s"].get<double>();
         }
     }
+    fs::remove_all(dir);
     return out;
 }
 

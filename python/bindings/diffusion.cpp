@@ -62,7 +62,8 @@ void bind_diffusion(py::module_& m) {
             "sample",
             [](MotionModel& self, int64_t num, const std::map<std::string, std::string>& labels, const std::string& sampler,
                int64_t steps, double eta, double guidance, uint64_t seed, double smooth, int64_t frames, int ik_refine,
-               const std::function<void(int64_t, int64_t)>& progress, std::shared_ptr<CancelToken> cancel) {
+               const std::function<void(int64_t, int64_t)>& progress, std::shared_ptr<CancelToken> cancel,
+               const std::string& precision) {
                 SampleConfig c;
                 c.num = num;
                 c.labels = labels;
@@ -74,6 +75,7 @@ void bind_diffusion(py::module_& m) {
                 c.smooth_sigma = smooth;
                 c.frames = frames;
                 c.ik_refine_iterations = ik_refine;
+                c.precision = precision_from_name(precision);
                 SampleProgress cb;
                 if (progress)
                     cb = [&progress](int64_t done, int64_t total) {
@@ -108,7 +110,8 @@ void bind_diffusion(py::module_& m) {
             },
             py::arg("num") = 1, py::arg("labels") = std::map<std::string, std::string>{}, py::arg("sampler") = "ddim",
             py::arg("steps") = 50, py::arg("eta") = 0.0, py::arg("guidance") = 1.0, py::arg("seed") = 0, py::arg("smooth") = 1.0,
-            py::arg("frames") = 0, py::arg("ik_refine") = 0, py::arg("progress") = nullptr, py::arg("cancel") = nullptr);
+            py::arg("frames") = 0, py::arg("ik_refine") = 0, py::arg("progress") = nullptr, py::arg("cancel") = nullptr,
+            py::arg("precision") = "fp32");
     py::register_exception<SamplingCancelled>(m, "SamplingCancelled", PyExc_RuntimeError);
 
     m.def(

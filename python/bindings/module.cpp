@@ -1,6 +1,7 @@
 // vmdm._core: one module, one binding file per area.
 #include <pybind11/pybind11.h>
 
+#include "vmdm/diffusion/gemm.h"
 #include "vmdm/runtime.h"
 
 namespace py = pybind11;
@@ -17,9 +18,25 @@ void bind_eval(py::module_& m);
 PYBIND11_MODULE(_core, m) {
     m.doc() = "vMDM core (C++): skeletons, rotations, forward kinematics, representations, smoothing";
     m.attr("__version__") = "0.1.0";
-    vmdm::configure_threads();
-    m.def("configure_threads", &vmdm::configure_threads, py::arg("threads") = 0,
+    vmdm::configure_runtime();
+    m.def("configure_threads", &vmdm::configure_runtime, py::arg("threads") = 0,
           "Sets the LibTorch and OpenBLAS thread pools (0: VMDM_NUM_THREADS or all available CPUs).");
+    m.def(
+        "cpu_allocator_stats",
+        [] {
+            auto s = vmdm::cpu_allocator_stats();
+            py::dict d;
+            d["installed"] = s.installed;
+            d["cached_bytes"] = s.cached_bytes;
+            d["in_use_bytes"] = s.in_use_bytes;
+            d["hits"] = s.hits;
+            d["misses"] = s.misses;
+            return d;
+        },
+        "The caching CPU allocator's counters (blocks of 64 KiB and more): installed, cached_bytes, in_use_bytes, hits, misses.");
+    m.def("has_fast_bf16", &vmdm::gemm::has_fast_bf16,
+          "True when this CPU has native bf16 products (AVX-512-BF16 or AMX), so precision='bf16' is available.");
+    m.def("release_cached_memory", &vmdm::release_cached_memory, "Frees the caching CPU allocator's idle blocks.");
     vmdm::py_bind::bind_geometry(m);
     vmdm::py_bind::bind_io(m);
     vmdm::py_bind::bind_npz(m);

@@ -8,6 +8,9 @@ from . import _core
 from ._core import (  # noqa: F401  (re-exported API)
     Skeleton,
     FOOT_JOINTS,
+    has_fast_bf16,
+    cpu_allocator_stats,
+    release_cached_memory,
     skeleton,
     axis_angle_to_matrix,
     axis_angle_to_quaternion,

@@ -57,3 +57,31 @@ def test_default_model_follows_the_content_label(samples):
     v = {c: float(np.median([speed(m) for m in ms])) for c, ms in samples.items()}
     print("median pelvis speed (m/s):", v)
     assert v["walk"] > 0.5 and v["run"] > v["walk"] and v["bow"] < 0.4 * v["walk"]
+
+
+def test_batched_sampling_gives_each_motion_its_own_seed():
+    """sample(num=3, seed=s)[i] is sample(num=1, seed=s+i): the add-on generates its variations in
+    one batched call and any one of them can be made again alone."""
+    model = vmdm.load_model(MODEL)
+    batch = model.sample(num=3, labels={"content": "walk"}, steps=20, seed=7)
+    for i, m in enumerate(batch):
+        alone = model.sample(num=1, labels={"content": "walk"}, steps=20, seed=7 + i)[0]
+        assert np.abs(alone.positions - m.positions).max() < 1e-3  # metres: float rounding only
+    assert np.abs(batch[0].positions - batch[1].positions).max() > 0.05  # and they do differ
+
+
+@pytest.mark.skipif(not vmdm.has_fast_bf16(), reason="no native bf16 on this CPU")
+def test_bf16_sampling_stays_close_to_fp32():
+    """precision='bf16' rounds the network's product operands to bfloat16. From the same noise,
+    DDIM's deterministic path then lands on nearly the same motion."""
+    model = vmdm.load_model(MODEL)
+    labels = {"content": "run"}
+    fp32 = model.sample(num=4, labels=labels, steps=50, seed=3)
+    bf16 = model.sample(num=4, labels=labels, steps=50, seed=3, precision="bf16")
+    err = np.array([np.linalg.norm(a.positions - b.positions, axis=-1).mean() for a, b in zip(fp32, bf16)])
+    spread = np.linalg.norm(fp32[0].positions - fp32[1].positions, axis=-1).mean()  # two different motions
+    print("mean joint distance bf16 vs fp32 (m):", err.round(4), "between two fp32 motions:", round(float(spread), 3))
+    assert err.max() < 0.05 and err.max() < 0.25 * spread
+    assert err.max() > 0  # bf16 really ran
+    with pytest.raises(ValueError, match="fp32 or bf16"):
+        model.sample(precision="fp16")

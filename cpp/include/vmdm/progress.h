@@ -1,5 +1,6 @@
 // A small progress bar for long loops, drawn on stderr:
 //   prepare  [##########..........]  120/240 clips  14.2 clips/s  ETA 0:08
+//   sample   [##..................]  4/50 steps  12.3 s/step  ETA 9:26      (below one item a second)
 // On a terminal it redraws one line (at most 10 times a second); when stderr is not a terminal
 // (logs, tests) it prints a plain line every 10% or 30 seconds instead, so logs stay short.
 #pragma once
@@ -51,6 +52,9 @@ public:
 private:
     using Clock = std::chrono::steady_clock;
     static double seconds(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); }
+    static std::string singular(const std::string& unit) {
+        return unit.size() > 1 && unit.back() == 's' ? unit.substr(0, unit.size() - 1) : unit;
+    }
     static std::string clock_string(double s) {
         long long t = static_cast<long long>(s + 0.5);
         char buf[32];
@@ -70,8 +74,12 @@ private:
         std::string bar(filled, '#');
         bar.append(width - filled, '.');
         std::string eta = rate > 0 && done_ < total_ ? "ETA " + clock_string((total_ - done_) / rate) : "in " + clock_string(el);
-        std::fprintf(stderr, "%s%s [%s] %lld/%lld %s  %.1f %s/s  %s%s", tty_ ? "\r" : "", label_.c_str(), bar.c_str(),
-                     done_, total_, unit_.c_str(), rate, unit_.c_str(), eta.c_str(), tty_ ? "\033[K" : "\n");
+        // Slow work (a step of a large batch can take many seconds) reads better as seconds per item.
+        char speed[48];
+        if (rate >= 1 || done_ == 0) std::snprintf(speed, sizeof speed, "%.1f %s/s", rate, unit_.c_str());
+        else std::snprintf(speed, sizeof speed, "%.1f s/%s", 1.0 / rate, singular(unit_).c_str());
+        std::fprintf(stderr, "%s%s [%s] %lld/%lld %s  %s  %s%s", tty_ ? "\r" : "", label_.c_str(), bar.c_str(), done_, total_,
+                     unit_.c_str(), speed, eta.c_str(), tty_ ? "\033[K" : "\n");
         std::fflush(stderr);
     }
 

@@ -2,16 +2,34 @@
 
 #include <ATen/CPUGeneratorImpl.h>
 
+#include <ATen/Parallel.h>
+
 #include <cmath>
+#include <mutex>
 #include <stdexcept>
 
 #include "vmdm/geometry/ik.h"
 #include "vmdm/geometry/kinematics.h"
 #include "vmdm/geometry/smoothing.h"
+#include "vmdm/runtime.h"
 
 namespace vmdm {
 
 namespace {
+// n standard normal floats from one generator (Box-Muller on its 53-bit uniforms). One call per
+// row, without ATen's per-call dispatch: rows are often tiny (the oracle tests sample 20,000
+// one-number rows) and the sampler draws them every step.
+void fill_standard_normal(float* out, int64_t n, at::Generator& generator) {
+    auto* g = at::check_generator<at::CPUGeneratorImpl>(generator);
+    std::lock_guard<std::mutex> lock(generator.mutex());
+    auto uniform = [g] { return (static_cast<double>(g->random64() >> 11) + 0.5) * 0x1.0p-53; };  // in (0, 1)
+    for (int64_t j = 0; j < n; j += 2) {
+        const double r = std::sqrt(-2.0 * std::log(uniform())), a = 2.0 * M_PI * uniform();
+        out[j] = static_cast<float>(r * std::cos(a));
+        if (j + 1 < n) out[j + 1] = static_cast<float>(r * std::sin(a));
+    }
+}
+
 std::vector<int64_t> ddim_timesteps(int64_t T, int64_t steps) {
     // `steps` timesteps evenly spread over [0, T-1], largest first.
     std::vector<int64_t> ts;
@@ -32,10 +50,19 @@ at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, con
         throw std::invalid_argument("unknown sampler '" + config.sampler + "'; expected ddpm or ddim");
     if (!ddpm && (config.steps < 1 || config.steps > T))
         throw std::invalid_argument("--steps must be in [1, " + std::to_string(T) + "] for ddim, got " + std::to_string(config.steps));
-    auto gen = at::detail::createCPUGenerator(config.seed);
-    auto noise = [&](at::IntArrayRef sz) { return at::randn(sz, gen, at::TensorOptions().dtype(at::kFloat)).to(options); };
-    auto x = noise(shape);
     const int64_t B = shape[0];
+    std::vector<at::Generator> gens;
+    for (int64_t i = 0; i < B; ++i) gens.push_back(at::detail::createCPUGenerator(config.seed + static_cast<uint64_t>(i)));
+    auto noise = [&](at::IntArrayRef sz) {
+        auto n = at::empty(sz, at::TensorOptions().dtype(at::kFloat));
+        const int64_t row = n.numel() / std::max<int64_t>(1, B);
+        float* data = n.data_ptr<float>();
+        at::parallel_for(0, B, 1, [&](int64_t begin, int64_t end) {
+            for (int64_t i = begin; i < end; ++i) fill_standard_normal(data + i * row, row, gens[i]);
+        });
+        return n.to(options);
+    };
+    auto x = noise(shape);
     auto ts = ddpm ? ddim_timesteps(T, T) : ddim_timesteps(T, config.steps);
     const auto& ab = s.alpha_bar();
     for (size_t i = 0; i < ts.size(); ++i) {
@@ -127,6 +154,16 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
     const bool guided = cond.defined() && config.guidance != 1.0 && (cond >= 0).any().item<bool>();
     model.net->train(false);
     at::NoGradGuard no_grad;
+    // The precision applies to this call only; idle cached memory is given back when it ends.
+    struct Restore {
+        Denoiser& net;
+        Precision before;
+        ~Restore() {
+            net.set_precision(before);
+            release_cached_memory();
+        }
+    } restore{*model.net, model.net->precision()};
+    model.net->set_precision(config.precision);
     DenoiseFn denoise = [&](const at::Tensor& x, const at::Tensor& t) {
         if (!guided) return model.net->forward(x, t, cond);
         auto both = model.net->forward(at::cat({x, x}), at::cat({t, t}), at::cat({cond, uncond}));

@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "vmdm/geometry/kinematics.h"
+#include "vmdm/runtime.h"
 
 #ifndef VMDM_SOURCE_DIR_STR
 #define VMDM_SOURCE_DIR_STR "."
@@ -25,7 +26,7 @@ nlohmann::json TrainConfig::to_json() const {
             {"heads", heads}, {"dropout", dropout}, {"steps", steps}, {"batch", batch}, {"lr", lr}, {"lr_final", lr_final}, {"seed", seed},
             {"checkpoint_every", checkpoint_every}, {"geo_loss", geo_loss}, {"lambda_pos", lambda_pos},
             {"lambda_vel", lambda_vel}, {"lambda_foot", lambda_foot}, {"cond_dropout", cond_dropout},
-            {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}};
+            {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}, {"precision", precision}};
 }
 
 EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& fields_in) {
@@ -225,6 +226,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
 
     std::ofstream log(log_path, std::ios::app);
     model->net->train(true);
+    model->net->set_precision(precision_from_name(config.precision));
     TrainResult result;
     auto t0 = std::chrono::steady_clock::now();
     int64_t step = start;
@@ -277,6 +279,8 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     result.steps_done = last - start;
     result.steps_per_second = result.steps_done / std::max(elapsed, 1e-9);
     result.checkpoint = ckpt.string();
+    X = P = C = L = at::Tensor();
+    release_cached_memory();
     if (config.plot) {
         // The loss curve is drawn by the Python package's plotting helper (matplotlib).
         const std::string cmd = "/usr/bin/python3 '" + std::string(VMDM_SOURCE_DIR_STR) + "/python/vmdm/plots.py' loss '" +

@@ -220,6 +220,7 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
         {"diversity_size", config.diversity_size},
         {"smoothness_alpha", config.smoothness_alpha},
         {"contact_height", config.contact_height},
+        {"precision", precision_name(config.sample.precision)},
         {"label_groups", label_counts},
         {"model_representation", representation_name(meta.representation)},
         {"model_objective", objective_name(meta.objective)},

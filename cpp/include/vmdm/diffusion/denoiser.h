@@ -20,6 +20,12 @@ class InputArchive;
 
 namespace vmdm {
 
+// Precision of the network's matrix products. bf16: operands rounded to bfloat16, fp32 accumulation,
+// fp32 weights, activations, normalisation and softmax (autocast for the products only).
+enum class Precision { FP32, BF16 };
+std::string precision_name(Precision p);
+Precision precision_from_name(const std::string& name);  // "fp32" | "bf16"; throws otherwise
+
 struct DenoiserConfig {
     int64_t feature_dim = 0;
     int64_t latent = 256;
@@ -45,7 +51,15 @@ public:
 
     // x (B, F, D) noisy features, t (B) int64 timesteps, labels (B, K) int64 class ids with -1 for
     // "no label" (undefined tensor = no labels at all) -> prediction (B, F, D).
+    // On CPU the products run on oneDNN (gemm.h), in the precision set below.
     at::Tensor forward(const at::Tensor& x, const at::Tensor& t, const at::Tensor& labels);
+    // The same network through LibTorch's nn::TransformerEncoder (fp32): the reference of the tests.
+    at::Tensor forward_reference(const at::Tensor& x, const at::Tensor& t, const at::Tensor& labels);
+
+    // Applies to inference and training alike (fp32 master weights either way). Throws for bf16 on
+    // a CPU without native bf16.
+    void set_precision(Precision precision);
+    Precision precision() const { return precision_; }
 
     const DenoiserConfig& config() const { return config_; }
     std::vector<at::Tensor> parameters();
@@ -61,6 +75,7 @@ public:
 private:
     struct Impl;
     DenoiserConfig config_;
+    Precision precision_ = Precision::FP32;
     std::unique_ptr<Impl> impl_;
 };
 

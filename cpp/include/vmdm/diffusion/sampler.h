@@ -22,7 +22,9 @@ struct SampleConfig {
     int64_t num = 1;
     int64_t frames = 0;            // 0 = the model's training window
     double guidance = 1.0;         // classifier-free guidance scale s: uncond + s (cond - uncond)
-    uint64_t seed = 0;
+    uint64_t seed = 0;             // row i of the batch draws all its noise from its own generator, seeded seed + i,
+                                   // so a motion does not depend on the batch it was sampled in
+    Precision precision = Precision::FP32;  // the network's matrix products (denoiser.h)
     std::map<std::string, std::string> labels;  // field -> value; fields left out are unconditioned
     double smooth_sigma = 1.0;     // Gaussian filter on the features, frames (0 = off)
     int ik_refine_iterations = 0;  // jp only: gradient steps after the closed-form IK
@@ -39,7 +41,7 @@ struct SamplingCancelled : std::runtime_error {
 using DenoiseFn = std::function<at::Tensor(const at::Tensor& x_t, const at::Tensor& t)>;
 
 // The reverse process alone, on normalised features of `shape`, for any denoise function (used with
-// oracle denoisers in tests). `generator_seed` seeds the initial noise and every step's noise.
+// oracle denoisers in tests). Row i's initial and per-step noise come from a generator seeded config.seed + i.
 at::Tensor run_reverse_process(const CosineSchedule& schedule, Objective objective, const DenoiseFn& denoise,
                                at::IntArrayRef shape, const SampleConfig& config, const at::TensorOptions& options,
                                const SampleProgress& progress = {}, const std::atomic<bool>* cancel = nullptr);

@@ -46,6 +46,7 @@ struct TrainConfig {
     int64_t max_windows = 0;                // > 0: only the first N training windows (tests, overfitting)
     bool resume = false;
     std::string device = "cpu";
+    std::string precision = "fp32";        // "bf16": products in bfloat16, fp32 master weights (denoiser.h)
     bool progress = true;                   // progress bar on stderr
     bool plot = true;                       // loss.png at the end (matplotlib via /usr/bin/python3)
 
