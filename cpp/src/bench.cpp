@@ -309,20 +309,32 @@ nlohmann::json bench_sample(const BenchSampleOptions& o) {
         out["threads_scaling"] = t;
     }
     if (o.large_batch > 0 && !o.presets.empty()) {
-        // Kernel share of CPU time and peak RSS at a large batch (4 DDIM steps of the real sampler).
+        // Kernel share of CPU time and peak RSS at a large batch: the whole call (its first step
+        // touches all the memory the batch needs) and the steps after the first.
         const std::string preset = o.presets.back();
         auto model = random_model(preset);
         SampleConfig c;
         c.num = o.large_batch;
         c.steps = 50;
         c.labels = {{"content", "c0"}};
-        auto before = Usage::now();
-        auto r = time_sample(*model, c, 3, 0);
-        auto j = usage_between(before, Usage::now());
-        j["preset"] = preset;
-        j["batch"] = o.large_batch;
-        j["seconds_per_step"] = r.seconds_per_step;
-        j["allocator"] = cpu_allocator_stats().installed ? "vmdm caching" : "system (VMDM_CPU_ALLOCATOR=system)";
+        const int timed = 4;
+        std::vector<Usage> marks{Usage::now()};
+        std::vector<double> stamps{now()};
+        std::atomic<bool> cancel{false};
+        try {
+            sample(*model, c, [&](int64_t done, int64_t) {
+                marks.push_back(Usage::now());
+                stamps.push_back(now());
+                if (done >= timed) cancel = true;
+            }, &cancel);
+        } catch (const SamplingCancelled&) {
+        }
+        nlohmann::json j = {{"preset", preset}, {"batch", o.large_batch}, {"steps", timed},
+                            {"first_step_s", stamps[1] - stamps[0]},
+                            {"seconds_per_step_after_first", (stamps.back() - stamps[1]) / (timed - 1)},
+                            {"whole_call", usage_between(marks.front(), marks.back())},
+                            {"after_first_step", usage_between(marks[1], marks.back())},
+                            {"allocator", cpu_allocator_stats().installed ? "vmdm caching" : "system (VMDM_CPU_ALLOCATOR=system)"}};
         out["large_batch"] = j;
     }
     if (!o.model.empty() && !o.cli.empty() && fs::exists(o.model)) {

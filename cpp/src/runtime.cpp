@@ -4,6 +4,7 @@
 #include <c10/core/CPUAllocator.h>
 #include <c10/core/impl/alloc_cpu.h>
 #include <dlfcn.h>
+#include <sys/mman.h>
 #include <sched.h>
 #include <unistd.h>
 
@@ -84,6 +85,19 @@ public:
     }
 
 private:
+    // Blocks of 4 MiB and more are 2 MiB aligned and marked for transparent huge pages: their first
+    // touch then faults once per 2 MiB instead of once per 4 KiB (at batch 1000 the first sampling
+    // step touches ~3 GB). Others come from c10 (malloc, 64-byte aligned).
+    static void* allocate_block(std::size_t bytes) {
+        constexpr std::size_t kHuge = std::size_t{2} << 20;
+        if (bytes < 2 * kHuge) return c10::alloc_cpu(bytes);
+        const std::size_t size = (bytes + kHuge - 1) / kHuge * kHuge;
+        void* base = nullptr;
+        if (posix_memalign(&base, kHuge, size) != 0 || !base) return c10::alloc_cpu(bytes);  // c10 reports the failure
+        ::madvise(base, size, MADV_HUGEPAGE);  // advice only: ignored where THP is off
+        return base;
+    }
+
     static Header* header_of(void* data) { return reinterpret_cast<Header*>(static_cast<char*>(data) - kHeader); }
 
     void* acquire(std::size_t n) const {
@@ -105,7 +119,7 @@ private:
             ++misses_;
             in_use_ += capacity;
         }
-        void* base = c10::alloc_cpu(capacity + kHeader);
+        void* base = allocate_block(capacity + kHeader);
         auto* h = reinterpret_cast<Header*>(base);
         h->capacity = capacity;
         h->cached = cached;

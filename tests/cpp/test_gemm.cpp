@@ -6,6 +6,7 @@
 #include <ATen/ATen.h>
 
 #include "vmdm/diffusion/denoiser.h"
+#include "vmdm/diffusion/dropout.h"
 #include "vmdm/diffusion/gemm.h"
 #include "vmdm/diffusion/model.h"
 #include "vmdm/diffusion/sampler.h"
@@ -132,6 +133,27 @@ TEST(Denoiser, Bf16CloseToFp32AndOptIn) {
     EXPECT_GT(rel, 1e-5);  // bf16 really ran
     EXPECT_LT(max_rel_error(net.forward(x, t, labels), fp32), 1e-6);  // and fp32 is back
     EXPECT_THROW(precision_from_name("fp16"), std::invalid_argument);
+}
+
+TEST(Dropout, HashMaskHasTheRateScaleSeedAndGradient) {
+    auto x = at::ones({1000, 1000}).requires_grad_(true);
+    at::manual_seed(7);
+    auto y = hash_dropout(x, 0.1, true);
+    const double dropped = (y == 0).to(at::kDouble).mean().item<double>();
+    EXPECT_NEAR(dropped, 0.1, 0.002);  // 1e6 draws: 3 sigma = 0.0009
+    EXPECT_NEAR(y.max().item<double>(), 1.0 / 0.9, 1e-6);
+    EXPECT_NEAR(y.mean().item<double>(), 1.0, 0.003);  // unbiased
+    at::manual_seed(7);
+    EXPECT_TRUE(at::equal(hash_dropout(x, 0.1, true), y));  // seeded by LibTorch's generator
+    EXPECT_FALSE(at::equal(hash_dropout(x, 0.1, true), y));  // and a new mask per call
+    y.sum().backward();
+    EXPECT_TRUE(at::equal(x.grad(), y.detach()));  // d/dx of x * mask is the mask
+    // neighbouring elements are independent (a hash of the index, not a stride pattern)
+    auto keep = (y.detach().flatten() != 0).to(at::kDouble);
+    auto both = (keep.narrow(0, 0, 999999) * keep.narrow(0, 1, 999999)).mean().item<double>();
+    EXPECT_NEAR(both, 0.81, 0.003);
+    EXPECT_TRUE(at::equal(hash_dropout(x, 0.1, false), x));
+    EXPECT_TRUE(at::equal(hash_dropout(x, 0.0, true), x));
 }
 
 TEST(Sampler, EachRowHasItsOwnSeed) {

@@ -7,6 +7,7 @@
 #include <mutex>
 #include <stdexcept>
 
+#include "vmdm/diffusion/dropout.h"
 #include "vmdm/diffusion/gemm.h"
 
 namespace vmdm {
@@ -134,7 +135,7 @@ struct DenoiserNetImpl : torch::nn::Module {
         }
         auto frames = lin(*input, x);  // (B, F, latent)
         auto seq = torch::cat({token.unsqueeze(1), frames}, 1) + positions.narrow(0, 0, F + 1).unsqueeze(0);
-        return dropout->forward(seq);
+        return reference ? dropout->forward(seq) : hash_dropout(seq, config.dropout, is_training());
     }
 
     torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& t, const torch::Tensor& label_ids) {
@@ -161,14 +162,14 @@ struct DenoiserNetImpl : torch::nn::Module {
         auto q = (qkv[0] * (1.0 / std::sqrt(static_cast<double>(dh)))).reshape({B * H, S, dh});
         auto k = qkv[1].reshape({B * H, S, dh});
         auto v = qkv[2].reshape({B * H, S, dh});
-        auto weights = at::dropout(at::softmax(bmm(q, k.transpose(1, 2)), -1), p, train);
+        auto weights = hash_dropout(at::softmax(bmm(q, k.transpose(1, 2)), -1), p, train);
         auto mixed = bmm(weights, v).view({B, H, S, dh}).permute({0, 2, 1, 3}).reshape({B, S, d});
         auto sa = linear(mixed, attn.out_proj->weight, attn.out_proj->bias);
-        auto x = at::layer_norm(h + at::dropout(sa, p, train), {d}, layer.norm1->weight, layer.norm1->bias,
+        auto x = at::layer_norm(h + hash_dropout(sa, p, train), {d}, layer.norm1->weight, layer.norm1->bias,
                                 layer.norm1->options.eps());
-        auto ff = linear(at::dropout(linear(x, layer.linear1->weight, layer.linear1->bias, gemm::PostOp::Gelu), p, train),
+        auto ff = linear(hash_dropout(linear(x, layer.linear1->weight, layer.linear1->bias, gemm::PostOp::Gelu), p, train),
                          layer.linear2->weight, layer.linear2->bias);
-        return at::layer_norm(x + at::dropout(ff, p, train), {d}, layer.norm2->weight, layer.norm2->bias, layer.norm2->options.eps());
+        return at::layer_norm(x + hash_dropout(ff, p, train), {d}, layer.norm2->weight, layer.norm2->bias, layer.norm2->options.eps());
     }
 
     // x (..., K) w^T + b (+ GELU): oneDNN on CPU, ATen elsewhere; bf16 rounds the operands.

@@ -3,6 +3,7 @@
 #include <ATen/Parallel.h>
 #include <omp.h>
 
+#include <cstdlib>
 #include <dnnl.hpp>
 #include <memory>
 #include <mutex>
@@ -69,9 +70,14 @@ std::shared_ptr<Primitive> primitive_for(const memory::desc& a, const memory::de
 }
 
 // Products below this many FLOPs run on one thread: waking the second core costs more than it
-// saves (measured on these 2-vCPU VMs: 27 MFLOP took 150 us on one thread, 240 us on two; 1.6
-// GFLOP 8.9 ms against 6.3 ms).
-constexpr double kParallelMinFlops = 1.5e8;
+// saves (measured on these 2-vCPU VMs, bench/README.md). VMDM_GEMM_SERIAL_MFLOP overrides (tuning).
+double parallel_min_flops() {
+    static const double v = [] {
+        const char* env = std::getenv("VMDM_GEMM_SERIAL_MFLOP");
+        return (env ? std::atof(env) : 8.0) * 1e6;
+    }();
+    return v;
+}
 
 // Sets the calling thread's OpenMP team size for its scope (the setting is per thread).
 struct TeamSize {
@@ -127,7 +133,7 @@ at::Tensor matmul(const at::Tensor& a_in, const at::Tensor& b_in, const at::Tens
     }
     // LibTorch's thread setting reaches this thread's OpenMP team first (at::get_num_threads syncs it).
     const double flops = 2.0 * static_cast<double>(c.numel()) * static_cast<double>(a.size(-1));
-    TeamSize team(flops < kParallelMinFlops ? 1 : at::get_num_threads());
+    TeamSize team(flops < parallel_min_flops() ? 1 : at::get_num_threads());
     auto prim = primitive_for(describe(a), describe(b), describe(c), bias.defined() ? &bias_desc : nullptr, post,
                               problem_key(a, b, bias.defined(), post, out_type));
     auto& engine = cpu_engine();
