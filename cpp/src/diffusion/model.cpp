@@ -1,5 +1,7 @@
 #include "vmdm/diffusion/model.h"
 
+#include "vmdm/io/atomic_file.h"
+
 #include <torch/serialize.h>
 
 #include <filesystem>
@@ -81,9 +83,7 @@ void MotionModel::save(const std::string& path, const std::function<void(torch::
     net->save(weights);
     archive.write("model", weights);
     if (extra) extra(archive);
-    const std::string tmp = path + ".tmp";
-    archive.save_to(tmp);
-    std::filesystem::rename(tmp, path);
+    write_file_atomically(path, [&](const std::string& tmp) { archive.save_to(tmp); });
 }
 
 namespace {

@@ -1,5 +1,7 @@
 #include "vmdm/eval/evaluator.h"
 
+#include "vmdm/io/atomic_file.h"
+
 #include <ATen/CPUGeneratorImpl.h>
 #include <torch/torch.h>
 
@@ -160,10 +162,7 @@ void Evaluator::save(const std::string& path) const {
     torch::serialize::OutputArchive weights;
     impl_->net->save(weights);
     archive.write("model", weights);
-    // A crash mid-write leaves PATH.tmp behind, never a half-written PATH.
-    const std::string tmp = path + ".tmp";
-    archive.save_to(tmp);
-    std::filesystem::rename(tmp, path);
+    write_file_atomically(path, [&](const std::string& tmp) { archive.save_to(tmp); });
 }
 
 std::unique_ptr<Evaluator> Evaluator::load(const std::string& path, const at::Device& device) {

@@ -1,6 +1,8 @@
 // BVH reader (any hierarchy, channel layout and unit) and SMPL BVH writer. See bvh.h for the rules.
 #include "vmdm/io/bvh.h"
 
+#include "vmdm/io/atomic_file.h"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -447,30 +449,10 @@ std::string bvh_smpl_to_string(const std::vector<double>& poses, const std::vect
 
 void write_bvh_smpl(const std::string& path, const std::vector<double>& poses, const std::vector<double>& trans,
                     double fps, double units_per_metre) {
-    namespace fs = std::filesystem;
     const std::string text = bvh_smpl_to_string(poses, trans, fps, units_per_metre);
-    // Temporary file in the same folder (rename is only atomic within one file system).
-    const fs::path target(path);
-    fs::path tmp = target;
-    tmp += ".tmp" + std::to_string(std::random_device{}());
-    {
-        std::ofstream o(tmp, std::ios::binary | std::ios::trunc);
-        if (!o) throw std::runtime_error("write_bvh: cannot create " + tmp.string());
-        o.write(text.data(), static_cast<std::streamsize>(text.size()));
-        o.close();
-        if (!o) {
-            std::error_code ec;
-            fs::remove(tmp, ec);
-            throw std::runtime_error("write_bvh: cannot write " + tmp.string());
-        }
-    }
-    std::error_code ec;
-    fs::rename(tmp, target, ec);
-    if (ec) {
-        const std::string why = ec.message();
-        fs::remove(tmp, ec);
-        throw std::runtime_error("write_bvh: cannot rename the temporary file to " + path + ": " + why);
-    }
+    AtomicFile file(path);
+    file.write(text.data(), text.size());
+    file.commit();
 }
 
 }  // namespace vmdm

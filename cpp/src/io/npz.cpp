@@ -1,6 +1,8 @@
 // .npy / .npz reading and writing (see npz.h for the format notes).
 #include "vmdm/io/npz.h"
 
+#include "vmdm/io/atomic_file.h"
+
 #include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -661,48 +663,6 @@ NpyArray npy_from_bytes(const std::string& bytes, const std::string& file, const
 // ---------------------------------------------------------------------------------------------
 
 namespace {
-
-// A temporary file beside the target, renamed over it on commit() and removed otherwise.
-class AtomicFile {
-public:
-    explicit AtomicFile(const std::string& path) : path_(path) {
-        static std::atomic<int> counter{0};
-        tmp_ = path + ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(counter++);
-        fd_ = ::open(tmp_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
-        if (fd_ < 0) fail("cannot create a temporary file beside it");
-    }
-    ~AtomicFile() {
-        if (fd_ >= 0) ::close(fd_);
-        if (!committed_) ::unlink(tmp_.c_str());
-    }
-    AtomicFile(const AtomicFile&) = delete;
-    AtomicFile& operator=(const AtomicFile&) = delete;
-
-    void write(const char* data, size_t n) {
-        while (n > 0) {
-            ssize_t w = ::write(fd_, data, n);
-            if (w < 0 && errno == EINTR) continue;
-            if (w <= 0) fail("write failed");
-            data += w;
-            n -= static_cast<size_t>(w);
-        }
-    }
-    void commit() {
-        if (::fsync(fd_) != 0) fail("fsync failed");
-        if (::close(fd_) != 0) { fd_ = -1; fail("close failed"); }
-        fd_ = -1;
-        if (::rename(tmp_.c_str(), path_.c_str()) != 0) fail("cannot rename the temporary file over it");
-        committed_ = true;
-    }
-
-private:
-    [[noreturn]] void fail(const std::string& what) {
-        throw std::runtime_error("cannot write " + path_ + ": " + what + " (" + std::strerror(errno) + ")");
-    }
-    std::string path_, tmp_;
-    int fd_ = -1;
-    bool committed_ = false;
-};
 
 using Sink = std::function<void(const char*, size_t)>;
 
