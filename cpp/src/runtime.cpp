@@ -116,13 +116,16 @@ private:
                 ++hits_;
                 return static_cast<char*>(base) + kHeader;
             }
-            ++misses_;
-            in_use_ += capacity;
         }
-        void* base = allocate_block(capacity + kHeader);
+        void* base = allocate_block(capacity + kHeader);  // throws (c10's out-of-memory) before any counting
         auto* h = reinterpret_cast<Header*>(base);
         h->capacity = capacity;
         h->cached = cached;
+        if (cached) {
+            std::lock_guard<std::mutex> lock(mutex_);
+            ++misses_;
+            in_use_ += capacity;
+        }
         return static_cast<char*>(base) + kHeader;
     }
 
