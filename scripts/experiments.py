@@ -75,8 +75,8 @@ def evaluate_cell(row, seeds, cfg, data, evaluator, out, core=None):
     row["model_std"] = {k: statistics.pstdev([r["model"][k] for r in reports]) for k in METRICS}
     row["floor"] = {k: reports[0]["real"][k] for k in METRICS}
     evaluator_info = reports[0]["evaluator"]
-    row["evaluator"] = {"fields": evaluator_info["fields"], "test_accuracy": evaluator_info["train"]["test_accuracy"],
-                        "chance": evaluator_info["train"]["chance_uniform"]}
+    first = evaluator_info["train"]["heads"][0]  # the accuracy column is the first head's (content)
+    row["evaluator"] = {"fields": [first["name"]], "test_accuracy": first["test_accuracy"], "chance": first["chance_uniform"]}
     return new
 
 
@@ -273,7 +273,7 @@ def main():
              "--no-progress")
     evaluator = out / "evaluator.pt"
     if not evaluator.exists():
-        vmdm("train-evaluator", "--data", data, "--out", evaluator, "--steps", cfg["eval_steps"])
+        vmdm("train-evaluator", "--data", data, "--out", evaluator, "--steps", cfg["eval_steps"], "--heads", "content")
     results = out / "results.jsonl"
     seeds = list(range(a.eval_seeds or (3 if a.scale == "report" else 1)))
     cells = [(f"{rep}_{obj}", rep, obj, True) for rep in REPS for obj in ("x0", "v")] + [("jp_v_nogeo", "jp", "v", False)]

@@ -16,6 +16,7 @@ void add_retarget_command(CLI::App& app);
 void add_train_evaluator_command(CLI::App& app);
 void add_eval_command(CLI::App& app);
 void add_export_command(CLI::App& app);
+void add_merge_command(CLI::App& app);
 
 // The command line as typed (for the files' metadata).
 const std::string& command_line();

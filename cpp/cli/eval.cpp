@@ -46,7 +46,13 @@ void add_eval_command(CLI::App& app) {
     cmd->add_option("--k", a->config.k, "precision/recall: k of the k-NN radii")->capture_default_str();
     cmd->add_option("--diversity-size", a->config.diversity_size, "diversity: subset size S_d")->capture_default_str();
     cmd->add_option("--alpha", a->config.smoothness_alpha, "smoothness sensitivity alpha (eq. 16)")->capture_default_str();
-    cmd->add_option("--contact-height", a->config.contact_height, "foot skating: contact height above the floor, m")->capture_default_str();
+    cmd->add_option("--contact-height", a->config.contact.max_height, "foot skating: a toe in contact is lower than this above the floor, m")
+        ->capture_default_str();
+    cmd->add_option("--contact-vertical-speed", a->config.contact.max_vertical_speed,
+                    "foot skating: ... and moves vertically slower than this, m/s")
+        ->capture_default_str();
+    cmd->add_option("--skate-speed", a->config.contact.skate_speed, "skate ratio: a contact frame sliding faster than this skates, m/s")
+        ->capture_default_str();
     cmd->add_option("--json", a->json, "write the report as JSON");
     cmd->add_option("--device", a->device, "cpu or cuda (where LibTorch has CUDA)")->capture_default_str();
     cmd->add_option("--precision", a->precision, "fp32 or bf16 (the sampler's matrix products)")

@@ -41,6 +41,7 @@ int main(int argc, char** argv) {
     app.set_version_flag("--version", "vmdm 0.1.0");
     vmdm::cli::set_command_line(argc, argv);
     vmdm::cli::add_prepare_command(app);
+    vmdm::cli::add_merge_command(app);
     vmdm::cli::add_info_command(app);
     vmdm::cli::add_train_command(app);
     vmdm::cli::add_sample_command(app);

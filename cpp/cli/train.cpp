@@ -39,7 +39,10 @@ void add_train_command(CLI::App& app) {
     cmd->add_option("--lr", c->lr, "Adam learning rate")->capture_default_str();
     cmd->add_option("--lr-final", c->lr_final, "decay the learning rate linearly to this value (default: constant, as the paper)");
     cmd->add_option("--seed", c->seed, "seed of initial weights, batches and noise")->capture_default_str();
-    cmd->add_option("--cond-dropout", c->cond_dropout, "probability of dropping the labels (classifier-free guidance)")->capture_default_str();
+    cmd->add_option("--cond-dropout", c->cond_dropout, "probability of dropping all labels together (classifier-free guidance)")->capture_default_str();
+    cmd->add_option("--field-dropout", c->field_dropout,
+                    "probability of dropping each label field on its own (partial labels such as style without content)")
+        ->capture_default_str();
     cmd->add_option("--labels", *labels, "comma-separated label fields to condition on (default: all in the data; 'none': unconditional)");
     cmd->add_option("--max-windows", c->max_windows, "use only the first N training windows");
     cmd->add_option("--checkpoint-every", c->checkpoint_every, "steps between checkpoints (0: only at the end)")->capture_default_str();

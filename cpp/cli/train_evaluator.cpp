@@ -12,7 +12,7 @@ namespace vmdm::cli {
 
 namespace {
 struct TrainEvaluatorArgs {
-    std::string data, out, fields = "content";
+    std::string data, out, fields;
     EvaluatorTrainConfig config;
     bool quiet = false;
 };
@@ -23,13 +23,17 @@ void add_train_evaluator_command(CLI::App& app) {
     CLI::App* cmd = app.add_subcommand("train-evaluator", "Train the evaluator network used by `vmdm eval` on the real data's labels.");
     cmd->footer(
         "The network reads joint positions (N, W, J, 3), so one evaluator serves models of every representation.\n"
-        "--field content,style makes one class per (content, style) combination found in the data.\n"
+        "One head per label field by default (content and style for Bandai-Namco), each with its own\n"
+        "recognition accuracy. --heads content,style names the heads; content/style makes one head with a\n"
+        "class per (content, style) combination found in the data. Windows whose value is 'none' (a source\n"
+        "without that field, e.g. CMU) are left out of that head.\n"
         "Writes one file (weights, normalisation, classes, training settings and accuracies); prints the\n"
         "test-split accuracy next to chance.\n"
-        "Example: vmdm train-evaluator --data bandai.npz --out eval_content.pt --field content");
+        "Example: vmdm train-evaluator --data bandai.npz --out eval.pt --heads content,style");
     cmd->add_option("--data", a->data, "training-data .npz from `vmdm prepare`")->required()->check(CLI::ExistingFile);
     cmd->add_option("--out", a->out, "evaluator file to write (.pt)")->required();
-    cmd->add_option("--field", a->fields, "label field to classify, or several comma-separated (joint classes)")->capture_default_str();
+    cmd->add_option("--heads,--field", a->fields,
+                    "comma-separated heads, each a label field or fields joined by '/' (joint classes); default: one per field in the data");
     cmd->add_option("--steps", a->config.steps, "optimizer steps")->capture_default_str();
     cmd->add_option("--batch", a->config.batch, "windows per batch")->capture_default_str();
     cmd->add_option("--lr", a->config.lr, "Adam learning rate")->capture_default_str();
@@ -42,31 +46,46 @@ void add_train_evaluator_command(CLI::App& app) {
     cmd->add_flag("--quiet", a->quiet, "no progress lines");
     cmd->callback([a] {
         configure_runtime();
-        a->config.fields.clear();
-        std::string rest = a->fields;
-        while (!rest.empty()) {
-            auto comma = rest.find(',');
-            a->config.fields.push_back(rest.substr(0, comma));
-            rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
-        }
+        auto split = [](const std::string& text, char sep) {
+            std::vector<std::string> parts;
+            std::string rest = text;
+            while (!rest.empty()) {
+                auto at = rest.find(sep);
+                if (at != 0) parts.push_back(rest.substr(0, at));
+                rest = at == std::string::npos ? "" : rest.substr(at + 1);
+            }
+            return parts;
+        };
+        a->config.heads.clear();
+        for (const auto& head : split(a->fields, ',')) a->config.heads.push_back(split(head, '/'));
         auto data = load_training_data(a->data);
         EvaluatorLog log;
         if (!a->quiet)
             log = [](const nlohmann::json& j) {
-                std::fprintf(stderr, "step %5lld  loss %.4f  train acc %.3f  test acc %s\n", static_cast<long long>(j["step"].get<int64_t>()),
-                             j["loss"].get<double>(), j["train_accuracy"].get<double>(),
-                             j["test_accuracy"].is_number() ? std::to_string(j["test_accuracy"].get<double>()).substr(0, 5).c_str() : "-");
+                std::string heads;
+                for (const auto& [name, acc] : j["test_accuracy"].items()) {
+                    char buf[96];
+                    const auto& tr = j["train_accuracy"][name];
+                    std::snprintf(buf, sizeof buf, "  %s train %s test %s", name.c_str(),
+                                  tr.is_number() ? std::to_string(tr.get<double>()).substr(0, 5).c_str() : "-",
+                                  acc.is_number() ? std::to_string(acc.get<double>()).substr(0, 5).c_str() : "-");
+                    heads += buf;
+                }
+                std::fprintf(stderr, "step %5lld  loss %.4f %s\n", static_cast<long long>(j["step"].get<int64_t>()), j["loss"].get<double>(),
+                             heads.c_str());
             };
         auto r = train_evaluator(data, a->config, log);
         r.evaluator->train_info["data"] = a->data;
         r.evaluator->train_info["command"] = command_line();
         r.evaluator->save(a->out);
-        std::printf("evaluator: %zu classes of", r.evaluator->classes.size());
-        for (const auto& f : r.evaluator->fields) std::printf(" %s", f.c_str());
-        std::printf(", %lld train / %lld test windows, %.1f s\n", static_cast<long long>(r.train_windows),
-                    static_cast<long long>(r.test_windows), r.seconds);
-        std::printf("accuracy: train %.3f, test %.3f (chance: uniform %.3f, majority class %.3f)\n", r.train_accuracy, r.test_accuracy,
-                    r.chance_uniform, r.chance_majority);
+        std::printf("evaluator: %zu head(s), %lld train / %lld test windows, %.1f s\n", r.heads.size(),
+                    static_cast<long long>(r.train_windows), static_cast<long long>(r.test_windows), r.seconds);
+        for (size_t k = 0; k < r.heads.size(); ++k) {
+            const auto& h = r.heads[k];
+            std::printf("  %-14s %3zu classes, accuracy: train %.3f, test %.3f (chance: uniform %.3f, majority class %.3f; %lld test windows labelled)\n",
+                        h.name.c_str(), r.evaluator->heads[k].classes.size(), h.train_accuracy, h.test_accuracy, h.chance_uniform,
+                        h.chance_majority, static_cast<long long>(h.test_windows));
+        }
         std::printf("wrote %s\n", a->out.c_str());
     });
 }

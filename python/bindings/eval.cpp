@@ -39,16 +39,31 @@ void bind_eval(py::module_& m) {
         "Mean distance between two random subsets of subset_size rows of one feature set (paper eq. 15).");
     m.def(
         "foot_skating",
-        [](py::object positions, double fps, double contact_height) {
-            auto r = foot_skating(to_tensor(positions, "foot_skating(positions)"), fps, contact_height);
+        [](py::object positions, double fps, double max_height, double max_vertical_speed, double skate_speed) {
+            auto r = foot_skating(to_tensor(positions, "foot_skating(positions)"), fps, {max_height, max_vertical_speed, skate_speed});
             py::dict d;
             d["speed"] = r.speed;
+            d["ratio"] = r.ratio;
             d["contact_fraction"] = r.contact_fraction;
             return d;
         },
+        py::arg("positions"), py::arg("fps"), py::arg("max_height") = 0.05, py::arg("max_vertical_speed") = 0.10,
+        py::arg("skate_speed") = 0.50,
+        "Foot skating of positions (N, F, J, 3): toes (joints 10, 11) in contact are low AND vertically still;\n"
+        "-> {'speed': their mean horizontal speed m/s, 'ratio': share sliding faster than skate_speed,\n"
+        "'contact_fraction'}.");
+    m.def(
+        "low_foot_speed",
+        [](py::object positions, double fps, double contact_height) {
+            auto r = low_foot_speed(to_tensor(positions, "low_foot_speed(positions)"), fps, contact_height);
+            py::dict d;
+            d["speed"] = r.speed;
+            d["low_fraction"] = r.low_fraction;
+            return d;
+        },
         py::arg("positions"), py::arg("fps"), py::arg("contact_height") = 0.05,
-        "Mean horizontal speed (m/s) of the foot joints 7, 8, 10, 11 in frames where they touch the floor,\n"
-        "for positions (N, F, J, 3) -> {'speed', 'contact_fraction'}.");
+        "The earlier measure: mean horizontal speed (m/s) of the foot joints 7, 8, 10, 11 in frames where they\n"
+        "are low -> {'speed', 'low_fraction'}.");
 }
 
 }  // namespace vmdm::py_bind

@@ -214,6 +214,51 @@ TEST(Checkpoint, BadFilesGiveClearErrors) {
     fs::remove_all(dir);
 }
 
+TEST(Trainer, LabelDropoutDropsFieldsTogetherAndOnTheirOwn) {
+    const int64_t B = 200000;
+    auto labels = at::stack({at::full({B}, 3, at::kLong), at::full({B}, 5, at::kLong)}, 1);
+    at::manual_seed(0);
+    auto d = drop_labels(labels, 0.1, 0.2);
+    auto gone = d.eq(-1).to(at::kDouble);
+    // each field: 0.1 + 0.9 * 0.2 = 0.28; both: 0.1 + 0.9 * 0.04 = 0.136; style only kept: 0.9 * 0.2 * 0.8
+    EXPECT_NEAR(gone.select(1, 0).mean().item<double>(), 0.28, 0.005);
+    EXPECT_NEAR(gone.select(1, 1).mean().item<double>(), 0.28, 0.005);
+    EXPECT_NEAR((gone.select(1, 0) * gone.select(1, 1)).mean().item<double>(), 0.136, 0.005);
+    EXPECT_NEAR((gone.select(1, 0) * (1 - gone.select(1, 1))).mean().item<double>(), 0.144, 0.005);
+    auto kept = d.ne(-1);
+    EXPECT_TRUE(d.masked_select(kept).eq(labels.masked_select(kept)).all().item<bool>());  // kept ids are unchanged
+    EXPECT_TRUE(drop_labels(labels, 0.0, 0.0).equal(labels));
+    EXPECT_TRUE(drop_labels(labels, 1.0, 0.0).eq(-1).all().item<bool>());
+}
+
+TEST(Trainer, NoneLabelsTrainTheNoLabelEmbedding) {
+    TrainingData d;
+    d.num_windows = 3;
+    d.window = 2;
+    d.num_joints = 24;
+    d.positions.assign(3 * 2 * 24 * 3, 0.f);
+    d.poses.assign(3 * 2 * 24 * 3, 0.f);
+    d.trans.assign(3 * 2 * 3, 0.f);
+    d.contacts.assign(3 * 2 * 4, 0);
+    d.split = {0, 0, 1};
+    d.clip = {0, 1, 2};
+    d.vocab["style"] = {"happy", "none", "tired"};
+    d.labels["style"] = {2, 1, 0};
+    auto enc = encode_training_data(d, Representation::RP6JR, {});
+    EXPECT_EQ(enc.vocabularies, (std::vector<std::vector<std::string>>{{"happy", "tired"}}));  // "none" is not a class
+    auto ids = enc.labels.select(1, 0);
+    EXPECT_EQ(ids[0].item<int64_t>(), 1);   // tired
+    EXPECT_EQ(ids[1].item<int64_t>(), -1);  // none -> no label
+    EXPECT_EQ(ids[2].item<int64_t>(), 0);   // happy
+    // and the sampler reads "none" as "no label" for that field
+    ModelMeta meta;
+    meta.label_fields = {"style"};
+    meta.vocabularies = enc.vocabularies;
+    EXPECT_EQ(meta.label_id("style", "none"), -1);
+    EXPECT_EQ(meta.label_id("style", "tired"), 1);
+    EXPECT_THROW(meta.label_id("style", "sad"), std::invalid_argument);
+}
+
 TEST(Trainer, TinyModelOverfitsEightRealWindows) {
     auto dir = fs::temp_directory_path() / "vmdm_test_overfit";
     fs::remove_all(dir);
@@ -229,6 +274,7 @@ TEST(Trainer, TinyModelOverfitsEightRealWindows) {
     c.ffn = 256;
     c.dropout = 0.0;
     c.cond_dropout = 0.0;
+    c.field_dropout = 0.0;
     c.batch = 32;
     c.max_windows = 8;
     c.lr = std::getenv("VMDM_OVERFIT_LR") ? std::atof(std::getenv("VMDM_OVERFIT_LR")) : 2e-3;

@@ -155,19 +155,25 @@ TEST(Metrics, FootSkatingIsZeroForPlantedFeetAndTheSpeedForSlidingOnes) {
     auto planted = standing(F);
     auto r = foot_skating(planted, fps);
     EXPECT_NEAR(r.speed, 0.0, 1e-12);
-    EXPECT_DOUBLE_EQ(r.contact_fraction, 1.0);  // the ankles count too: they sit at their flat-foot height
-    // The whole body slides along x at 0.7 m/s with its feet on the floor: skating 0.7 m/s.
+    EXPECT_NEAR(r.ratio, 0.0, 1e-12);
+    EXPECT_DOUBLE_EQ(r.contact_fraction, 1.0);  // both toes on the floor and still
+    // The whole body slides along x at 0.7 m/s with its feet on the floor: skating 0.7 m/s, all of it
+    // faster than the 0.5 m/s skate threshold.
     auto slide = planted.clone();
     auto t = at::arange(F, at::kDouble).view({1, F, 1}) / fps;
     slide.select(3, 0) += 0.7 * t;
     EXPECT_NEAR(foot_skating(slide, fps).speed, 0.7, 1e-9);
+    EXPECT_NEAR(foot_skating(slide, fps).ratio, 1.0, 1e-12);
+    FootContactRule lenient;
+    lenient.skate_speed = 0.8;
+    EXPECT_NEAR(foot_skating(slide, fps, lenient).ratio, 0.0, 1e-12);
     // Diagonal sliding: the horizontal speed is the norm of the x and z rates.
     auto diag = planted.clone();
     diag.select(3, 0) += 0.3 * t;
     diag.select(3, 2) += 0.4 * t;
     EXPECT_NEAR(foot_skating(diag, fps).speed, 0.5, 1e-9);
     // A swinging foot off the ground is not skating: the left leg (7, 10) raised 30 cm and moving fast,
-    // the right foot planted -> no skating, half of the events in contact.
+    // the right foot planted -> no skating, half of the toe events in contact.
     auto swing = planted.clone();
     for (int64_t j : {7, 10}) {
         swing.select(2, j).select(2, 1) += 0.3;
@@ -176,7 +182,23 @@ TEST(Metrics, FootSkatingIsZeroForPlantedFeetAndTheSpeedForSlidingOnes) {
     auto s = foot_skating(swing, fps);
     EXPECT_NEAR(s.speed, 0.0, 1e-12);
     EXPECT_NEAR(s.contact_fraction, 0.5, 1e-12);
+    // A stepping foot that stays LOW (toe under 3 cm) but moves up and down while it travels is not
+    // in contact: only the still right toe counts. The earlier low-foot measure calls it sliding.
+    auto step = planted.clone();
+    auto bob = (at::arange(F, at::kLong).remainder(2) == 1).to(at::kDouble).view({1, F}) * 0.03;
+    for (int64_t j : {7, 10}) {
+        step.select(2, j).select(2, 1) += bob;
+        step.select(2, j).select(2, 0) += 1.0 * t.view({1, F});
+    }
+    auto st = foot_skating(step, fps);
+    EXPECT_NEAR(st.speed, 0.0, 1e-12);
+    EXPECT_NEAR(st.contact_fraction, 0.5, 1e-12);
+    auto low = low_foot_speed(step, fps);
+    EXPECT_GT(low.speed, 0.4);  // half of its low events move at 1 m/s
+    EXPECT_DOUBLE_EQ(low_foot_speed(planted, fps).low_fraction, 1.0);  // the ankles count there too
+    EXPECT_NEAR(low_foot_speed(slide, fps).speed, 0.7, 1e-9);
     EXPECT_THROW(foot_skating(planted.narrow(2, 0, 10), fps), std::invalid_argument);
+    EXPECT_THROW(low_foot_speed(planted.narrow(1, 0, 1), fps), std::invalid_argument);
 }
 
 TEST(Metrics, RecognitionAccuracy) {
@@ -218,7 +240,7 @@ TEST(Evaluator, TrainsSavesAndLoadsOnRealWindows) {
     if (path.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
     auto data = load_training_data(path);
     EvaluatorTrainConfig c;
-    c.fields = {"content"};
+    c.heads = {{"content"}};
     c.steps = 150;
     c.batch = 32;
     c.seed = 3;
@@ -227,17 +249,21 @@ TEST(Evaluator, TrainsSavesAndLoadsOnRealWindows) {
     auto r = train_evaluator(data, c, [&](const nlohmann::json& j) { lines.push_back(j); });
     ASSERT_EQ(lines.size(), 3u);
     EXPECT_EQ(lines.back()["step"], 150);
-    EXPECT_EQ(r.evaluator->classes, (std::vector<std::string>{"bow", "run", "walk"}));
-    EXPECT_DOUBLE_EQ(r.chance_uniform, 1.0 / 3);
-    EXPECT_GT(r.train_accuracy, 0.9);  // the training windows are easy to separate
-    EXPECT_TRUE(std::isfinite(r.test_accuracy));
-    std::cout << "evaluator on 12 clips, 150 steps: train accuracy " << r.train_accuracy << ", test " << r.test_accuracy
-              << " (" << r.test_windows << " test windows, chance " << r.chance_majority << " majority)\n";
+    ASSERT_EQ(r.evaluator->heads.size(), 1u);
+    EXPECT_EQ(r.evaluator->heads[0].classes, (std::vector<std::string>{"bow", "run", "walk"}));
+    ASSERT_EQ(r.heads.size(), 1u);
+    EXPECT_DOUBLE_EQ(r.heads[0].chance_uniform, 1.0 / 3);
+    EXPECT_GT(r.heads[0].train_accuracy, 0.9);  // the training windows are easy to separate
+    EXPECT_TRUE(std::isfinite(r.heads[0].test_accuracy));
+    std::cout << "evaluator on 12 clips, 150 steps: train accuracy " << r.heads[0].train_accuracy << ", test "
+              << r.heads[0].test_accuracy << " (" << r.test_windows << " test windows, chance " << r.heads[0].chance_majority
+              << " majority)\n";
 
     auto positions = split_positions(data, 0);
     auto out = r.evaluator->forward(positions);
     EXPECT_EQ(out.features.sizes(), (at::IntArrayRef{positions.size(0), 64}));
-    EXPECT_EQ(out.logits.sizes(), (at::IntArrayRef{positions.size(0), 3}));
+    ASSERT_EQ(out.logits.size(), 1u);
+    EXPECT_EQ(out.logits[0].sizes(), (at::IntArrayRef{positions.size(0), 3}));
     // Standardised features: mean 0, std 1 over the training windows.
     EXPECT_LT(out.features.mean(0).abs().max().item<double>(), 1e-4);
     EXPECT_NEAR(out.features.std(0).mean().item<double>(), 1.0, 1e-3);
@@ -247,27 +273,69 @@ TEST(Evaluator, TrainsSavesAndLoadsOnRealWindows) {
     r.evaluator->save(file);
     EXPECT_FALSE(fs::exists(file + ".tmp"));
     auto loaded = Evaluator::load(file);
-    EXPECT_EQ(loaded->classes, r.evaluator->classes);
-    EXPECT_EQ(loaded->fields, c.fields);
+    EXPECT_EQ(loaded->heads[0].classes, r.evaluator->heads[0].classes);
+    EXPECT_EQ(loaded->heads[0].fields, c.heads[0]);
     EXPECT_EQ(loaded->train_info["steps"], 150);
     auto again = loaded->forward(positions, 7);
     EXPECT_LT((again.features - out.features).abs().max().item<double>(), 1e-4);
-    EXPECT_LT((again.logits - out.logits).abs().max().item<double>(), 1e-4);
-    EXPECT_EQ(loaded->class_id({{"content", "run"}, {"style", "sad"}}), 1);
-    EXPECT_EQ(loaded->class_id({{"style", "sad"}}), -1);
-    auto ids = window_class_ids(data, *loaded);
+    EXPECT_LT((again.logits[0] - out.logits[0]).abs().max().item<double>(), 1e-4);
+    EXPECT_EQ(loaded->heads[0].class_id({{"content", "run"}, {"style", "sad"}}), 1);
+    EXPECT_EQ(loaded->heads[0].class_id({{"style", "sad"}}), -1);
+    EXPECT_EQ(loaded->heads[0].class_id({{"content", "none"}}), -1);
+    auto ids = window_class_ids(data, loaded->heads[0]);
     EXPECT_EQ(ids.size(0), data.num_windows);
     EXPECT_GE(ids.min().item<int64_t>(), 0);
 
     // Joint classes of two fields.
     EvaluatorTrainConfig both = c;
-    both.fields = {"content", "style"};
+    both.heads = {{"content", "style"}};
     both.steps = 5;
     auto rb = train_evaluator(data, both);
-    EXPECT_EQ(rb.evaluator->classes.size(), 12u);
-    EXPECT_EQ(rb.evaluator->classes.front(), "bow/active");
-    both.fields = {"mood"};
+    EXPECT_EQ(rb.evaluator->heads[0].classes.size(), 12u);
+    EXPECT_EQ(rb.evaluator->heads[0].classes.front(), "bow/active");
+    EXPECT_EQ(rb.evaluator->heads[0].name(), "content/style");
+    both.heads = {{"mood"}};
     EXPECT_THROW(train_evaluator(data, both), std::invalid_argument);
+
+    // Default: one head per label field, each with its own accuracy; saved and loaded as such.
+    EvaluatorTrainConfig per_field = c;
+    per_field.heads.clear();
+    per_field.steps = 100;
+    auto rp = train_evaluator(data, per_field);
+    ASSERT_EQ(rp.evaluator->heads.size(), 2u);
+    EXPECT_EQ(rp.evaluator->heads[0].name(), "content");
+    EXPECT_EQ(rp.evaluator->heads[1].name(), "style");
+    EXPECT_EQ(rp.evaluator->heads[1].classes.size(), 4u);
+    EXPECT_GT(rp.heads[0].train_accuracy, 0.8);
+    EXPECT_GT(rp.heads[1].train_accuracy, rp.heads[1].chance_uniform);
+    rp.evaluator->save((dir / "heads.pt").string());
+    auto two = Evaluator::load((dir / "heads.pt").string());
+    ASSERT_EQ(two->heads.size(), 2u);
+    auto o2 = two->forward(positions);
+    ASSERT_EQ(o2.logits.size(), 2u);
+    EXPECT_EQ(o2.logits[1].size(1), 4);
+    EXPECT_EQ(two->heads[1].class_id({{"style", two->heads[1].classes[2]}}), 2);
+
+    // Windows whose label is "none" (a source without the field) are left out of that head.
+    auto unlabelled = data;
+    auto& vocab = unlabelled.vocab["style"];
+    vocab.push_back("none");
+    std::sort(vocab.begin(), vocab.end());
+    const int32_t none_id = static_cast<int32_t>(std::find(vocab.begin(), vocab.end(), "none") - vocab.begin());
+    for (int64_t n = 0; n < unlabelled.num_windows; ++n) {
+        auto& id = unlabelled.labels["style"][n];
+        if (n % 2 == 0) id = none_id;
+        else if (id >= none_id) ++id;  // ids after "none" in the sorted vocabulary move up by one
+    }
+    auto ru = train_evaluator(unlabelled, per_field);
+    EXPECT_EQ(ru.evaluator->heads[1].classes.size(), 4u);  // "none" is not a class
+    int64_t labelled_train = 0;
+    for (int64_t n = 0; n < unlabelled.num_windows; ++n) labelled_train += unlabelled.split[n] == 0 && n % 2 == 1;
+    EXPECT_EQ(ru.heads[1].train_windows, labelled_train);
+    EXPECT_EQ(ru.heads[0].train_windows, ru.train_windows);
+    auto uid = window_class_ids(unlabelled, ru.evaluator->heads[1]);
+    EXPECT_EQ(uid[0].item<int64_t>(), -1);
+    EXPECT_GE(uid[1].item<int64_t>(), 0);
 
     // Bad files give CheckpointErrors naming the file.
     std::ofstream(dir / "text.pt") << "hello";
@@ -312,8 +380,11 @@ TEST(Evaluate, TinyModelReportHasEveryMetricAndTheRealFloor) {
     EXPECT_EQ(seen.back(), 12);
     for (const char* col : {"model", "real"})
         for (const char* key : {"fid", "kid", "precision", "recall", "diversity", "smoothness", "smoothness_features",
-                                "foot_skating", "contact_fraction", "accuracy"})
+                                "foot_skating", "skate_ratio", "contact_fraction", "low_foot_speed", "accuracy"})
             EXPECT_TRUE(report[col][key].is_number()) << col << " " << key << ": " << report[col][key];
+    for (const char* col : {"model", "real"})
+        for (const char* head : {"content", "style"})  // one head per label field, each with its accuracy
+            EXPECT_TRUE(report[col]["accuracy_by_head"][head].is_number()) << col << " " << head;
     EXPECT_EQ(report["model"]["count"], 12);
     EXPECT_EQ(report["real"]["count"], 12);
     EXPECT_EQ(report["settings"]["sampler"], "ddim");
@@ -330,6 +401,8 @@ TEST(Evaluate, TinyModelReportHasEveryMetricAndTheRealFloor) {
     auto table = format_eval_table(report);
     EXPECT_NE(table.find("real floor"), std::string::npos);
     EXPECT_NE(table.find("FID"), std::string::npos);
+    EXPECT_NE(table.find("recognition acc. style"), std::string::npos);
+    EXPECT_NE(table.find("skate ratio"), std::string::npos);
     std::cout << table;
     fs::remove_all(dir);
 }

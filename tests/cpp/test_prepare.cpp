@@ -330,6 +330,68 @@ TEST(Prepare, TrainingDataFileRoundTripsAndNamesItsKeys) {
     EXPECT_EQ(r.clip_names, d.clip_names);
 }
 
+TEST(Prepare, MergeUnitesVocabulariesByNameAndKeepsSplitsAndProvenance) {
+    TempDir dir;
+    PrepareOptions oa, ob;
+    oa.sources = {"bandai-namco:one"};
+    oa.test_fraction = 0.5;
+    ob.sources = {"cmu:two"};
+    ob.test_fraction = 0.5;
+    ob.seed = 7;
+    // a: content and style; b: content only, with one value in common ("walk") and one new ("jump")
+    TrainingData a = prepare_training_data({rest_clip(64, 30, "a0", {{"content", "walk"}, {"style", "tired"}}),
+                                            rest_clip(80, 30, "a1", {{"content", "run"}, {"style", "happy"}})},
+                                           oa);
+    TrainingData b = prepare_training_data({rest_clip(96, 30, "b0", {{"content", "jump"}}), rest_clip(64, 30, "b1", {{"content", "walk"}}),
+                                            rest_clip(64, 30, "b2", {{"content", "jump"}})},
+                                           ob);
+    save_training_data(dir.file("a.npz"), a);
+    save_training_data(dir.file("b.npz"), b);
+    auto la = load_training_data(dir.file("a.npz")), lb = load_training_data(dir.file("b.npz"));
+    EXPECT_EQ(la.source_names, (std::vector<std::string>{"bandai-namco:one"}));
+    TrainingData m = merge_training_data({la, lb}, {"a.npz", "b.npz"});
+    EXPECT_EQ(m.num_windows, a.num_windows + b.num_windows);
+    EXPECT_EQ(m.vocab["content"], (std::vector<std::string>{"jump", "run", "walk"}));
+    EXPECT_EQ(m.vocab["style"], (std::vector<std::string>{"happy", "none", "tired"}));
+    // every window keeps its label by name, and b's windows get "none" for the style it lacks
+    auto name_of = [](const TrainingData& d, const std::string& f, int64_t n) { return d.vocab.at(f).at(d.labels.at(f)[n]); };
+    for (int64_t n = 0; n < a.num_windows; ++n) {
+        EXPECT_EQ(name_of(m, "content", n), name_of(a, "content", n));
+        EXPECT_EQ(name_of(m, "style", n), name_of(a, "style", n));
+    }
+    for (int64_t n = 0; n < b.num_windows; ++n) {
+        EXPECT_EQ(name_of(m, "content", a.num_windows + n), name_of(b, "content", n));
+        EXPECT_EQ(name_of(m, "style", a.num_windows + n), "none");
+    }
+    // windows, clips and the split by clip are kept; provenance names each clip's file
+    EXPECT_EQ(m.clip_names, (std::vector<std::string>{"a0", "a1", "b0", "b1", "b2"}));
+    EXPECT_EQ(m.clip_source, (std::vector<int32_t>{0, 0, 1, 1, 1}));
+    EXPECT_EQ(m.source_names, (std::vector<std::string>{"bandai-namco:one", "cmu:two"}));
+    for (int64_t n = 0; n < m.num_windows; ++n) EXPECT_EQ(m.split[n], m.clip_split[m.clip[n]]) << n;
+    EXPECT_EQ(std::vector<uint8_t>(m.split.begin() + a.num_windows, m.split.end()), b.split);
+    EXPECT_EQ(std::vector<float>(m.positions.begin(), m.positions.begin() + a.positions.size()), a.positions);
+    // the file round-trips, and merging merged files composes the provenance
+    save_training_data(dir.file("m.npz"), m);
+    TrainingData r = load_training_data(dir.file("m.npz"));
+    EXPECT_EQ(r.clip_source, m.clip_source);
+    EXPECT_EQ(r.source_names, m.source_names);
+    EXPECT_NE(r.meta.find("merged_from"), std::string::npos);
+    TrainingData twice = merge_training_data({r, la}, {"m.npz", "a.npz"});
+    EXPECT_EQ(twice.source_names, (std::vector<std::string>{"bandai-namco:one", "cmu:two", "bandai-namco:one"}));
+    EXPECT_EQ(twice.clip_source.back(), 2);
+    // parts that cannot be merged are refused with the file named
+    PrepareOptions other = oa;
+    other.window = 32;
+    TrainingData c = prepare_training_data({rest_clip(64, 30, "c0", {{"content", "walk"}})}, other);
+    try {
+        merge_training_data({a, c}, {"a.npz", "c.npz"});
+        ADD_FAILURE() << "different windows were merged";
+    } catch (const std::invalid_argument& e) {
+        EXPECT_NE(std::string(e.what()).find("c.npz has window 32"), std::string::npos) << e.what();
+    }
+    EXPECT_THROW(merge_training_data({}, {}), std::invalid_argument);
+}
+
 TEST(Prepare, MotionFilesRoundTrip) {
     TempDir dir;
     Motion m = rest_clip(10, 30, "orig.bvh", {{"content", "walk"}, {"style", "caf\xc3\xa9"}});

@@ -25,9 +25,11 @@ def test_train_evaluator_reports_accuracy_against_chance(setup):
     d, p = setup
     assert (d / "eval.pt").stat().st_size > 10000
     assert not (d / "eval.pt.tmp").exists()
-    assert "16 classes of content" in p.stdout
+    # one head per label field, each with its accuracy against chance
+    assert re.search(r"content\s+16 classes, accuracy: train", p.stdout), p.stdout
+    assert re.search(r"style\s+15 classes, accuracy: train", p.stdout), p.stdout
     assert "chance: uniform 0.062" in p.stdout
-    assert p.stderr.count("test acc") == 2  # steps 60 and 120
+    assert len(re.findall(r"^step +\d+ .*content train .* style train", p.stderr, re.M)) == 2  # steps 60 and 120
     test_acc = float(re.search(r"test (\d\.\d+) \(chance", p.stdout).group(1))
     assert test_acc > 0.2  # far above the 1/16 of chance even after 120 steps
 
@@ -38,7 +40,8 @@ def test_eval_prints_the_table_and_writes_json_with_the_floor(setup):
     p = run("eval", "--model", d / "run" / "checkpoint.pt", "--evaluator", d / "eval.pt", "--data", d / "data.npz",
             "--num", "16", "--steps", "4", "--seed", "5", "--kid-subsets", "5", "--json", out, "--no-progress")
     for text in ("FID", "KID", "precision", "recall", "diversity", "smoothness", "foot skating",
-                 "recognition accuracy", "real floor", "ddim 4 steps"):
+                 "skate ratio", "low-foot speed", "recognition acc. content", "recognition acc. style",
+                 "real floor", "ddim 4 steps"):
         assert text in p.stdout, text
     r = json.loads(out.read_text())
     assert r["format"] == "vmdm.eval"
@@ -47,11 +50,15 @@ def test_eval_prints_the_table_and_writes_json_with_the_floor(setup):
     assert s["model_representation"] == "rp6jr" and s["command"].startswith(str(VMDM))
     assert sum(g["count"] for g in s["label_groups"]) == 16
     for col in ("model", "real"):
-        for key in ("fid", "kid", "precision", "recall", "diversity", "smoothness", "foot_skating", "accuracy"):
+        for key in ("fid", "kid", "precision", "recall", "diversity", "smoothness", "foot_skating", "skate_ratio",
+                    "low_foot_speed", "accuracy"):
             assert isinstance(r[col][key], float), (col, key)
+        assert set(r[col]["accuracy_by_head"]) == {"content", "style"}
     # Twelve training steps give noise, far from the data; real training windows are much closer.
     assert r["model"]["fid"] > r["real"]["fid"]
-    assert r["real"]["accuracy"] == pytest.approx(r["evaluator"]["train"]["test_accuracy"])
+    heads = r["evaluator"]["train"]["heads"]
+    assert r["real"]["accuracy"] == pytest.approx(heads[0]["test_accuracy"])
+    assert r["real"]["accuracy_by_head"]["style"] == pytest.approx(heads[1]["test_accuracy"])
     assert r["reference"]["count"] == s["test_windows"]
 
 
@@ -81,7 +88,13 @@ def test_metric_bindings_on_numpy():
     feet = np.zeros((1, 10, 24, 3))
     feet[..., 0] = np.arange(10)[None, :, None] * 0.02  # every joint slides 2 cm per frame on the floor
     r = _core.foot_skating(feet, fps=30.0)
-    assert r["speed"] == pytest.approx(0.6) and r["contact_fraction"] == 1.0
+    assert r["speed"] == pytest.approx(0.6) and r["contact_fraction"] == 1.0 and r["ratio"] == 1.0
+    assert _core.foot_skating(feet, fps=30.0, skate_speed=0.7)["ratio"] == 0.0
+    feet[:, 1::2, 10, 1] = 0.03  # the left toe bobs 3 cm every other frame: low but not still, so not a contact
+    r = _core.foot_skating(feet, fps=30.0)
+    assert r["contact_fraction"] == pytest.approx(0.5) and r["speed"] == pytest.approx(0.6)
+    low = _core.low_foot_speed(feet, fps=30.0)  # the earlier measure still counts it
+    assert low["low_fraction"] == 1.0 and low["speed"] == pytest.approx(0.6)
     with pytest.raises(ValueError, match="feature sizes differ"):
         _core.fid(x, x[:, :3])
     with pytest.raises(ValueError, match="J >= 12"):

@@ -277,6 +277,9 @@ TrainingData DatasetBuilder::finish() {
 
     // split by clip
     d.clip_split = split_by_clip(C, options_.test_fraction, options_.seed);
+    d.source_names = {options_.sources.empty() ? std::string("unnamed source") : options_.sources[0]};
+    for (size_t i = 1; i < options_.sources.size(); ++i) d.source_names[0] += ", " + options_.sources[i];
+    d.clip_source.assign(C, 0);
     d.split.assign(d.num_windows, 0);
     for (int c = 0; c < C; ++c) {
         d.clip_names.push_back(clips_[c].name);
@@ -397,6 +400,10 @@ void save_training_data(const std::string& path, const TrainingData& d) {
     }
     f.set("clip_names", NpyArray::from_strings({static_cast<int64_t>(d.clip_names.size())}, d.clip_names));
     f.set("clip_split", NpyArray::from({static_cast<int64_t>(d.clip_split.size())}, d.clip_split));
+    if (!d.source_names.empty()) {
+        f.set("clip_source", NpyArray::from({static_cast<int64_t>(d.clip_source.size())}, d.clip_source));
+        f.set("source_names", NpyArray::from_strings({static_cast<int64_t>(d.source_names.size())}, d.source_names));
+    }
     f.set("fps", NpyArray::scalar(d.fps));
     f.set("window", NpyArray::scalar(static_cast<double>(d.window), DType::Int64));
     f.set("stride", NpyArray::scalar(static_cast<double>(d.stride), DType::Int64));
@@ -451,7 +458,122 @@ TrainingData load_training_data(const std::string& path) {
         const NpyArray& cs = f.at("clip_split");
         d.clip_split = typed<uint8_t>(f, "clip_split", cs.shape);
     }
+    if (f.contains("source_names")) {
+        d.source_names = f.at("source_names").strings;
+        d.clip_source = typed<int32_t>(f, "clip_source", {static_cast<int64_t>(d.clip_names.size())});
+        for (int32_t s : d.clip_source)
+            if (s < 0 || s >= static_cast<int32_t>(d.source_names.size()))
+                throw NpzError(path, "clip_source", "id " + std::to_string(s) + " is outside source_names (" +
+                                                        std::to_string(d.source_names.size()) + " entries)");
+    }
     d.meta = f.contains("meta") ? f.at("meta").string_value() : "{}";
+    return d;
+}
+
+TrainingData merge_training_data(const std::vector<TrainingData>& parts, const std::vector<std::string>& names) {
+    if (parts.empty()) throw std::invalid_argument("merge: no inputs");
+    if (names.size() != parts.size()) throw std::invalid_argument("merge: one name per input is needed");
+    const TrainingData& first = parts[0];
+    for (size_t i = 1; i < parts.size(); ++i) {
+        const TrainingData& p = parts[i];
+        auto mismatch = [&](const std::string& what, const std::string& a, const std::string& b) {
+            throw std::invalid_argument("merge: " + names[i] + " has " + what + " " + b + ", but " + names[0] + " has " + a +
+                                        " (prepare both with the same settings)");
+        };
+        if (p.fps != first.fps) mismatch("fps", std::to_string(first.fps), std::to_string(p.fps));
+        if (p.window != first.window) mismatch("window", std::to_string(first.window), std::to_string(p.window));
+        if (p.num_joints != first.num_joints) mismatch("joint count", std::to_string(first.num_joints), std::to_string(p.num_joints));
+        if (p.rotations != first.rotations)
+            mismatch("data kind", first.rotations ? "rotations" : "positions only", p.rotations ? "rotations" : "positions only");
+    }
+    TrainingData d;
+    d.window = first.window;
+    d.stride = first.stride;
+    d.num_joints = first.num_joints;
+    d.rotations = first.rotations;
+    d.fps = first.fps;
+
+    // merged vocabularies: union of fields, sorted union of values ("none" for a part without the field)
+    std::set<std::string> fields;
+    for (const auto& p : parts)
+        for (const auto& kv : p.vocab) fields.insert(kv.first);
+    for (const auto& field : fields) {
+        std::set<std::string> values;
+        for (const auto& p : parts) {
+            auto it = p.vocab.find(field);
+            if (it == p.vocab.end()) values.insert("none");
+            else values.insert(it->second.begin(), it->second.end());
+        }
+        d.vocab[field] = std::vector<std::string>(values.begin(), values.end());
+    }
+
+    nlohmann::json inputs = nlohmann::json::array();
+    std::set<int> strides;
+    for (size_t i = 0; i < parts.size(); ++i) {
+        const TrainingData& p = parts[i];
+        const int64_t n = p.num_windows;
+        if (static_cast<int64_t>(p.split.size()) != n || static_cast<int64_t>(p.clip.size()) != n)
+            throw std::invalid_argument("merge: " + names[i] + ": split or clip arrays do not have one entry per window");
+        strides.insert(p.stride);
+        const int32_t clip_offset = static_cast<int32_t>(d.clip_names.size());
+        const int32_t source_offset = static_cast<int32_t>(d.source_names.size());
+        d.poses.insert(d.poses.end(), p.poses.begin(), p.poses.end());
+        d.trans.insert(d.trans.end(), p.trans.begin(), p.trans.end());
+        d.positions.insert(d.positions.end(), p.positions.begin(), p.positions.end());
+        d.contacts.insert(d.contacts.end(), p.contacts.begin(), p.contacts.end());
+        d.split.insert(d.split.end(), p.split.begin(), p.split.end());
+        if (p.start.empty()) d.start.insert(d.start.end(), static_cast<size_t>(n), 0);
+        else d.start.insert(d.start.end(), p.start.begin(), p.start.end());
+        for (int32_t c : p.clip) d.clip.push_back(clip_offset + c);
+        // clips: names, splits and provenance (a part merged before keeps its own sources)
+        int64_t clips = static_cast<int64_t>(p.clip_names.size());
+        for (int32_t c : p.clip) clips = std::max<int64_t>(clips, c + 1);
+        for (int64_t c = 0; c < clips; ++c) {
+            d.clip_names.push_back(c < static_cast<int64_t>(p.clip_names.size()) ? p.clip_names[c] : names[i] + "#" + std::to_string(c));
+            d.clip_split.push_back(c < static_cast<int64_t>(p.clip_split.size()) ? p.clip_split[c] : 0);
+            d.clip_source.push_back(source_offset + (p.source_names.empty() ? 0 : p.clip_source.at(c)));
+        }
+        if (p.source_names.empty()) d.source_names.push_back(names[i]);
+        else d.source_names.insert(d.source_names.end(), p.source_names.begin(), p.source_names.end());
+        // labels remapped by name
+        for (const auto& [field, vocab] : d.vocab) {
+            auto& out = d.labels[field];
+            auto vit = p.vocab.find(field);
+            auto lit = p.labels.find(field);
+            if (vit == p.vocab.end() || lit == p.labels.end()) {
+                int32_t none = static_cast<int32_t>(std::lower_bound(vocab.begin(), vocab.end(), "none") - vocab.begin());
+                out.insert(out.end(), static_cast<size_t>(n), none);
+                continue;
+            }
+            std::vector<int32_t> remap(vit->second.size());
+            for (size_t k = 0; k < remap.size(); ++k)
+                remap[k] = static_cast<int32_t>(std::lower_bound(vocab.begin(), vocab.end(), vit->second[k]) - vocab.begin());
+            for (int32_t id : lit->second) {
+                if (id < 0 || id >= static_cast<int32_t>(remap.size()))
+                    throw std::invalid_argument("merge: " + names[i] + ": label_" + field + " id " + std::to_string(id) +
+                                                " is outside its vocabulary");
+                out.push_back(remap[id]);
+            }
+        }
+        d.num_windows += n;
+        nlohmann::json part_meta = nlohmann::json::parse(p.meta.empty() ? "{}" : p.meta, nullptr, false);
+        if (part_meta.is_discarded()) part_meta = p.meta;
+        inputs.push_back({{"name", names[i]}, {"windows", n}, {"clips", clips}, {"meta", part_meta}});
+    }
+    nlohmann::json meta;
+    meta["format"] = "vmdm.training-data";
+    meta["version"] = 1;
+    meta["merged_from"] = inputs;
+    meta["sources"] = d.source_names;
+    meta["fps"] = d.fps;
+    meta["window"] = d.window;
+    meta["stride"] = d.stride;
+    if (strides.size() > 1) meta["note"] = "inputs have different strides; 'stride' is the first input's";
+    meta["labels"] = "merged by name; an input without a field has the value 'none' for it (read as no label)";
+    int64_t train = 0;
+    for (uint8_t s : d.split) train += s == 0;
+    meta["summary"] = {{"windows_train", train}, {"windows_test", d.num_windows - train}, {"clips", d.clip_names.size()}};
+    d.meta = meta.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
     return d;
 }
 

@@ -52,9 +52,10 @@ int64_t ModelMeta::label_id(const std::string& field, const std::string& value) 
         if (label_fields[k] != field) continue;
         for (size_t i = 0; i < vocabularies[k].size(); ++i)
             if (vocabularies[k][i] == value) return static_cast<int64_t>(i);
+        if (value == "none" || value.empty()) return -1;  // "no label" for this field
         std::string valid;
         for (const auto& v : vocabularies[k]) valid += (valid.empty() ? "" : ", ") + v;
-        throw std::invalid_argument("unknown " + field + " '" + value + "'; this model knows: " + valid);
+        throw std::invalid_argument("unknown " + field + " '" + value + "'; this model knows: " + valid + " (or none)");
     }
     std::string fields;
     for (const auto& f : label_fields) fields += (fields.empty() ? "" : ", ") + f;

@@ -26,7 +26,7 @@ nlohmann::json TrainConfig::to_json() const {
             {"heads", heads}, {"dropout", dropout}, {"steps", steps}, {"batch", batch}, {"lr", lr}, {"lr_final", lr_final}, {"seed", seed},
             {"checkpoint_every", checkpoint_every}, {"geo_loss", geo_loss}, {"lambda_pos", lambda_pos},
             {"lambda_vel", lambda_vel}, {"lambda_foot", lambda_foot}, {"cond_dropout", cond_dropout},
-            {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}, {"precision", precision}};
+            {"field_dropout", field_dropout}, {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}, {"precision", precision}};
 }
 
 EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& fields_in) {
@@ -60,12 +60,38 @@ EncodedData encode_training_data(const TrainingData& data, Representation rep, c
             for (const auto& [g, ids] : data.labels) have += (have.empty() ? "" : ", ") + g;
             throw std::invalid_argument("label field '" + f + "' is not in the data; it has: " + (have.empty() ? "none" : have));
         }
-        cols.push_back(at::tensor(std::vector<int64_t>(it->second.begin(), it->second.end()), at::kLong));
+        // "none" (a clip or source without this field, e.g. CMU) is not a class: it trains the
+        // field's "no label" embedding (-1), the one guidance and partial labels use
+        const auto& vocab = data.vocab.at(f);
+        std::vector<std::string> classes;
+        std::vector<int64_t> remap(vocab.size(), -1);
+        for (size_t k = 0; k < vocab.size(); ++k) {
+            if (vocab[k] == "none") continue;
+            remap[k] = static_cast<int64_t>(classes.size());
+            classes.push_back(vocab[k]);
+        }
+        std::vector<int64_t> ids;
+        ids.reserve(it->second.size());
+        for (int32_t id : it->second) {
+            if (id < 0 || id >= static_cast<int32_t>(vocab.size()))
+                throw std::invalid_argument("label_" + f + " has id " + std::to_string(id) + " outside vocab_" + f);
+            ids.push_back(remap[id]);
+        }
+        cols.push_back(at::tensor(ids, at::kLong));
         out.label_fields.push_back(f);
-        out.vocabularies.push_back(data.vocab.at(f));
+        out.vocabularies.push_back(classes);
     }
     if (!cols.empty()) out.labels = at::stack(cols, 1);
     return out;
+}
+
+at::Tensor drop_labels(const at::Tensor& labels, double all, double each) {
+    if (!labels.defined() || labels.numel() == 0) return labels;
+    const int64_t B = labels.size(0), K = labels.size(1);
+    auto drop_all = (at::rand({B}) < all).unsqueeze(1);
+    auto drop_field = at::rand({B, K}) < each;
+    auto drop = at::logical_or(drop_all, drop_field).to(labels.device());
+    return at::where(drop, at::full_like(labels, -1), labels);
 }
 
 std::pair<at::Tensor, at::Tensor> feature_statistics(const at::Tensor& features, const at::Tensor& split) {
@@ -240,8 +266,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         at::Tensor labels;
         if (L.defined()) {
             labels = L.index_select(0, idx);
-            auto drop = (at::rand({config.batch}) < config.cond_dropout).to(device).unsqueeze(1);
-            labels = at::where(drop, at::full_like(labels, -1), labels);
+            labels = drop_labels(labels, config.cond_dropout, config.field_dropout);
         }
         auto terms = diffusion_loss(*model, x0, P.index_select(0, idx), C.index_select(0, idx), labels, t, eps, config);
         if (config.lr_final >= 0) {

@@ -33,16 +33,32 @@ void score_alone(SetMetrics& m, const EvalSet& set, double fps, const EvalConfig
     m.diversity = diversity(set.features, config.diversity_size, config.seed);
     m.smoothness = smoothness(set.positions.flatten(2), config.smoothness_alpha);
     m.smoothness_features = set.rep_features.defined() ? smoothness(set.rep_features, config.smoothness_alpha) : kNaN;
-    auto fs = foot_skating(set.positions, fps, config.contact_height);
+    auto fs = foot_skating(set.positions, fps, config.contact);
     m.foot_skating = fs.speed;
+    m.skate_ratio = fs.ratio;
     m.contact_fraction = fs.contact_fraction;
+    m.low_foot_speed = low_foot_speed(set.positions, fps, config.low_height).speed;
     m.accuracy = kNaN;
-    if (set.logits.defined()) {
-        auto keep = (set.class_ids >= 0).nonzero().flatten();
-        m.accuracy_count = keep.size(0);
-        if (m.accuracy_count > 0)
-            m.accuracy = recognition_accuracy(set.logits.index_select(0, keep), set.class_ids.index_select(0, keep));
+    for (size_t k = 0; k < set.logits.size(); ++k) {
+        double acc = kNaN;
+        int64_t count = 0;
+        if (set.logits[k].defined()) {
+            auto keep = (set.class_ids[k] >= 0).nonzero().flatten();
+            count = keep.size(0);
+            if (count > 0) acc = recognition_accuracy(set.logits[k].index_select(0, keep), set.class_ids[k].index_select(0, keep));
+        }
+        m.head_accuracy.push_back({"", acc});
+        m.head_accuracy_count.push_back(count);
     }
+    if (!m.head_accuracy.empty()) {
+        m.accuracy = m.head_accuracy[0].second;
+        m.accuracy_count = m.head_accuracy_count[0];
+    }
+}
+
+// Names the per-head accuracies of a scored set.
+void name_heads(SetMetrics& m, const Evaluator& evaluator) {
+    for (size_t k = 0; k < m.head_accuracy.size() && k < evaluator.heads.size(); ++k) m.head_accuracy[k].first = evaluator.heads[k].name();
 }
 
 std::vector<int64_t> split_indices(const TrainingData& data, int split) {
@@ -66,6 +82,11 @@ at::Tensor representation_features(const TrainingData& data, const at::Tensor& w
 }  // namespace
 
 nlohmann::json SetMetrics::to_json() const {
+    nlohmann::json by_head = nlohmann::json::object(), count_by_head = nlohmann::json::object();
+    for (size_t k = 0; k < head_accuracy.size(); ++k) {
+        by_head[head_accuracy[k].first] = nan_null(head_accuracy[k].second);
+        count_by_head[head_accuracy[k].first] = head_accuracy_count[k];
+    }
     return {{"count", count},
             {"fid", nan_null(fid)},
             {"kid", nan_null(kid)},
@@ -76,9 +97,13 @@ nlohmann::json SetMetrics::to_json() const {
             {"smoothness", nan_null(smoothness)},
             {"smoothness_features", nan_null(smoothness_features)},
             {"foot_skating", nan_null(foot_skating)},
+            {"skate_ratio", nan_null(skate_ratio)},
             {"contact_fraction", nan_null(contact_fraction)},
+            {"low_foot_speed", nan_null(low_foot_speed)},
             {"accuracy", nan_null(accuracy)},
-            {"accuracy_count", accuracy_count}};
+            {"accuracy_count", accuracy_count},
+            {"accuracy_by_head", by_head},
+            {"accuracy_count_by_head", count_by_head}};
 }
 
 SetMetrics score_set(const at::Tensor& reference, const EvalSet& set, double fps, const EvalConfig& config) {
@@ -137,12 +162,13 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
     // --- sampling, one chunk of equal labels at a time ---
     const auto t_sample = std::chrono::steady_clock::now();
     std::vector<at::Tensor> gen_positions, gen_features;
-    std::vector<int64_t> gen_classes;
+    std::vector<std::vector<int64_t>> gen_classes(evaluator.heads.size());
     int64_t chunk = 0, done = 0;
     nlohmann::json label_counts = nlohmann::json::array();
     for (const auto& [labels, count] : groups) {
         label_counts.push_back({{"labels", labels}, {"count", count}});
-        const int64_t cls = evaluator.class_id(labels);
+        std::vector<int64_t> cls;
+        for (const auto& head : evaluator.heads) cls.push_back(head.class_id(labels));
         for (int64_t left = count; left > 0; ++chunk) {
             SampleConfig sc = config.sample;
             sc.num = std::min(left, std::max<int64_t>(1, config.batch));
@@ -153,7 +179,7 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
             for (const auto& m : r.motions)
                 gen_positions.push_back(at::tensor(m.positions, at::kDouble).view({m.num_frames, m.num_joints, 3}).to(at::kFloat));
             gen_features.push_back(r.features.to(at::kCPU).to(at::kFloat));
-            gen_classes.insert(gen_classes.end(), sc.num, cls);
+            for (size_t k = 0; k < cls.size(); ++k) gen_classes[k].insert(gen_classes[k].end(), sc.num, cls[k]);
             left -= sc.num;
             done += sc.num;
             if (progress) progress(done, config.num);
@@ -168,19 +194,24 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
     const int64_t n_real = std::min<int64_t>(config.num, train_all.size(0));
     auto train_t = train_all.index_select(0, at::randperm(train_all.size(0), gen, at::kLong).narrow(0, 0, n_real));
     auto all_positions = split_positions(data, -1);
-    auto class_ids = window_class_ids(data, evaluator);
+    std::vector<at::Tensor> class_ids;
+    for (const auto& head : evaluator.heads) class_ids.push_back(window_class_ids(data, head));
 
     EvalSet g, real, test;
     g.positions = at::stack(gen_positions);
     g.rep_features = at::cat(gen_features);
     auto go = evaluator.forward(g.positions);
     g.features = go.features;
-    const bool conditioned_on_evaluator_fields = std::all_of(evaluator.fields.begin(), evaluator.fields.end(), [&](const std::string& f) {
-        return std::find(meta.label_fields.begin(), meta.label_fields.end(), f) != meta.label_fields.end();
-    });
-    if (conditioned_on_evaluator_fields) {
-        g.logits = go.logits;
-        g.class_ids = at::tensor(gen_classes, at::kLong);
+    // A head's accuracy on samples is meaningful only where the model was conditioned on its fields.
+    std::vector<std::string> unconditioned_heads;
+    for (size_t k = 0; k < evaluator.heads.size(); ++k) {
+        const auto& fields = evaluator.heads[k].fields;
+        const bool conditioned = std::all_of(fields.begin(), fields.end(), [&](const std::string& f) {
+            return std::find(meta.label_fields.begin(), meta.label_fields.end(), f) != meta.label_fields.end();
+        });
+        g.logits.push_back(conditioned ? go.logits[k] : at::Tensor());
+        g.class_ids.push_back(at::tensor(gen_classes[k], at::kLong));
+        if (!conditioned) unconditioned_heads.push_back(evaluator.heads[k].name());
     }
     for (auto* set : {&real, &test}) {
         auto idx = set == &real ? train_t : test_t;
@@ -189,7 +220,7 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
         auto o = evaluator.forward(set->positions);
         set->features = o.features;
         set->logits = o.logits;
-        set->class_ids = class_ids.index_select(0, idx);
+        for (const auto& ids : class_ids) set->class_ids.push_back(ids.index_select(0, idx));
     }
 
     SetMetrics model_m = score_set(test.features, g, data.fps, config);
@@ -200,6 +231,9 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
     // windows it would only say how well the evaluator memorised them).
     real_m.accuracy = test_m.accuracy;
     real_m.accuracy_count = test_m.accuracy_count;
+    real_m.head_accuracy = test_m.head_accuracy;
+    real_m.head_accuracy_count = test_m.head_accuracy_count;
+    for (auto* m : {&model_m, &real_m, &test_m}) name_heads(*m, evaluator);
     const double metric_seconds = seconds_since(t_metrics);
 
     nlohmann::json settings = {
@@ -219,7 +253,10 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
         {"k", config.k},
         {"diversity_size", config.diversity_size},
         {"smoothness_alpha", config.smoothness_alpha},
-        {"contact_height", config.contact_height},
+        {"contact", {{"toe_max_height_m", config.contact.max_height},
+                     {"toe_max_vertical_speed_m_per_s", config.contact.max_vertical_speed},
+                     {"skate_speed_m_per_s", config.contact.skate_speed}}},
+        {"low_foot_height", config.low_height},
         {"precision", precision_name(config.sample.precision)},
         {"label_groups", label_counts},
         {"model_representation", representation_name(meta.representation)},
@@ -229,11 +266,12 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
         {"real_train_windows", n_real},
         {"test_windows", static_cast<int64_t>(test_idx.size())},
     };
-    nlohmann::json ev = {{"fields", evaluator.fields},
-                         {"classes", evaluator.classes.size()},
-                         {"feature_dim", evaluator.net.feature_dim},
-                         {"train", evaluator.train_info}};
-    if (!conditioned_on_evaluator_fields) ev["accuracy_note"] = "the model is not conditioned on every evaluator field: no recognition accuracy";
+    nlohmann::json heads = nlohmann::json::array();
+    for (const auto& h : evaluator.heads) heads.push_back({{"name", h.name()}, {"classes", h.classes.size()}});
+    nlohmann::json ev = {{"heads", heads}, {"feature_dim", evaluator.net.feature_dim}, {"train", evaluator.train_info}};
+    if (!unconditioned_heads.empty())
+        ev["accuracy_note"] = "the model is not conditioned on the fields of these heads, so they have no accuracy on samples: " +
+                              nlohmann::json(unconditioned_heads).dump();
     return {{"format", "vmdm.eval"},
             {"settings", settings},
             {"model", model_m.to_json()},
@@ -266,8 +304,9 @@ std::string format_eval_table(const nlohmann::json& r) {
                         {"smoothness", "smoothness, positions", "%.4f"},
                         {"smoothness_features", "smoothness, features", "%.4f"},
                         {"foot_skating", "foot skating (m/s)", "%.4f"},
-                        {"contact_fraction", "foot contact fraction", "%.3f"},
-                        {"accuracy", "recognition accuracy", "%.3f"}};
+                        {"skate_ratio", "skate ratio", "%.3f"},
+                        {"contact_fraction", "toe contact fraction", "%.3f"},
+                        {"low_foot_speed", "low-foot speed (m/s)", "%.4f"}};
     std::ostringstream out;
     const auto& s = r.at("settings");
     char line[256];
@@ -282,6 +321,18 @@ std::string format_eval_table(const nlohmann::json& r) {
                       cell(r["real"][row.key], row.fmt).c_str(), set_level ? cell(r["reference"][row.key], row.fmt).c_str() : "");
         out << line;
     }
+    // recognition accuracy, one row per evaluator head
+    const nlohmann::json real_heads = r["real"].value("accuracy_by_head", nlohmann::json::object());  // kept alive for items()
+    for (const auto& [head, value] : real_heads.items()) {
+        auto pick = [&](const char* column) {
+            const auto& by = r[column].value("accuracy_by_head", nlohmann::json::object());
+            return by.contains(head) ? cell(by[head], "%.3f") : std::string("-");
+        };
+        const std::string name = "recognition acc. " + head;
+        std::snprintf(line, sizeof line, "%-24s %12s %14s %12s\n", name.c_str(), pick("model").c_str(), pick("real").c_str(),
+                      pick("reference").c_str());
+        out << line;
+    }
     out << std::string(65, '-') << "\n";
     out << "model: " << s["num"] << " samples (" << s["model_representation"].get<std::string>() << ", "
         << s["model_objective"].get<std::string>() << ", step " << s["model_step"] << "), sampler "
@@ -290,14 +341,21 @@ std::string format_eval_table(const nlohmann::json& r) {
     out << "real floor: " << s["real_train_windows"] << " train windows vs the same test windows (accuracy: the test windows)\n";
     out << "KID over " << s["kid_subsets"] << " subsets of up to " << s["kid_subset_size"] << "; k = " << s["k"]
         << "; diversity S_d = " << s["diversity_size"] << "; smoothness alpha = " << s["smoothness_alpha"]
-        << "; contact height " << s["contact_height"] << " m; seed " << s["seed"] << "\n";
+        << "; seed " << s["seed"] << "\n";
+    const auto& c = s["contact"];
+    out << "foot skating: toe speed in contact frames (toe < " << c["toe_max_height_m"] << " m and vertical speed < "
+        << c["toe_max_vertical_speed_m_per_s"] << " m/s); skate ratio: share of them faster than " << c["skate_speed_m_per_s"]
+        << " m/s; low-foot speed: the earlier measure (feet below " << s["low_foot_height"] << " m)\n";
     const auto& e = r.at("evaluator");
-    out << "evaluator: " << e["classes"] << " classes of";
-    for (const auto& f : e["fields"]) out << " " << f.get<std::string>();
-    if (e["train"].contains("test_accuracy") && !e["train"]["test_accuracy"].is_null())
-        out << ", test accuracy " << cell(e["train"]["test_accuracy"], "%.3f") << " (chance " << cell(e["train"]["chance_uniform"], "%.3f")
-            << ", majority " << cell(e["train"]["chance_majority"], "%.3f") << ")";
+    out << "evaluator heads:";
+    for (const auto& h : e["heads"]) out << " " << h["name"].get<std::string>() << " (" << h["classes"] << " classes)";
+    const nlohmann::json trained_heads = e["train"].value("heads", nlohmann::json::array());
+    for (const auto& h : trained_heads)
+        if (!h["test_accuracy"].is_null())
+            out << "; " << h["name"].get<std::string>() << " test accuracy " << cell(h["test_accuracy"], "%.3f") << " (chance "
+                << cell(h["chance_uniform"], "%.3f") << ", majority " << cell(h["chance_majority"], "%.3f") << ")";
     out << "\n";
+    if (e.contains("accuracy_note")) out << "note: " << e["accuracy_note"].get<std::string>() << "\n";
     const auto& t = r.at("timings");
     std::snprintf(line, sizeof line, "time: sampling %.1f s (%.3f s/motion), metrics %.1f s\n", t["sample_seconds"].get<double>(),
                   t["seconds_per_motion"].get<double>(), t["metric_seconds"].get<double>());

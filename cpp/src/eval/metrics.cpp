@@ -135,28 +135,61 @@ double diversity(const at::Tensor& features_in, int64_t subset_size, uint64_t se
     return (f.index_select(0, a) - f.index_select(0, b)).norm(2, 1).mean().item<double>();
 }
 
-FootSkating foot_skating(const at::Tensor& positions, double fps, double contact_height) {
+namespace {
+// Foot joints (N, F, K, 3) of canonical positions and their height above each window's floor.
+std::pair<at::Tensor, at::Tensor> feet_and_height(const at::Tensor& positions, double fps, const char* who) {
     if (!positions.defined() || positions.dim() != 4 || positions.size(3) != 3 || positions.size(2) < 12)
-        throw std::invalid_argument("foot_skating: expected positions (N, F, J >= 12, 3)");
-    if (positions.size(1) < 2) throw std::invalid_argument("foot_skating: needs at least 2 frames");
-    if (!(fps > 0)) throw std::invalid_argument("foot_skating: fps must be > 0");
+        throw std::invalid_argument(std::string(who) + ": expected positions (N, F, J >= 12, 3)");
+    if (positions.size(1) < 2) throw std::invalid_argument(std::string(who) + ": needs at least 2 frames");
+    if (!(fps > 0)) throw std::invalid_argument(std::string(who) + ": fps must be > 0");
     auto p = positions.detach().to(at::kCPU).to(at::kDouble);
     auto feet = p.index_select(2, at::tensor(std::vector<int64_t>(kFootJoints.begin(), kFootJoints.end()), at::kLong));
     auto y = feet.select(3, 1);                                              // (N, F, 4)
     auto height = y - std::get<0>(y.flatten(1).min(1)).view({-1, 1, 1});  // above the window floor
+    return {feet, height};
+}
+
+at::Tensor horizontal_speed(const at::Tensor& joints, double fps) {
+    const int64_t F = joints.size(1);
+    auto xz = joints.index_select(3, at::tensor({0, 2}, at::kLong));
+    return (xz.narrow(1, 1, F - 1) - xz.narrow(1, 0, F - 1)).norm(2, 3) * fps;  // (N, F-1, K)
+}
+}  // namespace
+
+FootSkating foot_skating(const at::Tensor& positions, double fps, const FootContactRule& rule) {
+    auto [feet, height] = feet_and_height(positions, fps, "foot_skating");
+    auto toes = feet.narrow(2, 2, 2);  // joints 10, 11
+    auto toe_height = height.narrow(2, 2, 2);
+    const int64_t F = toes.size(1);
+    auto y = toes.select(3, 1);
+    auto vertical = (y.narrow(1, 1, F - 1) - y.narrow(1, 0, F - 1)).abs() * fps;
+    auto contact = (toe_height.narrow(1, 0, F - 1) < rule.max_height).logical_and(vertical < rule.max_vertical_speed);
+    auto speed = horizontal_speed(toes, fps);
+    FootSkating r;
+    const int64_t events = contact.sum().item<int64_t>();
+    r.contact_fraction = static_cast<double>(events) / static_cast<double>(contact.numel());
+    if (events > 0) {
+        auto s = speed.masked_select(contact);
+        r.speed = s.mean().item<double>();
+        r.ratio = (s > rule.skate_speed).to(at::kDouble).mean().item<double>();
+    }
+    return r;
+}
+
+LowFootSpeed low_foot_speed(const at::Tensor& positions, double fps, double contact_height) {
+    auto [feet, height] = feet_and_height(positions, fps, "low_foot_speed");
     // Ankles rest this much above the foot joints when the foot is flat (SMPL rest skeleton, both sides).
     const auto& rest = Skeleton::smpl24().rest_joints;
     const double ankle_offset = 0.5 * ((rest[7][1] - rest[10][1]) + (rest[8][1] - rest[11][1]));
     auto threshold = at::tensor({contact_height + ankle_offset, contact_height + ankle_offset, contact_height, contact_height},
                                 at::kDouble);
-    const int64_t F = p.size(1);
-    auto contact = height.narrow(1, 0, F - 1) < threshold;  // (N, F-1, 4)
-    auto xz = feet.index_select(3, at::tensor({0, 2}, at::kLong));
-    auto speed = (xz.narrow(1, 1, F - 1) - xz.narrow(1, 0, F - 1)).norm(2, 3) * fps;  // (N, F-1, 4)
-    FootSkating r;
-    const int64_t events = contact.sum().item<int64_t>();
-    r.contact_fraction = static_cast<double>(events) / static_cast<double>(contact.numel());
-    r.speed = events > 0 ? speed.masked_select(contact).mean().item<double>() : 0.0;
+    const int64_t F = feet.size(1);
+    auto low = height.narrow(1, 0, F - 1) < threshold;  // (N, F-1, 4)
+    auto speed = horizontal_speed(feet, fps);
+    LowFootSpeed r;
+    const int64_t events = low.sum().item<int64_t>();
+    r.low_fraction = static_cast<double>(events) / static_cast<double>(low.numel());
+    r.speed = events > 0 ? speed.masked_select(low).mean().item<double>() : 0.0;
     return r;
 }
 

@@ -35,6 +35,8 @@
 //   vocab_<f>    (K,)         str      sorted unique values of field f
 //   clip_names   (C,)         str      source of each clip that gave windows (Motion::source)
 //   clip_split   (C,)         uint8    split of each of those clips
+//   clip_source  (C,)         int32    index into source_names: the prepared file or input each clip came from
+//   source_names (S,)         str      "source:input" of prepare, one per input (vmdm merge: all of its inputs')
 //   fps          ()           float64
 //   window       ()           int64
 //   stride       ()           int64
@@ -108,6 +110,8 @@ struct TrainingData {
     std::map<std::string, std::vector<std::string>> vocab;    // field -> sorted values
     std::vector<std::string> clip_names;
     std::vector<uint8_t> clip_split;
+    std::vector<int32_t> clip_source;   // C (may be empty in files written before merging existed)
+    std::vector<std::string> source_names;
     std::string meta;                   // JSON text
 };
 
@@ -175,6 +179,13 @@ private:
 // All of the above for clips already in memory.
 TrainingData prepare_training_data(const std::vector<Motion>& clips, const PrepareOptions& options,
                                    PrepareSummary* summary = nullptr);
+
+// Several prepared files as one (`vmdm merge`). They must agree on frame rate, window length, joint
+// count and kind (rotations or positions only). Label vocabularies are merged by name: the union of
+// the fields, each the sorted union of the values; a part without a field gets "none" for it (the
+// trainer reads "none" as "no label"). Windows, clips and each clip's split are kept in input order,
+// with the clip's provenance (clip_source / source_names). `names` label the parts in the meta.
+TrainingData merge_training_data(const std::vector<TrainingData>& parts, const std::vector<std::string>& names);
 
 // Writes the keys above (atomic; entries stored uncompressed: quick to write and to read back).
 void save_training_data(const std::string& path, const TrainingData& data);

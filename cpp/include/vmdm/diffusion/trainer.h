@@ -41,7 +41,8 @@ struct TrainConfig {
     int64_t log_every = 10;
     bool geo_loss = true;
     double lambda_pos = 1.0, lambda_vel = 1.0, lambda_foot = 1.0;
-    double cond_dropout = 0.1;
+    double cond_dropout = 0.1;   // all label fields dropped together (classifier-free guidance)
+    double field_dropout = 0.1;  // and each field on its own, so partial labels (style only) are learned
     std::vector<std::string> label_fields;  // empty: every label field of the data; {"none"}: unconditional
     int64_t max_windows = 0;                // > 0: only the first N training windows (tests, overfitting)
     bool resume = false;
@@ -52,6 +53,11 @@ struct TrainConfig {
 
     nlohmann::json to_json() const;
 };
+
+// Condition dropout of one batch of label ids (B, K): every field of a row becomes -1 ("no label")
+// with probability `all`, and each field on its own with probability `each`, from the default
+// generator. A field is then unlabelled with probability all + (1 - all) * each.
+at::Tensor drop_labels(const at::Tensor& labels, double all, double each);
 
 struct TrainResult {
     int64_t steps_done = 0;

@@ -27,6 +27,7 @@
 #include "vmdm/diffusion/model.h"
 #include "vmdm/diffusion/sampler.h"
 #include "vmdm/eval/evaluator.h"
+#include "vmdm/eval/metrics.h"
 
 namespace vmdm {
 
@@ -40,7 +41,8 @@ struct EvalConfig {
     int64_t k = 3;                 // precision / recall neighbourhood
     int64_t diversity_size = 200;  // S_d of eq. 15
     double smoothness_alpha = 100; // eq. 16 on joint positions in metres (1/m; per-frame accelerations are mm)
-    double contact_height = 0.05;  // foot skating contact height, metres
+    FootContactRule contact;       // foot skating: what a toe contact is (metrics.h)
+    double low_height = 0.05;      // the earlier low-foot speed measure's height, metres
 };
 
 // One set to score: evaluator outputs and what the set-level metrics read.
@@ -48,8 +50,8 @@ struct EvalSet {
     at::Tensor features;      // (N, d) evaluator features
     at::Tensor positions;     // (N, W, J, 3) joint positions
     at::Tensor rep_features;  // (N, W, D) features in the model's representation (undefined: skipped)
-    at::Tensor logits;        // (N, K) evaluator logits (undefined: no accuracy)
-    at::Tensor class_ids;     // (N) the class each row should be (-1: left out of the accuracy)
+    std::vector<at::Tensor> logits;     // per evaluator head: (N, K) logits (empty or undefined: no accuracy)
+    std::vector<at::Tensor> class_ids;  // per head: (N) the class each row should be (-1: left out)
 };
 
 // The metrics of one set against the reference (test split) features. NaN = not applicable.
@@ -58,9 +60,12 @@ struct SetMetrics {
     double fid = 0, kid = 0, kid_std = 0, precision = 0, recall = 0, diversity = 0;
     double smoothness = 0;           // eq. 16 on joint positions (N, W, J * 3)
     double smoothness_features = 0;  // eq. 16 on the model's representation features
-    double foot_skating = 0, contact_fraction = 0;
-    double accuracy = 0;
+    double foot_skating = 0, skate_ratio = 0, contact_fraction = 0;  // foot_skating() of metrics.h
+    double low_foot_speed = 0;       // the earlier measure (low_foot_speed() of metrics.h)
+    double accuracy = 0;             // recognition accuracy of the first evaluator head
     int64_t accuracy_count = 0;      // rows the accuracy was computed on
+    std::vector<std::pair<std::string, double>> head_accuracy;  // per head (name, accuracy); NaN: not applicable
+    std::vector<int64_t> head_accuracy_count;
     nlohmann::json to_json() const;  // NaN -> null
 };
 

@@ -16,13 +16,18 @@
 // (stored in the file): raw activations have arbitrary scales (hundreds here), which would make FID
 // and, through the cubic kernel, KID huge; in z-units they read alike for every evaluator.
 //
-// Labels: one label field (default "content"), or several joined into one class per combination
-// (e.g. {"content", "style"} -> "walk/tired"; only combinations the data has become classes).
+// Heads: one logits layer per head on the shared features. A head classifies one label field
+// ("content", "style"), or several joined into one class per combination ({"content", "style"} ->
+// "walk/tired"; only combinations the data has become classes). By default every label field of
+// the data gets its own head, so `vmdm eval` reports recognition accuracy per field. Windows whose
+// value of a head's field is "none" (a source without the field, such as CMU) are left out of that
+// head's loss and accuracy; "none" is never a class.
 //
 // File: one torch archive: "meta" (JSON text: format "vmdm.evaluator", format_version, fields,
 // classes, skeleton, joints, window, fps, network config, training config and accuracies), "mean" and
 // "std" (input normalisation), "feature_mean" and "feature_std" (feature standardisation), "model"
-// (weights). Written to PATH.tmp and renamed.
+// (weights; head 0's layer is "fc_logits", head k's "fc_logits_k"). Format version 2 (several
+// heads); version 1 files (one head) are still read. Written atomically.
 #pragma once
 #include <ATen/ATen.h>
 
@@ -38,18 +43,30 @@
 
 namespace vmdm {
 
-inline constexpr int kEvaluatorFormatVersion = 1;
+inline constexpr int kEvaluatorFormatVersion = 2;
 
 struct EvaluatorNetConfig {
     int64_t input_dim = 0;      // J * 3 + 4, set from the data
     int64_t hidden = 128;       // conv channels
     int64_t feature_dim = 64;   // size of the feature vector
     int64_t kernel = 5;
-    int64_t num_classes = 0;
+    std::vector<int64_t> head_classes;  // classes of each head
     double dropout = 0.5;
 
     nlohmann::json to_json() const;
     static EvaluatorNetConfig from_json(const nlohmann::json& j);
+};
+
+struct EvaluatorHead {
+    std::vector<std::string> fields;   // label fields the classes are made of
+    std::vector<std::string> classes;  // class names ("walk", or "walk/tired" for two fields)
+    // "content", or "content/style" for a joint head.
+    std::string name() const;
+    // Class name of a label combination ({field: value}; values joined with '/'), or "" when the
+    // labels lack one of `fields` or one of them is "none".
+    std::string class_name(const std::map<std::string, std::string>& labels) const;
+    // Class id, or -1 when the combination is not a class (or a field is missing or "none").
+    int64_t class_id(const std::map<std::string, std::string>& labels) const;
 };
 
 class Evaluator {
@@ -60,8 +77,7 @@ public:
     Evaluator& operator=(const Evaluator&) = delete;
 
     EvaluatorNetConfig net;
-    std::vector<std::string> fields;   // label fields the classes are made of
-    std::vector<std::string> classes;  // class names ("walk", or "walk/tired" for two fields)
+    std::vector<EvaluatorHead> heads;  // one per net.head_classes entry
     std::string skeleton = "smpl24";
     int64_t num_joints = 24;
     int64_t window = 64;
@@ -75,22 +91,16 @@ public:
 
     struct Output {
         at::Tensor features;  // (N, feature_dim) float32, standardised
-        at::Tensor logits;    // (N, classes) float32
+        std::vector<at::Tensor> logits;  // per head: (N, classes of the head) float32
     };
     // Inference (no gradients, dropout off) in batches of `batch` windows.
     Output forward(const at::Tensor& positions, int64_t batch = 512);
-    // Training-mode forward on normalised inputs (B, W, input_dim) -> logits, for the trainer.
-    at::Tensor train_logits(const at::Tensor& normalized_input);
+    // Training-mode forward on normalised inputs (B, W, input_dim) -> logits per head, for the trainer.
+    std::vector<at::Tensor> train_logits(const at::Tensor& normalized_input);
     std::vector<at::Tensor> parameters();
     void train(bool on);
     void to(const at::Device& device);
     at::Device device() const;
-
-    // Class name of a label combination ({field: value}; values joined with '/'), or "" when the
-    // labels lack one of `fields`.
-    std::string class_name(const std::map<std::string, std::string>& labels) const;
-    // Class id, or -1 when the combination is not a class (or a field is missing).
-    int64_t class_id(const std::map<std::string, std::string>& labels) const;
 
     void save(const std::string& path) const;
     // Throws CheckpointError (vmdm/diffusion/model.h) with the path and the reason.
@@ -102,7 +112,9 @@ private:
 };
 
 struct EvaluatorTrainConfig {
-    std::vector<std::string> fields = {"content"};
+    // One entry per head: its field, or several for a joint head. Empty: every label field of the
+    // data, one head each.
+    std::vector<std::vector<std::string>> heads;
     int64_t steps = 1500;
     int64_t batch = 64;
     double lr = 1e-3;
@@ -112,28 +124,35 @@ struct EvaluatorTrainConfig {
     std::string device = "cpu";
 };
 
-struct EvaluatorTrainResult {
-    std::unique_ptr<Evaluator> evaluator;
+struct EvaluatorHeadResult {
+    std::string name;
     double train_accuracy = 0;
-    double test_accuracy = 0;        // NaN when the data has no test split
+    double test_accuracy = 0;        // NaN when the data has no labelled test window
     double chance_uniform = 0;       // 1 / classes
     double chance_majority = 0;      // share of the most frequent class in the test split
+    int64_t train_windows = 0, test_windows = 0;  // windows with a label for this head
+};
+
+struct EvaluatorTrainResult {
+    std::unique_ptr<Evaluator> evaluator;
+    std::vector<EvaluatorHeadResult> heads;
     int64_t train_windows = 0, test_windows = 0;
     double seconds = 0;
 };
 
-// Called every eval_every steps and at the end with {step, loss, train_accuracy (of the recent
-// batches), test_accuracy}.
+// Called every eval_every steps and at the end with {step, loss, train_accuracy and test_accuracy:
+// {head name: accuracy} (train: of the recent batches)}.
 using EvaluatorLog = std::function<void(const nlohmann::json&)>;
 
-// Cross-entropy with Adam on the training split's windows (batches, initial weights and dropout
-// seeded with config.seed); test accuracy on the test split.
+// The sum of the heads' cross-entropies with Adam on the training split's windows (batches, initial
+// weights and dropout seeded with config.seed); test accuracy per head on the test split.
 EvaluatorTrainResult train_evaluator(const TrainingData& data, const EvaluatorTrainConfig& config,
                                      const EvaluatorLog& log = {});
 
 // Joint positions (N, W, J, 3) float32 of the windows of `split` (0 train, 1 test; -1 all).
 at::Tensor split_positions(const TrainingData& data, int split);
-// The evaluator class id of every window (N) of the data (-1: combination unknown to the evaluator).
-at::Tensor window_class_ids(const TrainingData& data, const Evaluator& evaluator);
+// The class id under `head` of every window (N) of the data (-1: no label, or a combination the
+// head does not know).
+at::Tensor window_class_ids(const TrainingData& data, const EvaluatorHead& head);
 
 }  // namespace vmdm

@@ -47,19 +47,35 @@ PrecisionRecall precision_recall(const at::Tensor& real, const at::Tensor& gen, 
 // A set smaller than subset_size uses all of its rows in each list. For N(0, I_d), ~sqrt(2 d).
 double diversity(const at::Tensor& features, int64_t subset_size = 200, uint64_t seed = 0);
 
-// Foot skating: the mean horizontal (x, z) speed, m/s, of the foot joints 7, 8, 10, 11 (left/right
-// ankle, left/right foot) over the frames in which they touch the ground. positions (N, F, J, 3),
-// J >= 12, canonical windows (Y up). The floor of each window is its lowest foot-joint height over
-// all frames (as `vmdm prepare` defines it). A foot (toe) joint is in contact at frame t when its
-// height above the floor is below `contact_height`; an ankle when it is below contact_height plus the
-// ankle's rest height above the foot joint (5.6 cm on SMPL), since a flat foot holds the ankle there.
-// Speed at frame t is |p[t+1] - p[t]|_xz * fps, for t < F - 1.
+// Foot skating, after GMD's skate ratio (Karunratanakul et al. 2023) and PhysDiff's contact
+// velocity (Yuan et al. 2023): a toe (SMPL foot joints 10 and 11) is in CONTACT at frame t when it is
+// low (height above the window floor < max_height) AND vertically still (|y[t+1] - y[t]| * fps <
+// max_vertical_speed). A foot that merely passes low over the floor in a stride is moving
+// vertically, so it is not counted, and a real stance foot is. positions (N, F, J, 3), J >= 12,
+// canonical windows (Y up); the floor of each window is its lowest foot-joint height over all frames
+// (as `vmdm prepare` defines it). Horizontal speed at t is |p[t+1] - p[t]|_xz * fps, t < F - 1.
+struct FootContactRule {
+    double max_height = 0.05;          // m above the window floor
+    double max_vertical_speed = 0.10;  // m/s
+    double skate_speed = 0.50;         // m/s: a contact frame sliding faster skates (GMD: 2.5 cm per frame at 20 fps)
+};
 struct FootSkating {
-    double speed = 0;             // m/s, mean over contact events (0 when there are none)
-    double contact_fraction = 0;  // share of (window, frame, joint) events in contact: a model that
+    double speed = 0;             // m/s, mean horizontal toe speed over contact events (0 when there are none)
+    double ratio = 0;             // share of contact events sliding faster than skate_speed
+    double contact_fraction = 0;  // share of (window, frame, toe) events in contact: a model that
                                   // floats above the floor has no contacts and so no "skating"
 };
-FootSkating foot_skating(const at::Tensor& positions, double fps, double contact_height = 0.05);
+FootSkating foot_skating(const at::Tensor& positions, double fps, const FootContactRule& rule = {});
+
+// The project's earlier measure, kept for comparison under its own name: the mean horizontal speed
+// of the foot joints 7, 8, 10, 11 over the frames in which they are merely LOW (toe below
+// contact_height; ankle below contact_height plus its rest height above the toe, 5.6 cm on SMPL).
+// It counts every low swing frame as contact, so it cannot tell sliding from stepping.
+struct LowFootSpeed {
+    double speed = 0;             // m/s, mean over low events
+    double low_fraction = 0;      // share of (window, frame, joint) events that are low
+};
+LowFootSpeed low_foot_speed(const at::Tensor& positions, double fps, double contact_height = 0.05);
 
 // Share of rows whose argmax over logits (N, K) equals labels (N) (int64 class ids).
 double recognition_accuracy(const at::Tensor& logits, const at::Tensor& labels);

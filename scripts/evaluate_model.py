@@ -1,0 +1,127 @@
+#!/usr/bin/python3
+"""Scores one model at several classifier-free guidance scales, several sampling seeds each, and
+checks it against the default-model targets (issue 11). Resumable: a report already written for a
+(guidance, seed) pair is read back, not recomputed.
+
+    /usr/bin/python3 scripts/evaluate_model.py --model models/default.pt --evaluator EVAL.pt \\
+        --data all.npz --out .cache/eval_default [--guidance 1 1.5 2 3] [--seeds 0 1 2] [--num 500]
+
+Writes OUT/g<scale>_s<seed>.json (the `vmdm eval --json` reports), OUT/summary.json (mean and std
+over seeds per scale, the real floor, the targets and whether each is met) and prints a Markdown
+table. Targets, each against the real data in the same report:
+FID <= 1.5 x the real-vs-real floor; recognition accuracy >= 80% of the real test split's for every
+evaluator head; foot skating <= 1.2 x real; smoothness within 10% of real; diversity >= 90% of real.
+"""
+import argparse
+import json
+import pathlib
+import statistics
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+VMDM = ROOT / "build" / "bin" / "vmdm"
+METRICS = ["fid", "kid", "precision", "recall", "diversity", "smoothness", "foot_skating", "skate_ratio",
+           "contact_fraction", "low_foot_speed"]
+
+
+def run_eval(args, guidance, seed, path):
+    if path.exists():
+        return json.loads(path.read_text())
+    cmd = [str(VMDM), "eval", "--model", args.model, "--evaluator", args.evaluator, "--data", args.data,
+           "--num", str(args.num), "--steps", str(args.steps), "--seed", str(seed), "--guidance", str(guidance),
+           "--precision", args.precision, "--json", str(path), "--no-progress"]
+    print("$", " ".join(cmd), file=sys.stderr, flush=True)
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"vmdm eval failed (guidance {guidance}, seed {seed}):\n{p.stderr[-3000:]}")
+    return json.loads(path.read_text())
+
+
+def mean_std(values):
+    values = [v for v in values if v is not None]
+    if not values:
+        return None, None
+    return statistics.fmean(values), (statistics.pstdev(values) if len(values) > 1 else 0.0)
+
+
+def summarise(reports):
+    """Mean/std over seeds of the model column, and the real column (floor) of the first report."""
+    out = {"model": {}, "real": {}, "accuracy_by_head": {}, "real_accuracy_by_head": {}}
+    for m in METRICS:
+        out["model"][m] = mean_std([r["model"].get(m) for r in reports])
+        out["real"][m] = mean_std([r["real"].get(m) for r in reports])
+    heads = reports[0]["real"].get("accuracy_by_head", {})
+    for h in heads:
+        out["accuracy_by_head"][h] = mean_std([r["model"]["accuracy_by_head"].get(h) for r in reports])
+        out["real_accuracy_by_head"][h] = mean_std([r["real"]["accuracy_by_head"].get(h) for r in reports])
+    return out
+
+
+def targets(s):
+    """(name, value, bound, met) for each target of issue 11."""
+    m, r = s["model"], s["real"]
+    rows = [("FID <= 1.5 x floor", m["fid"][0], 1.5 * r["fid"][0], m["fid"][0] <= 1.5 * r["fid"][0])]
+    for h, (acc, _) in s["accuracy_by_head"].items():
+        real = s["real_accuracy_by_head"][h][0]
+        if acc is not None and real is not None:
+            rows.append((f"accuracy {h} >= 0.8 x real", acc, 0.8 * real, acc >= 0.8 * real))
+    rows.append(("foot skating <= 1.2 x real", m["foot_skating"][0], 1.2 * r["foot_skating"][0],
+                 m["foot_skating"][0] <= 1.2 * r["foot_skating"][0]))
+    rows.append(("smoothness within 10% of real", m["smoothness"][0], r["smoothness"][0],
+                 abs(m["smoothness"][0] - r["smoothness"][0]) <= 0.1 * r["smoothness"][0]))
+    rows.append(("diversity >= 0.9 x real", m["diversity"][0], 0.9 * r["diversity"][0],
+                 m["diversity"][0] >= 0.9 * r["diversity"][0]))
+    return rows
+
+
+def fmt(ms, digits=3):
+    mean, std = ms
+    if mean is None:
+        return "-"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}" if std else f"{mean:.{digits}f}"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--evaluator", required=True)
+    ap.add_argument("--data", required=True, help="training-data .npz the evaluator was trained on")
+    ap.add_argument("--out", required=True, help="folder for the reports")
+    ap.add_argument("--guidance", type=float, nargs="+", default=[1.0, 1.5, 2.0, 3.0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--num", type=int, default=500)
+    ap.add_argument("--steps", type=int, default=50, help="DDIM steps")
+    ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    args = ap.parse_args()
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    summary = {"model": args.model, "evaluator": args.evaluator, "data": args.data, "num": args.num,
+               "ddim_steps": args.steps, "seeds": args.seeds, "scales": {}}
+    for g in args.guidance:
+        reports = [run_eval(args, g, s, out / f"g{g:g}_s{s}.json") for s in args.seeds]
+        s = summarise(reports)
+        s["targets"] = [{"target": n, "value": v, "bound": b, "met": bool(ok)} for n, v, b, ok in targets(s)]
+        summary["scales"][f"{g:g}"] = s
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+
+    heads = list(next(iter(summary["scales"].values()))["accuracy_by_head"])
+    cols = ["fid", "precision", "recall", "diversity", "smoothness", "foot_skating", "skate_ratio"]
+    print("| guidance | " + " | ".join(cols + [f"acc. {h}" for h in heads]) + " | targets met |")
+    print("|---" * (len(cols) + len(heads) + 2) + "|")
+    first = next(iter(summary["scales"].values()))
+    print("| real floor | " + " | ".join([fmt(first["real"][c]) for c in cols] +
+                                        [fmt(first["real_accuracy_by_head"][h]) for h in heads]) + " | |")
+    for g, s in summary["scales"].items():
+        met = sum(t["met"] for t in s["targets"])
+        print(f"| {g} | " + " | ".join([fmt(s["model"][c]) for c in cols] + [fmt(s["accuracy_by_head"][h]) for h in heads])
+              + f" | {met}/{len(s['targets'])} |")
+    for g, s in summary["scales"].items():
+        print(f"\nguidance {g}:")
+        for t in s["targets"]:
+            print(f"  {'met ' if t['met'] else 'MISS'} {t['target']}: {t['value']:.4f} vs {t['bound']:.4f}")
+
+
+if __name__ == "__main__":
+    main()
