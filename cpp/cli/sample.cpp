@@ -1,5 +1,10 @@
 // vmdm sample: generate motions from a checkpoint. See vmdm/diffusion/sampler.h.
+#include <array>
 #include <chrono>
+#include <cmath>
+#include <fstream>
+#include <limits>
+#include <sstream>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
@@ -7,6 +12,9 @@
 #include <nlohmann/json.hpp>
 
 #include "commands.h"
+#include "vmdm/data/motion_io.h"
+#include "vmdm/data/retarget.h"
+#include "vmdm/diffusion/control.h"
 #include "vmdm/diffusion/sampler.h"
 #include "vmdm/io/bvh.h"
 #include "vmdm/io/npz.h"
@@ -23,7 +31,100 @@ struct SampleArgs {
     std::vector<std::string> labels;
     SampleConfig config;
     bool no_progress = false;
+    // control (vmdm/diffusion/control.h)
+    std::string schedule, keyframes, key_frames, path, keep_joints, source;
+    int64_t overlap = 16;
+    int64_t resample = 1;
 };
+
+// A motion for keyframes or partial edits: a vMDM motion file, the first motion of a `vmdm sample`
+// .npz, or a .bvh (retargeted to SMPL with the generic preset).
+Motion load_control_motion(const std::string& path, const char* what) {
+    try {
+        if (fs::path(path).extension() == ".bvh") return retarget_to_smpl(read_bvh(path), "generic");
+        NpzFile f = read_npz(path);
+        if (f.contains("format") && f.at("format").string_value() == "vmdm.samples") {
+            const NpyArray& p = f.at("poses");
+            if (p.ndim() != 4 || p.shape[0] < 1) throw NpzError(path, "poses", "expected (N, F, J, 3)");
+            const int64_t F = p.shape[1], J = p.shape[2];
+            auto poses = p.to_doubles(), trans = f.at("trans").to_doubles();
+            Motion m;
+            m.num_frames = static_cast<int>(F);
+            m.num_joints = static_cast<int>(J);
+            m.fps = f.at("fps").scalar_value();
+            m.poses.assign(poses.begin(), poses.begin() + F * J * 3);
+            m.trans.assign(trans.begin(), trans.begin() + F * 3);
+            m.source = path;
+            check_motion(m);
+            return m;
+        }
+        return load_motion_npz(path);
+    } catch (const std::exception& e) {
+        throw std::invalid_argument(std::string(what) + " '" + path + "': " + e.what());
+    }
+}
+
+// Root path: .npy (F, 2) x, z per frame (NaN rows free), or text lines "frame x z" / "x z"
+// (comma or space separated; # comments).
+at::Tensor load_path(const std::string& path) {
+    if (fs::path(path).extension() == ".npy") {
+        NpyArray a = read_npy(path);
+        if (a.ndim() != 2 || a.shape[1] != 2) throw std::invalid_argument("--path '" + path + "': expected an array (frames, 2) of x, z");
+        return at::tensor(a.to_doubles(), at::kDouble).view({a.shape[0], 2});
+    }
+    std::ifstream in(path);
+    if (!in) throw std::invalid_argument("--path '" + path + "': cannot open it");
+    std::vector<std::array<double, 3>> rows;
+    std::string line;
+    int lineno = 0;
+    bool with_frames = false;
+    while (std::getline(in, line)) {
+        ++lineno;
+        line = line.substr(0, line.find('#'));
+        for (char& c : line)
+            if (c == ',' || c == ';' || c == '\t') c = ' ';
+        std::istringstream ls(line);
+        std::vector<double> v;
+        double x;
+        while (ls >> x) v.push_back(x);
+        if (!ls.eof()) throw std::invalid_argument("--path '" + path + "' line " + std::to_string(lineno) + ": not numbers");
+        if (v.empty()) continue;
+        if (v.size() != 2 && v.size() != 3)
+            throw std::invalid_argument("--path '" + path + "' line " + std::to_string(lineno) + ": expected 'x z' or 'frame x z'");
+        if (rows.empty()) with_frames = v.size() == 3;
+        if ((v.size() == 3) != with_frames)
+            throw std::invalid_argument("--path '" + path + "' line " + std::to_string(lineno) + ": mixes 'x z' and 'frame x z' rows");
+        rows.push_back(with_frames ? std::array<double, 3>{v[0], v[1], v[2]} : std::array<double, 3>{double(rows.size()), v[0], v[1]});
+    }
+    if (rows.empty()) throw std::invalid_argument("--path '" + path + "': no points");
+    int64_t frames = 0;
+    for (const auto& r : rows) {
+        if (r[0] < 0 || r[0] != std::floor(r[0])) throw std::invalid_argument("--path '" + path + "': frame numbers must be whole and >= 0");
+        frames = std::max<int64_t>(frames, static_cast<int64_t>(r[0]) + 1);
+    }
+    auto out = at::full({frames, 2}, std::numeric_limits<double>::quiet_NaN(), at::kDouble);
+    for (const auto& r : rows) {
+        out[static_cast<int64_t>(r[0])][0] = r[1];
+        out[static_cast<int64_t>(r[0])][1] = r[2];
+    }
+    return out;
+}
+
+std::vector<int64_t> parse_frames(const std::string& text) {
+    std::vector<int64_t> out;
+    std::stringstream in(text);
+    std::string part;
+    while (std::getline(in, part, ',')) {
+        try {
+            size_t used = 0;
+            out.push_back(std::stoll(part, &used));
+            if (used != part.size()) throw std::invalid_argument("");
+        } catch (const std::exception&) {
+            throw std::invalid_argument("--key-frames '" + text + "': expected frame numbers like 0,45,90");
+        }
+    }
+    return out;
+}
 
 // The samples as one .npz: format "vmdm.samples", poses (N, F, J, 3), trans (N, F, 3),
 // positions (N, F, J, 3) float32, fps, skeleton, labels (JSON), settings (JSON).
@@ -66,7 +167,29 @@ void add_sample_command(CLI::App& app) {
     cmd->add_option("--guidance", a->config.guidance, "classifier-free guidance scale (1 = conditional only)")->capture_default_str();
     cmd->add_option("--seed", a->config.seed, "random seed (same seed, same motions)")->capture_default_str();
     cmd->add_option("--smooth", a->config.smooth_sigma, "Gaussian filter sigma in frames (0 = off)")->capture_default_str();
-    cmd->add_option("--frames", a->config.frames, "frames per motion (default: the model's window)");
+    cmd->add_option("--frames", a->config.frames,
+                    "frames per motion (default: the model's window; longer motions are made window by window)");
+    cmd->add_option("--schedule", a->schedule, "labels along the motion: FRAME:field=value[;field=value],... (see below)");
+    cmd->add_option("--overlap", a->overlap, "frames each window continues from the previous one")->capture_default_str();
+    cmd->add_option("--resample", a->resample, "with control: each sampler step taken this many times (RePaint), so known values reach the rest")
+        ->capture_default_str();
+    cmd->add_option("--keyframes", a->keyframes, "motion whose poses at --key-frames are kept (.npz motion or samples, .bvh)");
+    cmd->add_option("--key-frames", a->key_frames, "frames of --keyframes that are keys, e.g. 0,45,90 (default: its first and last)");
+    cmd->add_option("--path", a->path, "root path on the floor: .npy (F, 2) x,z per frame, or text lines 'frame x z'");
+    cmd->add_option("--keep-joints", a->keep_joints, "joints kept from --source: names or groups (legs, upper_body, arms, spine, head)");
+    cmd->add_option("--source", a->source, "motion the kept joints come from (.npz motion or samples, .bvh)");
+    cmd->footer(
+        "Long motions and control (one mechanism: sampling with known values):\n"
+        "  --frames N beyond the model's window is generated in overlapping windows; each continues\n"
+        "  from the last --overlap frames of the one before.\n"
+        "  --schedule \"0:content=walk,120:content=run,210:content=kick\" changes labels along the way\n"
+        "  (frame numbers at the model's fps; fields joined by ';', e.g. 0:content=walk;style=tired).\n"
+        "  --keyframes FILE --key-frames 0,60,120: the motion passes through FILE's poses at those frames.\n"
+        "  --path FILE: the pelvis follows the floor points (x, z) given per frame (others are free).\n"
+        "  --keep-joints legs --source WALK.npz: keeps those joints (pelvis: with the root trajectory) and\n"
+        "  regenerates the rest with the given labels.\n"
+        "Example: vmdm sample --model models/default.pt --out long.bvh --frames 900 \\\n"
+        "           --schedule \"0:content=walk,300:content=run\"");
     cmd->add_option("--ik-refine", a->config.ik_refine_iterations, "jp models: gradient IK steps after the closed form");
     cmd->add_option("--precision", a->precision,
                     "fp32, or bf16: the network's matrix products in bfloat16 (fp32 accumulation), ~2x faster on CPUs "
@@ -94,7 +217,50 @@ void add_sample_command(CLI::App& app) {
                 bar->tick(done - bar->done());
             };
         a->config.precision = precision_from_name(a->precision);
-        auto result = sample(*model, a->config, progress);
+        if (a->keep_joints.empty() != a->source.empty()) throw std::invalid_argument("--keep-joints and --source go together");
+        if (!a->key_frames.empty() && a->keyframes.empty()) throw std::invalid_argument("--key-frames needs --keyframes FILE");
+        const bool controlled = !a->schedule.empty() || !a->keyframes.empty() || !a->path.empty() || !a->keep_joints.empty() ||
+                                a->config.frames > model->meta.window;
+        SampleResult result;
+        std::vector<int64_t> window_starts;
+        if (controlled) {
+            ControlConfig cc;
+            cc.sample = a->config;
+            cc.frames = a->config.frames;
+            cc.overlap = a->overlap;
+            cc.sample.inpaint_resample = a->resample;
+            if (!a->schedule.empty()) cc.schedule = parse_label_schedule(a->schedule);
+            if (!a->keyframes.empty()) {
+                Motion keys = load_control_motion(a->keyframes, "--keyframes");
+                cc.key_frames = a->key_frames.empty() ? std::vector<int64_t>{0, keys.num_frames - 1} : parse_frames(a->key_frames);
+                if (cc.key_frames.front() == cc.key_frames.back()) cc.key_frames.resize(1);
+                auto poses = at::tensor(keys.poses, at::kDouble).view({keys.num_frames, keys.num_joints, 3});
+                auto trans = at::tensor(keys.trans, at::kDouble).view({keys.num_frames, 3});
+                for (int64_t f : cc.key_frames)
+                    if (f < 0 || f >= keys.num_frames)
+                        throw std::invalid_argument("--key-frames: frame " + std::to_string(f) + " is outside " + a->keyframes + " (" +
+                                                    std::to_string(keys.num_frames) + " frames)");
+                auto idx = at::tensor(cc.key_frames, at::kLong);
+                cc.key_poses = poses.index_select(0, idx);
+                cc.key_trans = trans.index_select(0, idx);
+            }
+            if (!a->path.empty()) cc.path = load_path(a->path);
+            if (!a->keep_joints.empty()) {
+                cc.keep_joints = joints_from_names(a->keep_joints);
+                cc.source = load_control_motion(a->source, "--source");
+            }
+            std::unique_ptr<ProgressBar> wbar;
+            auto r = sample_controlled(*model, cc, [&](int64_t done, int64_t total) {
+                if (a->no_progress) return;
+                if (!wbar) wbar = std::make_unique<ProgressBar>("sample", total, "windows");
+                wbar->tick(done - wbar->done());
+            });
+            wbar.reset();
+            result.motions = std::move(r.motions);
+            window_starts = r.window_starts;
+        } else {
+            result = sample(*model, a->config, progress);
+        }
         bar.reset();
         nlohmann::json settings = {{"model", a->model}, {"sampler", a->config.sampler}, {"steps", a->config.steps},
                                    {"eta", a->config.eta}, {"guidance", a->config.guidance}, {"seed", a->config.seed}, {"precision", a->precision},
@@ -102,6 +268,9 @@ void add_sample_command(CLI::App& app) {
                                    {"frames", result.motions[0].num_frames}, {"labels", a->config.labels},
                                    {"representation", representation_name(model->meta.representation)},
                                    {"objective", objective_name(model->meta.objective)}, {"ik_residual_m", result.ik_residual},
+                                   {"schedule", a->schedule}, {"keyframes", a->keyframes}, {"key_frames", a->key_frames},
+                                   {"path", a->path}, {"keep_joints", a->keep_joints}, {"source", a->source},
+                                   {"overlap", a->overlap}, {"window_starts", window_starts},
                                    {"command", command_line()}};
         std::vector<std::string> written;
         if (ext == ".npz") {

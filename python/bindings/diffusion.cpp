@@ -6,12 +6,35 @@
 #include <memory>
 
 #include "numpy_tensor.h"
+#include "vmdm/diffusion/control.h"
 #include "vmdm/diffusion/model.h"
 #include "vmdm/diffusion/sampler.h"
 #include "vmdm/geometry/ik.h"
 #include "vmdm/geometry/skeleton.h"
 
 namespace vmdm::py_bind {
+
+namespace {
+// Motions -> a list of {"poses", "trans", "positions", "fps", "labels"} dicts of numpy arrays.
+py::list motions_to_list(const std::vector<Motion>& motions) {
+    py::list out;
+    for (const auto& mo : motions) {
+        py::dict d;
+        const py::ssize_t F = mo.num_frames, J = mo.num_joints;
+        py::array_t<double> poses({F, J, py::ssize_t(3)}), trans({F, py::ssize_t(3)}), pos({F, J, py::ssize_t(3)});
+        std::copy(mo.poses.begin(), mo.poses.end(), poses.mutable_data());
+        std::copy(mo.trans.begin(), mo.trans.end(), trans.mutable_data());
+        std::copy(mo.positions.begin(), mo.positions.end(), pos.mutable_data());
+        d["poses"] = poses;
+        d["trans"] = trans;
+        d["positions"] = pos;
+        d["fps"] = mo.fps;
+        d["labels"] = mo.labels;
+        out.append(d);
+    }
+    return out;
+}
+}  // namespace
 
 namespace {
 py::dict meta_to_dict(const ModelMeta& m) {
@@ -87,23 +110,8 @@ void bind_diffusion(py::module_& m) {
                     py::gil_scoped_release release;
                     r = vmdm::sample(self, c, cb, cancel ? &cancel->flag : nullptr);
                 }
-                py::list out;
-                for (const auto& mo : r.motions) {
-                    py::dict d;
-                    const py::ssize_t F = mo.num_frames, J = mo.num_joints;
-                    py::array_t<double> poses({F, J, py::ssize_t(3)}), trans({F, py::ssize_t(3)}), pos({F, J, py::ssize_t(3)});
-                    std::copy(mo.poses.begin(), mo.poses.end(), poses.mutable_data());
-                    std::copy(mo.trans.begin(), mo.trans.end(), trans.mutable_data());
-                    std::copy(mo.positions.begin(), mo.positions.end(), pos.mutable_data());
-                    d["poses"] = poses;
-                    d["trans"] = trans;
-                    d["positions"] = pos;
-                    d["fps"] = mo.fps;
-                    d["labels"] = mo.labels;
-                    out.append(d);
-                }
                 py::dict result;
-                result["motions"] = out;
+                result["motions"] = motions_to_list(r.motions);
                 result["features"] = to_numpy(r.features);
                 result["ik_residual"] = r.ik_residual;
                 return result;
@@ -111,7 +119,69 @@ void bind_diffusion(py::module_& m) {
             py::arg("num") = 1, py::arg("labels") = std::map<std::string, std::string>{}, py::arg("sampler") = "ddim",
             py::arg("steps") = 50, py::arg("eta") = 0.0, py::arg("guidance") = 1.0, py::arg("seed") = 0, py::arg("smooth") = 1.0,
             py::arg("frames") = 0, py::arg("ik_refine") = 0, py::arg("progress") = nullptr, py::arg("cancel") = nullptr,
-            py::arg("precision") = "fp32");
+            py::arg("precision") = "fp32")
+        .def(
+            "sample_controlled",
+            [](MotionModel& self, int64_t num, const std::map<std::string, std::string>& labels, const std::string& sampler,
+               int64_t steps, double eta, double guidance, uint64_t seed, double smooth, const std::string& precision,
+               int64_t frames, int64_t overlap, const std::string& schedule, const std::vector<int64_t>& key_frames,
+               py::object key_poses, py::object key_trans, py::object path, const std::vector<int64_t>& keep_joints,
+               py::object source_poses, py::object source_trans, int64_t resample,
+               const std::function<void(int64_t, int64_t)>& progress, std::shared_ptr<CancelToken> cancel) {
+                ControlConfig c;
+                c.sample.num = num;
+                c.sample.labels = labels;
+                c.sample.sampler = sampler;
+                c.sample.steps = steps;
+                c.sample.eta = eta;
+                c.sample.guidance = guidance;
+                c.sample.seed = seed;
+                c.sample.smooth_sigma = smooth;
+                c.sample.precision = precision_from_name(precision);
+                c.sample.inpaint_resample = resample;
+                c.frames = frames;
+                c.overlap = overlap;
+                if (!schedule.empty()) c.schedule = parse_label_schedule(schedule);
+                c.key_frames = key_frames;
+                if (!key_poses.is_none()) c.key_poses = to_tensor(key_poses, "key_poses").to(at::kDouble);
+                if (!key_trans.is_none()) c.key_trans = to_tensor(key_trans, "key_trans").to(at::kDouble);
+                if (!path.is_none()) c.path = to_tensor(path, "path").to(at::kDouble);
+                c.keep_joints = keep_joints;
+                if (!source_poses.is_none()) {
+                    auto p = to_tensor(source_poses, "source poses").to(at::kDouble).contiguous();
+                    auto t = to_tensor(source_trans, "source trans").to(at::kDouble).contiguous();
+                    if (p.dim() != 3 || p.size(2) != 3 || t.dim() != 2 || t.size(0) != p.size(0) || t.size(1) != 3)
+                        throw std::invalid_argument("source: expected poses (F, J, 3) and trans (F, 3)");
+                    c.source.num_frames = static_cast<int>(p.size(0));
+                    c.source.num_joints = static_cast<int>(p.size(1));
+                    c.source.fps = self.meta.fps;
+                    c.source.poses.assign(p.data_ptr<double>(), p.data_ptr<double>() + p.numel());
+                    c.source.trans.assign(t.data_ptr<double>(), t.data_ptr<double>() + t.numel());
+                }
+                SampleProgress cb;
+                if (progress)
+                    cb = [&progress](int64_t done, int64_t total) {
+                        py::gil_scoped_acquire acquire;
+                        progress(done, total);
+                    };
+                ControlResult r;
+                {
+                    py::gil_scoped_release release;
+                    r = sample_controlled(self, c, cb, cancel ? &cancel->flag : nullptr);
+                }
+                py::dict result;
+                result["motions"] = motions_to_list(r.motions);
+                result["window_starts"] = r.window_starts;
+                result["seam_frames"] = r.seam_frames;
+                return result;
+            },
+            py::arg("num"), py::arg("labels"), py::arg("sampler"), py::arg("steps"), py::arg("eta"), py::arg("guidance"),
+            py::arg("seed"), py::arg("smooth"), py::arg("precision"), py::arg("frames"), py::arg("overlap"), py::arg("schedule"),
+            py::arg("key_frames"), py::arg("key_poses"), py::arg("key_trans"), py::arg("path"), py::arg("keep_joints"),
+            py::arg("source_poses"), py::arg("source_trans"), py::arg("resample") = 1, py::arg("progress") = nullptr,
+            py::arg("cancel") = nullptr);
+    m.def("joints_from_names", &joints_from_names, py::arg("names"),
+          "SMPL-24 joint names or groups (legs, upper_body, arms, spine, head), comma-separated -> joint indices.");
     py::register_exception<SamplingCancelled>(m, "SamplingCancelled", PyExc_RuntimeError);
 
     m.def(

@@ -37,6 +37,48 @@ class Model:
         motions = [Motion.from_dict(d) for d in r["motions"]]
         return (motions, r["features"]) if return_features else motions
 
+    # --- control: motions of any length, keyframes, paths, partial edits (vmdm/diffusion/control.h) ---
+
+    def _controlled(self, num=1, labels=None, frames=0, overlap=16, schedule=None, key_frames=(), key_poses=None,
+                    key_trans=None, path=None, keep_joints=(), source=None, sampler="ddim", steps=50, eta=0.0,
+                    guidance=1.0, seed=0, smooth=1.0, precision="fp32", resample=1, progress=None, cancel=None):
+        if schedule is not None and not isinstance(schedule, str):  # [(frame, {field: value}), ...]
+            schedule = ",".join(f"{int(f)}:" + ";".join(f"{k}={v}" for k, v in dict(lab).items()) for f, lab in schedule)
+        if isinstance(keep_joints, str):
+            keep_joints = _core.joints_from_names(keep_joints)
+        src_poses = src_trans = None
+        if source is not None:
+            src_poses, src_trans = source.poses, source.trans
+        r = self._core.sample_controlled(num, dict(labels or {}), sampler, steps, eta, guidance, seed, smooth, precision,
+                                         frames, overlap, schedule or "", list(key_frames), key_poses, key_trans, path,
+                                         list(keep_joints), src_poses, src_trans, resample, progress, cancel)
+        return [Motion.from_dict(d) for d in r["motions"]]
+
+    def generate_long(self, frames, schedule=None, labels=None, overlap=16, **kw):
+        """A motion of ``frames`` frames (any length) made in overlapping windows, each continuing from
+        the last ``overlap`` frames of the one before. ``schedule`` changes labels along the way:
+        ``[(0, {"content": "walk"}), (120, {"content": "run"})]`` or "0:content=walk,120:content=run".
+        Other keywords as ``sample`` (num, steps, guidance, seed, smooth, precision, progress, cancel)."""
+        return self._controlled(frames=frames, schedule=schedule, labels=labels, overlap=overlap, **kw)
+
+    def inbetween(self, key_poses, key_trans, key_frames, frames=0, labels=None, **kw):
+        """A motion that passes through keyed poses: ``key_poses`` (K, J, 3) axis-angle and
+        ``key_trans`` (K, 3) pelvis positions (world, Y up) at output frames ``key_frames`` (K,
+        increasing). ``frames`` 0: up to the last key."""
+        return self._controlled(key_poses=key_poses, key_trans=key_trans, key_frames=key_frames, frames=frames,
+                                labels=labels, **kw)
+
+    def follow_path(self, path, frames=0, labels=None, **kw):
+        """A motion whose pelvis follows ``path`` (F, 2): floor positions (x, z) per frame, NaN rows free."""
+        return self._controlled(path=path, frames=frames, labels=labels, **kw)
+
+    def edit(self, source, keep_joints, labels=None, **kw):
+        """Keeps ``keep_joints`` (indices, or names / groups such as "legs", "upper_body") of ``source``
+        (a ``vmdm.Motion`` at the model's fps) at every frame and regenerates the rest with ``labels``.
+        Keeping the pelvis (as "legs" does) keeps the root trajectory too."""
+        return self._controlled(source=source, keep_joints=keep_joints, labels=labels,
+                                frames=kw.pop("frames", source.num_frames), **kw)
+
     def __repr__(self):
         return f"<vmdm.Model {self.representation}/{self.meta['objective']} labels={list(self.labels)} from {self.path}>"
 

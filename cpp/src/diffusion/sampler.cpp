@@ -43,7 +43,7 @@ std::vector<int64_t> ddim_timesteps(int64_t T, int64_t steps) {
 
 at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, const DenoiseFn& denoise, at::IntArrayRef shape,
                                const SampleConfig& config, const at::TensorOptions& options, const SampleProgress& progress,
-                               const std::atomic<bool>* cancel) {
+                               const std::atomic<bool>* cancel, const at::Tensor& known, const at::Tensor& mask) {
     const int64_t T = s.num_steps();
     const bool ddpm = config.sampler == "ddpm";
     if (!ddpm && config.sampler != "ddim")
@@ -65,9 +65,29 @@ at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, con
     auto x = noise(shape);
     auto ts = ddpm ? ddim_timesteps(T, T) : ddim_timesteps(T, config.steps);
     const auto& ab = s.alpha_bar();
+    const bool inpaint = known.defined() && mask.defined();
+    at::Tensor known_x, keep;
+    if (inpaint) {
+        known_x = known.to(options).expand(shape);
+        keep = mask.to(options).expand(shape);
+    }
+    // The known part of x at noise level alpha_bar (1: the values themselves).
+    auto impose = [&](const at::Tensor& xt, double alpha_bar) {
+        auto noised = alpha_bar >= 1.0 ? known_x : std::sqrt(alpha_bar) * known_x + std::sqrt(1.0 - alpha_bar) * noise(shape);
+        return keep * noised + (1 - keep) * xt;
+    };
+    if (inpaint) x = impose(x, ab[ts[0]]);
     for (size_t i = 0; i < ts.size(); ++i) {
+      // Inpainting resamples each step (RePaint, Lugmayr et al. 2022): after a step, x is noised back
+      // to t and the step is taken again, so what the known part says reaches the unknown part.
+      const int64_t repeats = inpaint && i + 1 < ts.size() ? std::max<int64_t>(1, config.inpaint_resample) : 1;
+      for (int64_t r = 0; r < repeats; ++r) {
         if (cancel && cancel->load()) throw SamplingCancelled();
         const int64_t t = ts[i];
+        if (r > 0) {
+            const double back = ab[t] / ab[ts[i + 1]];  // alpha_bar_t / alpha_bar_prev
+            x = std::sqrt(back) * x + std::sqrt(std::max(0.0, 1 - back)) * noise(shape);
+        }
         auto tt = at::full({B}, t, at::TensorOptions().dtype(at::kLong).device(options.device()));
         auto out = denoise(x, tt);
         auto x0 = s.predict_x0(objective, out, x, tt);
@@ -86,6 +106,10 @@ at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, con
             x = std::sqrt(ab_prev) * x0 + std::sqrt(std::max(0.0, 1 - ab_prev - sigma * sigma)) * eps;
             if (sigma > 0 && i + 1 < ts.size()) x = x + sigma * noise(shape);
         }
+        // after the last step x is the network's own completion everywhere; sample() puts the
+        // known values back after smoothing and keeps this for callers that blend the two
+        if (inpaint && i + 1 < ts.size()) x = impose(x, ab_prev);
+      }
         if (progress) progress(static_cast<int64_t>(i + 1), static_cast<int64_t>(ts.size()));
     }
     return x;
@@ -170,9 +194,25 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
         auto c = both.narrow(0, 0, x.size(0)), u = both.narrow(0, x.size(0), x.size(0));
         return u + config.guidance * (c - u);
     };
-    auto x = run_reverse_process(model.schedule, meta.objective, denoise, {config.num, F, D}, config, options, progress, cancel);
+    at::Tensor known, mask;
+    if (config.known.defined() || config.known_mask.defined()) {
+        if (!config.known.defined() || !config.known_mask.defined() || config.known.sizes() != config.known_mask.sizes() ||
+            config.known.dim() != 3 || config.known.size(1) != F || config.known.size(2) != D ||
+            (config.known.size(0) != 1 && config.known.size(0) != config.num))
+            throw std::invalid_argument("sample: known values and their mask must both be (1 or " + std::to_string(config.num) + ", " +
+                                        std::to_string(F) + ", " + std::to_string(D) + ")");
+        mask = config.known_mask.to(options);
+        // unknown entries may hold anything (NaN included)
+        known = at::where(mask > 0.5, model.normalize(config.known.to(options)), at::zeros({}, options));
+    }
+    auto x = run_reverse_process(model.schedule, meta.objective, denoise, {config.num, F, D}, config, options, progress, cancel,
+                                 known, mask);
     SampleResult result;
     result.features = gaussian_smooth(model.denormalize(x), config.smooth_sigma, 1);
+    if (mask.defined()) {
+        result.unimposed = result.features;
+        result.features = at::where(mask > 0.5, config.known.to(options).expand_as(result.features), result.features);
+    }
     std::map<std::string, std::string> labels = config.labels;
     result.motions = features_to_motions(result.features, meta.representation, meta.skeleton_ref(), meta.fps, labels,
                                          config.ik_refine_iterations, &result.ik_residual);

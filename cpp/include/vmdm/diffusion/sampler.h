@@ -28,6 +28,13 @@ struct SampleConfig {
     std::map<std::string, std::string> labels;  // field -> value; fields left out are unconditioned
     double smooth_sigma = 1.0;     // Gaussian filter on the features, frames (0 = off)
     int ik_refine_iterations = 0;  // jp only: gradient steps after the closed-form IK
+    // Inpainting (sampling with known values): features (N or 1, F, D) in the model's representation
+    // (not normalised) and a mask of the same shape, 1 where the value is known. At every step the
+    // known part of x_t is replaced by the known values noised to that step (and by the values
+    // themselves at the end, after smoothing), so the network completes the rest. Undefined: none.
+    at::Tensor known;
+    at::Tensor known_mask;
+    int64_t inpaint_resample = 1;  // with known values: each step taken this many times (RePaint resampling)
 };
 
 // Called with (steps done, total); `cancel` (if given) is polled every step: when it turns true the
@@ -42,14 +49,19 @@ using DenoiseFn = std::function<at::Tensor(const at::Tensor& x_t, const at::Tens
 
 // The reverse process alone, on normalised features of `shape`, for any denoise function (used with
 // oracle denoisers in tests). Row i's initial and per-step noise come from a generator seeded config.seed + i.
+// Inpainting: `known` and `mask` are normalised, broadcastable to `shape` (undefined: none). The
+// known part is imposed before every step but not after the last, so the result is the network's
+// own completion everywhere (sample() puts the known values back).
 at::Tensor run_reverse_process(const CosineSchedule& schedule, Objective objective, const DenoiseFn& denoise,
                                at::IntArrayRef shape, const SampleConfig& config, const at::TensorOptions& options,
-                               const SampleProgress& progress = {}, const std::atomic<bool>* cancel = nullptr);
+                               const SampleProgress& progress = {}, const std::atomic<bool>* cancel = nullptr,
+                               const at::Tensor& known = {}, const at::Tensor& mask = {});
 
 struct SampleResult {
     at::Tensor features;          // (N, F, D) de-normalised, smoothed features
     std::vector<Motion> motions;  // decoded, with labels
     double ik_residual = 0;       // jp: mean |FK(IK) - positions|, metres
+    at::Tensor unimposed;         // with known values: the features before the known ones were put back
 };
 
 SampleResult sample(MotionModel& model, const SampleConfig& config, const SampleProgress& progress = {},

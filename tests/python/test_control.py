@@ -1,0 +1,116 @@
+"""Sampling with known values (vmdm/diffusion/control.h): long motions in windows, label schedules,
+keyframes, root paths and partial-body edits, from Python and from `vmdm sample`."""
+import json
+
+import numpy as np
+import pytest
+
+import vmdm
+from conftest import run_vmdm
+from vmdm import _core
+
+
+@pytest.fixture(scope="module")
+def model(tiny_model):
+    return vmdm.load_model(tiny_model)
+
+
+@pytest.fixture(scope="module")
+def source(model):
+    """A 120-frame motion to take keys, paths and joints from."""
+    return model.generate_long(120, labels={"content": "walk"}, steps=4, seed=11)[0]
+
+
+def test_long_motion_is_made_in_overlapping_windows(tiny_model, tmp_path):
+    out = tmp_path / "long.npz"
+    p = run_vmdm("sample", "--model", tiny_model, "--out", out, "--frames", 200, "--steps", 4,
+                 "--schedule", "0:content=walk,100:content=run;style=tired", "--no-progress")
+    assert "200 frames" in p.stdout
+    d = np.load(out)
+    assert d["poses"].shape == (1, 200, 24, 3) and np.isfinite(d["positions"]).all()
+    settings = json.loads(str(d["settings"]))
+    # window 64, overlap 16: starts every 48 frames, the last pulled back to end at frame 200
+    assert settings["window_starts"] == [0, 48, 96, 136]
+
+
+def test_windows_of_the_default_model_join_without_jumps(root_dir):
+    """With a trained model, the pelvis and joint speeds at a window seam are like those inside windows."""
+    model = vmdm.load_model(root_dir / "models" / "default.pt")
+    m = model.generate_long(300, schedule=[(0, {"content": "walk"}), (150, {"content": "run"})], steps=20, seed=2)[0]
+    assert m.num_frames == 300
+    speed = np.linalg.norm(np.diff(m.positions, axis=0), axis=-1).mean(-1)  # mean joint speed, m/frame
+    jump = np.abs(np.diff(speed))                                           # change of speed frame to frame
+    seams = [63, 111, 159, 207, 255]                                        # frames 64, 112, ... start windows
+    inside = np.delete(jump, seams)
+    print("speed change at seams", jump[seams], "inside p95", np.percentile(inside, 95))
+    assert np.median(jump[seams]) < 2 * np.percentile(inside, 95)
+    h = m.trans[:, 1]
+    assert abs(h[-60:].mean() - h[:60].mean()) < 0.1  # no sinking or floating away over 10 s
+
+
+def test_schedule_and_control_arguments_give_clear_errors(tiny_model, tmp_path):
+    out = tmp_path / "x.npz"
+    cases = [
+        (["--schedule", "5:content=walk"], "must start at frame 0"),
+        (["--schedule", "0content=walk"], "expected FRAME:field=value"),
+        (["--schedule", "0:content=swim"], "unknown content 'swim'"),
+        (["--keep-joints", "legs"], "--keep-joints and --source go together"),
+        (["--key-frames", "0,5"], "--key-frames needs --keyframes"),
+        (["--frames", "100", "--overlap", "64"], "--overlap must be in [1, 63]"),
+    ]
+    for args, message in cases:
+        p = run_vmdm("sample", "--model", tiny_model, "--out", out, "--steps", 2, "--no-progress", *args, check=False)
+        assert p.returncode != 0 and message in p.stderr, (args, p.stderr)
+    path = tmp_path / "path.txt"
+    path.write_text("0 0 0\n10 1 oops\n")
+    p = run_vmdm("sample", "--model", tiny_model, "--out", out, "--path", path, "--no-progress", check=False)
+    assert p.returncode != 0 and "line 2" in p.stderr
+    with pytest.raises(ValueError, match="unknown joint or group 'tail'"):
+        _core.joints_from_names("legs,tail")
+    assert _core.joints_from_names("left_knee,right_knee") == [4, 5]
+
+
+def test_inbetweening_passes_through_the_keys(model, source):
+    frames = [0, 50, 110]
+    out = model.inbetween(source.poses[frames], source.trans[frames], frames, steps=4, seed=3)[0]
+    assert out.num_frames == 111
+    err = np.linalg.norm(out.positions[frames] - source.positions[frames], axis=-1)
+    assert err.max() < 1e-3, err.max()  # the keyed poses are known values: kept (float32 features)
+    # and the frames between are generated, not copied
+    assert np.linalg.norm(out.positions[25] - source.positions[25], axis=-1).mean() > 1e-3
+
+
+def test_path_following_puts_the_pelvis_on_the_path(model, tmp_path, tiny_model):
+    t = np.arange(90) / 30.0
+    path = np.stack([0.9 * t, 0.3 * np.sin(t)], 1)
+    path[40:50] = np.nan  # free frames
+    out = model.follow_path(path, steps=4, seed=1)[0]
+    given = ~np.isnan(path[:, 0])
+    err = np.linalg.norm(out.trans[given][:, [0, 2]] - path[given], axis=1)
+    assert err.max() < 1e-3, err.max()
+    # the same from the CLI, with a text path of "frame x z" rows
+    text = tmp_path / "path.txt"
+    text.write_text("".join(f"{f} {x} {z}\n" for f, (x, z) in enumerate(path) if not np.isnan(x)))
+    npz = tmp_path / "path_out.npz"
+    run_vmdm("sample", "--model", tiny_model, "--out", npz, "--path", text, "--steps", 4, "--seed", 1, "--no-progress")
+    cli = np.load(npz)["trans"][0]
+    assert cli.shape == (90, 3)
+    np.testing.assert_allclose(cli[given][:, [0, 2]], path[given], atol=1e-3)
+
+
+def test_partial_body_edit_keeps_the_chosen_joints(model, source):
+    legs = _core.joints_from_names("legs")
+    out = model.edit(source, "legs", labels={"content": "bow"}, steps=4, seed=5)[0]
+    assert out.num_frames == source.num_frames
+    np.testing.assert_allclose(out.positions[:, legs], source.positions[:, legs], atol=2e-3)
+    arms = _core.joints_from_names("arms")
+    assert np.abs(out.positions[:, arms] - source.positions[:, arms]).max() > 0.01  # regenerated
+
+
+def test_control_input_errors(model, source):
+    with pytest.raises(ValueError, match="past the motion's"):
+        model.inbetween(source.poses[[0, 90]], source.trans[[0, 90]], [0, 90], frames=60, steps=2)
+    with pytest.raises(ValueError, match="increasing"):
+        model.inbetween(source.poses[[5, 2]], source.trans[[5, 2]], [5, 2], steps=2)
+    with pytest.raises(ValueError, match="floor positions"):
+        model.follow_path(np.zeros((10, 3)), steps=2)
