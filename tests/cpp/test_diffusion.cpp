@@ -77,6 +77,38 @@ TEST(Sampler, OracleDenoiserReturnsTheKnownSample) {
     }
 }
 
+TEST(Sampler, InpaintingFeedsTheKnownValuesToTheDenoiser) {
+    // A denoiser that predicts x0 = the mean over frames of its input's first frame (a stand-in for
+    // a network that reads context): with frame 0 known, the whole result must follow that frame.
+    CosineSchedule s(1000);
+    at::manual_seed(2);
+    auto known = at::zeros({2, 8, 3});
+    known.select(1, 0).copy_(at::tensor({1.0f, -2.0f, 0.5f}).expand({2, 3}));
+    auto mask = at::zeros({2, 8, 3});
+    mask.select(1, 0).fill_(1.0);
+    DenoiseFn copy_first = [&](const at::Tensor& xt, const at::Tensor& t) {
+        auto ab = s.alpha_bar_at(t, xt);
+        return (xt.select(1, 0) / at::sqrt(ab.select(1, 0))).unsqueeze(1).expand_as(xt).contiguous();  // x0 objective
+    };
+    for (const char* name : {"ddpm", "ddim"}) {
+        for (int64_t resample : {1, 3}) {
+            SampleConfig c;
+            c.sampler = name;
+            c.steps = 25;
+            c.inpaint_resample = resample;
+            auto x = run_reverse_process(s, Objective::X0, copy_first, {2, 8, 3}, c, at::TensorOptions().dtype(at::kFloat), {}, nullptr,
+                                         known, mask);
+            // every frame follows the known first frame (within the noise the first steps leave)
+            auto expected = known.select(1, 0).unsqueeze(1).expand_as(x);
+            EXPECT_LT((x - expected).abs().max().item<double>(), 0.1) << name << " resample " << resample;
+        }
+    }
+    // Without the known values the same denoiser gives something else.
+    SampleConfig c;
+    auto free = run_reverse_process(s, Objective::X0, copy_first, {2, 8, 3}, c, at::TensorOptions().dtype(at::kFloat));
+    EXPECT_GT((free.select(1, 0) - known.select(1, 0)).abs().max().item<double>(), 0.1);
+}
+
 TEST(Sampler, DdimEtaOneMatchesDdpmOnGaussianMixture) {
     // Data: 0.3 N(-2, 0.25^2) + 0.7 N(1.5, 0.5^2); the exact posterior-mean denoiser in closed form.
     CosineSchedule s(1000);

@@ -78,38 +78,38 @@ at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, con
     };
     if (inpaint) x = impose(x, ab[ts[0]]);
     for (size_t i = 0; i < ts.size(); ++i) {
-      // Inpainting resamples each step (RePaint, Lugmayr et al. 2022): after a step, x is noised back
-      // to t and the step is taken again, so what the known part says reaches the unknown part.
-      const int64_t repeats = inpaint && i + 1 < ts.size() ? std::max<int64_t>(1, config.inpaint_resample) : 1;
-      for (int64_t r = 0; r < repeats; ++r) {
-        if (cancel && cancel->load()) throw SamplingCancelled();
-        const int64_t t = ts[i];
-        if (r > 0) {
-            const double back = ab[t] / ab[ts[i + 1]];  // alpha_bar_t / alpha_bar_prev
-            x = std::sqrt(back) * x + std::sqrt(std::max(0.0, 1 - back)) * noise(shape);
+        // Inpainting resamples each step (RePaint, Lugmayr et al. 2022): after a step, x is noised back
+        // to t and the step is taken again, so what the known part says reaches the unknown part.
+        const int64_t repeats = inpaint && i + 1 < ts.size() ? std::max<int64_t>(1, config.inpaint_resample) : 1;
+        for (int64_t r = 0; r < repeats; ++r) {
+            if (cancel && cancel->load()) throw SamplingCancelled();
+            const int64_t t = ts[i];
+            if (r > 0) {
+                const double back = ab[t] / ab[ts[i + 1]];  // alpha_bar_t / alpha_bar_prev
+                x = std::sqrt(back) * x + std::sqrt(std::max(0.0, 1 - back)) * noise(shape);
+            }
+            auto tt = at::full({B}, t, at::TensorOptions().dtype(at::kLong).device(options.device()));
+            auto out = denoise(x, tt);
+            auto x0 = s.predict_x0(objective, out, x, tt);
+            const double ab_t = ab[t];
+            const double ab_prev = i + 1 < ts.size() ? ab[ts[i + 1]] : 1.0;
+            if (ddpm) {
+                // Posterior q(x_{t-1} | x_t, x0): mean c0 x0 + c1 x_t, variance beta~_t (none at the last step).
+                const double beta = s.betas()[t];
+                const double c0 = beta * std::sqrt(ab_prev) / (1 - ab_t);
+                const double c1 = (1 - ab_prev) * std::sqrt(1 - beta) / (1 - ab_t);
+                x = c0 * x0 + c1 * x;
+                if (t > 0) x = x + std::sqrt(s.posterior_variance()[t]) * noise(shape);
+            } else {
+                auto eps = s.predict_eps(objective, out, x, tt);
+                const double sigma = config.eta * std::sqrt((1 - ab_prev) / (1 - ab_t)) * std::sqrt(std::max(0.0, 1 - ab_t / ab_prev));
+                x = std::sqrt(ab_prev) * x0 + std::sqrt(std::max(0.0, 1 - ab_prev - sigma * sigma)) * eps;
+                if (sigma > 0 && i + 1 < ts.size()) x = x + sigma * noise(shape);
+            }
+            // after the last step x is the network's own completion everywhere; sample() puts the
+            // known values back after smoothing and keeps this for callers that blend the two
+            if (inpaint && i + 1 < ts.size()) x = impose(x, ab_prev);
         }
-        auto tt = at::full({B}, t, at::TensorOptions().dtype(at::kLong).device(options.device()));
-        auto out = denoise(x, tt);
-        auto x0 = s.predict_x0(objective, out, x, tt);
-        const double ab_t = ab[t];
-        const double ab_prev = i + 1 < ts.size() ? ab[ts[i + 1]] : 1.0;
-        if (ddpm) {
-            // Posterior q(x_{t-1} | x_t, x0): mean c0 x0 + c1 x_t, variance beta~_t (none at the last step).
-            const double beta = s.betas()[t];
-            const double c0 = beta * std::sqrt(ab_prev) / (1 - ab_t);
-            const double c1 = (1 - ab_prev) * std::sqrt(1 - beta) / (1 - ab_t);
-            x = c0 * x0 + c1 * x;
-            if (t > 0) x = x + std::sqrt(s.posterior_variance()[t]) * noise(shape);
-        } else {
-            auto eps = s.predict_eps(objective, out, x, tt);
-            const double sigma = config.eta * std::sqrt((1 - ab_prev) / (1 - ab_t)) * std::sqrt(std::max(0.0, 1 - ab_t / ab_prev));
-            x = std::sqrt(ab_prev) * x0 + std::sqrt(std::max(0.0, 1 - ab_prev - sigma * sigma)) * eps;
-            if (sigma > 0 && i + 1 < ts.size()) x = x + sigma * noise(shape);
-        }
-        // after the last step x is the network's own completion everywhere; sample() puts the
-        // known values back after smoothing and keeps this for callers that blend the two
-        if (inpaint && i + 1 < ts.size()) x = impose(x, ab_prev);
-      }
         if (progress) progress(static_cast<int64_t>(i + 1), static_cast<int64_t>(ts.size()));
     }
     return x;
