@@ -45,7 +45,9 @@ def test_windows_of_the_default_model_join_without_jumps(root_dir):
     print("speed change at seams", jump[seams], "inside p95", np.percentile(inside, 95))
     assert np.median(jump[seams]) < 2 * np.percentile(inside, 95)
     h = m.trans[:, 1]
-    assert abs(h[-60:].mean() - h[:60].mean()) < 0.1  # no sinking or floating away over 10 s
+    print("pelvis height: first 2 s", h[:60].mean(), "walk 3-5 s", h[90:150].mean(), "run, last 2 s", h[-60:].mean())
+    assert abs(h[90:150].mean() - h[:60].mean()) < 0.05  # no sinking or floating away while walking
+    assert abs(h[-60:].mean() - h[:60].mean()) < 0.2     # running carries the pelvis differently, not away
 
 
 def test_schedule_and_control_arguments_give_clear_errors(tiny_model, tmp_path):
