@@ -12,6 +12,14 @@ if(CCACHE_PROGRAM AND NOT CMAKE_CXX_COMPILER_LAUNCHER)
   set(CMAKE_CXX_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
 endif()
 
+# `make test-sanitize`: the project's own code under AddressSanitizer + UndefinedBehaviorSanitizer
+# (LibTorch and the other libraries stay uninstrumented).
+option(VMDM_SANITIZE "Build with -fsanitize=address,undefined" OFF)
+if(VMDM_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 set(VMDM_PYTHON_DIR ${CMAKE_BINARY_DIR}/python)
 
@@ -37,6 +45,30 @@ target_include_directories(vmdm_core PRIVATE ${DNNL_INCLUDE_DIR})
 target_compile_definitions(vmdm_core PRIVATE VMDM_DEFAULT_PRESET_DIR="${CMAKE_SOURCE_DIR}/presets/retarget"
   VMDM_SOURCE_DIR_STR="${CMAKE_SOURCE_DIR}")
 target_compile_options(vmdm_core PRIVATE -Wall -Wextra -Wno-unused-parameter)
+# Data-parallel training (vmdm train --distributed) on LibTorch's c10d: ProcessGroupGloo's header
+# needs gloo's headers (Debian: libgloo-dev; LibTorch's own zip may ship them in its include dir)
+# and USE_C10D_GLOO; NCCL where LibTorch was built with CUDA (TORCH_CUDA_LIBRARIES set). Only
+# distributed.cpp sees these definitions, so switching them rebuilds one file.
+find_path(GLOO_INCLUDE_DIR gloo/config.h HINTS ${TORCH_INSTALL_PREFIX}/include)
+find_library(GLOO_LIBRARY gloo HINTS ${TORCH_INSTALL_PREFIX}/lib)
+set(VMDM_DISTRIBUTED_DEFS "")
+if(GLOO_INCLUDE_DIR AND EXISTS "${GLOO_INCLUDE_DIR}/gloo/config.h")
+  list(APPEND VMDM_DISTRIBUTED_DEFS USE_C10D_GLOO VMDM_WITH_GLOO)
+  if(GLOO_LIBRARY)  # Debian's libtorch links a shared libgloo; LibTorch's zip has it built in
+    target_link_libraries(vmdm_core PRIVATE ${GLOO_LIBRARY})
+  endif()
+  message(STATUS "vmdm: distributed training with Gloo (${GLOO_INCLUDE_DIR})")
+else()
+  message(WARNING "vmdm: gloo headers not found (apt-get install libgloo-dev): vmdm train --distributed will run one process only")
+endif()
+if(TORCH_CUDA_LIBRARIES AND EXISTS "${TORCH_INSTALL_PREFIX}/include/torch/csrc/distributed/c10d/ProcessGroupNCCL.hpp")
+  list(APPEND VMDM_DISTRIBUTED_DEFS USE_C10D_NCCL VMDM_WITH_NCCL)
+  message(STATUS "vmdm: distributed training with NCCL (CUDA LibTorch)")
+endif()
+set_source_files_properties(${CMAKE_SOURCE_DIR}/cpp/src/diffusion/distributed.cpp PROPERTIES COMPILE_DEFINITIONS "${VMDM_DISTRIBUTED_DEFS}")
+if(GLOO_INCLUDE_DIR AND NOT GLOO_INCLUDE_DIR IN_LIST CMAKE_CXX_IMPLICIT_INCLUDE_DIRECTORIES)
+  set_source_files_properties(${CMAKE_SOURCE_DIR}/cpp/src/diffusion/distributed.cpp PROPERTIES INCLUDE_DIRECTORIES "${GLOO_INCLUDE_DIR}")
+endif()
 
 # ---- CLI ----
 file(GLOB VMDM_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/cpp/cli/*.cpp)

@@ -8,7 +8,7 @@ export OMP_WAIT_POLICY ?= PASSIVE
 # ccache hits across clones in other folders (CI builds a fresh clone).
 export CCACHE_BASEDIR ?= $(CURDIR)
 
-.PHONY: all deps configure build test test-cpp test-python bench demo clean
+.PHONY: all deps configure build test test-cpp test-python test-sanitize fuzz fuzz-build fuzz-smoke bench demo clean
 
 all: build
 
@@ -27,7 +27,47 @@ build: deps configure
 
 test: build
 	cd $(BUILD) && ctest --output-on-failure -j $(JOBS) --timeout 900
+	@$(MAKE) --no-print-directory fuzz-smoke
 	$(PYTHON) -m pytest -q tests/python
+
+# The C++ tests and the CLI tests (pytest driving build-sanitize/bin/vmdm) under ASan + UBSan.
+# Not part of `make test`: a second full build, ~3x slower tests. Reports go to stderr and fail the run.
+SAN_BUILD ?= build-sanitize
+SAN_ENV := ASAN_OPTIONS=detect_leaks=1:abort_on_error=0:halt_on_error=1:strict_string_checks=1 \
+    UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 LSAN_OPTIONS=suppressions=$(CURDIR)/cmake/lsan.supp
+test-sanitize: build
+	cmake -S . -B $(SAN_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DVMDM_SANITIZE=ON -DPython3_EXECUTABLE=$(PYTHON) \
+	    -DCMAKE_CXX_COMPILER_LAUNCHER=ccache >/dev/null
+	cmake --build $(SAN_BUILD) -j $(JOBS) --target vmdm vmdm_tests
+	cd $(SAN_BUILD) && $(SAN_ENV) ctest --output-on-failure -j $(JOBS) --timeout 1800
+	$(SAN_ENV) VMDM_CLI=$(CURDIR)/$(SAN_BUILD)/bin/vmdm $(PYTHON) -m pytest -q tests/python/test_cli_prepare.py \
+	    tests/python/test_eval_cli.py tests/python/test_training_kill.py
+
+# libFuzzer targets of the file parsers (cpp/fuzz, docs/fuzzing.md): clang, ASan + UBSan, no LibTorch.
+# Each run starts from the committed seeds (cpp/fuzz/corpus/<target>) and keeps what it finds in
+# $(FUZZ_BUILD)/corpus/<target>; a crash, hang (> 10 s), leak or > 2 GB of memory fails the run and
+# leaves the input in $(FUZZ_BUILD)/artifacts/. `make fuzz` runs each target FUZZ_SECONDS; `make
+# fuzz-smoke` (part of `make test`) FUZZ_SMOKE_SECONDS.
+FUZZ_BUILD ?= build-fuzz
+FUZZ_SECONDS ?= 600
+FUZZ_SMOKE_SECONDS ?= 15
+FUZZ_TARGETS := bvh asf_amc npz retarget_preset model_meta
+FUZZ_RUN = mkdir -p $(FUZZ_BUILD)/corpus/$$t $(FUZZ_BUILD)/artifacts $(FUZZ_BUILD)/logs && \
+    $(FUZZ_BUILD)/fuzz_$$t $(FUZZ_BUILD)/corpus/$$t cpp/fuzz/corpus/$$t -rss_limit_mb=2048 -timeout=10 \
+    -print_final_stats=1 -artifact_prefix=$(FUZZ_BUILD)/artifacts/$$t-
+fuzz-build: deps
+	cmake -S cpp/fuzz -B $(FUZZ_BUILD) -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+	    -DCMAKE_CXX_COMPILER_LAUNCHER=ccache >/dev/null
+	cmake --build $(FUZZ_BUILD) -j $(JOBS)
+fuzz: fuzz-build
+	@for t in $(FUZZ_TARGETS); do echo "fuzz_$$t: $(FUZZ_SECONDS) s"; \
+	    $(FUZZ_RUN) -max_total_time=$(FUZZ_SECONDS) 2>&1 | tee $(FUZZ_BUILD)/logs/$$t.log | grep -E "^(stat::|Done)|ERROR"; \
+	    grep -q "^Done" $(FUZZ_BUILD)/logs/$$t.log || { tail -40 $(FUZZ_BUILD)/logs/$$t.log; exit 1; }; done
+fuzz-smoke: fuzz-build
+	@for t in $(FUZZ_TARGETS); do \
+	    $(FUZZ_RUN) -max_total_time=$(FUZZ_SMOKE_SECONDS) > $(FUZZ_BUILD)/logs/$$t.smoke.log 2>&1 && \
+	    grep -q "^Done" $(FUZZ_BUILD)/logs/$$t.smoke.log || { tail -40 $(FUZZ_BUILD)/logs/$$t.smoke.log; exit 1; }; \
+	    echo "fuzz_$$t: $$(grep '^Done' $(FUZZ_BUILD)/logs/$$t.smoke.log), no crash"; done
 
 bench: build
 	$(BUILD)/bin/bench_geometry

@@ -4,8 +4,12 @@
 
 Motion i uses seed SEED + i and is written to DIR/<labels>_seed<S>.<ext>, so every file can be
 made again on its own, and a rerun only makes the files that are missing (existing ones are
-skipped unless --overwrite).  Files are written atomically (a temporary file, then rename): an
-interrupted run leaves no half-written file.  The rig has a mannequin body in .blend files, and
+skipped unless --overwrite; without it a file that appears during the run is not replaced either:
+the new file is hard-linked into place, which fails when the name is taken).  Files are written
+atomically (a temporary file ``.NAME.tmp-PID-N.EXT`` beside the target, fsync, rename): an
+interrupted run leaves no half-written file, and the temporary files of a killed run are removed
+when the batch runs again.  A write that fails (a full disk) names the file, keeps the previous
+file and counts as a failed motion.  The rig has a mannequin body in .blend files, and
 in FBX files with --mannequin (--no-mannequin: a bare armature everywhere).  A summary is printed at the end; the exit status is
 1 when any motion failed.
 """
@@ -64,6 +68,10 @@ def main(argv):
         seed = args.seed + i
         path = os.path.join(args.out, f"{bake.action_name(labels, seed)}.{args.format}")
         jobs.append((seed, path))
+    stale = [t for _, p in jobs for t in export.remove_stale_temp_files(p)]
+    if stale:
+        print(f"batch_bake: removed {len(stale)} temporary file(s) of an interrupted run: "
+              + ", ".join(os.path.basename(t) for t in stale))
     todo = [(s, p) for s, p in jobs if args.overwrite or not os.path.exists(p)]
     skipped = len(jobs) - len(todo)
 
@@ -83,9 +91,9 @@ def main(argv):
             action = bake.bake(motion, rig)
             t2 = time.perf_counter()
             if args.format == "fbx":
-                export.export_fbx(path, rig, mannequin=mannequin)
+                export.export_fbx(path, rig, mannequin=mannequin, overwrite=args.overwrite)
             else:
-                export.save_blend(path)
+                export.save_blend(path, overwrite=args.overwrite)
             t3 = time.perf_counter()
             # Each file holds only its own motion: drop this action before the next one.
             rig.animation_data.action = None
@@ -98,6 +106,11 @@ def main(argv):
         except Exception as e:  # keep going: one bad motion should not lose the others
             failed.append((path, f"{type(e).__name__}: {e}"))
             print(f"batch_bake: FAILED {path}: {e}", file=sys.stderr)
+        finally:
+            if rig.animation_data and rig.animation_data.action is not None and path not in written:
+                dropped = rig.animation_data.action  # a failed write: the next motion starts clean
+                rig.animation_data.action = None
+                bpy.data.actions.remove(dropped)
     total = time.perf_counter() - start
     print(f"batch_bake summary: {len(jobs)} motion(s) -> {os.path.abspath(args.out)} ({args.format}): "
           f"{len(written)} written, {skipped} skipped (exist; --overwrite replaces them), {len(failed)} failed; "

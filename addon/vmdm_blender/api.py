@@ -6,13 +6,21 @@
     vb.retarget_to_rig(rig, bpy.data.objects["metarig"], "rigify_metarig")
     vb.export_fbx("/tmp/walk.fbx", rig)           # mannequin=True: with the body, skinned
     vb.configure_render(engine="AUTO"); vb.frame_camera([rig]); vb.render_frames("/tmp/frames", range(1, 65))
+    vb.generate(labels={"content": "walk"}, frames=300,      # 10 s in windows, walking then running
+                schedule=vb.parse_schedule("0:content=walk,4:content=run", fps=30, frames=300))
+    vb.inbetween_keys(rig)                        # the poses keyed on the rig, in-betweened: a new Action
+    vb.follow_curve(bpy.data.objects["BezierCurve"], rig, frames=120)
+    vb.regenerate_upper_body(rig, labels={"content": "wave-both-hands"})
 
 Errors are ordinary exceptions (ValueError, OSError, vmdm's); the operators turn them into
 Blender reports.
 """
+import functools
+import json
 import os
 
 import bpy
+import numpy as np
 
 from . import bake as _bake, export as _export, mannequin as _mannequin, retarget_rig as _retarget, rig as _rig, runtime
 from . import stage as _stage
@@ -29,6 +37,7 @@ configure_render = _stage.configure_render
 render_frames = _stage.render_frames
 
 DEFAULT_MODEL_PATH = runtime.DEFAULT_MODEL_PATH
+OVERLAP = 16  # frames that each window of a long motion continues from the one before (Model.generate_long's default)
 
 
 def push_undo(message):
@@ -37,14 +46,8 @@ def push_undo(message):
         bpy.ops.ed.undo_push(message=message)
 
 
-def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddim", steps=50, eta=0.0,
-             guidance=1.0, smooth=1.0, progress=None, cancel=None, precision="fp32"):
-    """Samples ``num`` motions in one batched call; motion i uses seed ``seed + i`` (so any one of
-    them can be made again alone) and gets a ``.seed`` attribute.  labels: {field: value}; fields
-    left out or set to None are unconditioned.  progress(done, total) counts denoising steps; cancel
-    is a vmdm.CancelToken; precision "fp32" or "bf16".  Runs without Blender data: safe to call
-    from a worker thread."""
-    model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
+def check_labels(model, labels):
+    """{field: value} with unset fields dropped; raises ValueError naming the model's choices."""
     labels = {k: v for k, v in (labels or {}).items() if v not in (None, "")}
     vocab = model.labels
     for field, value in labels.items():
@@ -52,9 +55,65 @@ def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddi
             raise ValueError(f"the model has no label field '{field}' (fields: {', '.join(vocab) or 'none'})")
         if value not in vocab[field]:
             raise ValueError(f"'{value}' is not a {field} of this model (known: {', '.join(vocab[field])})")
-    motions = model.sample(num=num, labels=labels, sampler=sampler, steps=steps, eta=eta, guidance=guidance,
-                           seed=seed, smooth=smooth, frames=frames, progress=progress, cancel=cancel,
-                           precision=precision)
+    return labels
+
+
+def parse_schedule(text, fps, frames=None, labels=None):
+    """The panel's label schedule, ``"SECONDS:field=value[;field=value],..."`` (the CLI's
+    ``--schedule`` syntax with times in seconds, e.g. ``"0:content=walk,4:content=run,7:content=kick"``)
+    -> [(frame, {field: value})] at ``fps``.  It must start at 0, with increasing times before
+    ``frames`` (the motion's length) when given.  A schedule entry's labels override ``labels``
+    (the panel's choices) for the fields it names.  Raises ValueError with the entry at fault."""
+    example = "e.g. 0:content=walk,4:content=run"
+    out = []
+    for entry in (e.strip() for e in str(text).split(",")):
+        if not entry:
+            continue
+        time, colon, rest = entry.partition(":")
+        try:
+            seconds = float(time)
+            if not colon or not np.isfinite(seconds) or seconds < 0:
+                raise ValueError
+        except ValueError:
+            raise ValueError(f"label schedule entry '{entry}': expected SECONDS:field=value[;field=value], {example}") from None
+        entry_labels = dict(labels or {})
+        for kv in rest.split(";"):
+            field, eq, value = (x.strip() for x in kv.partition("="))
+            if not eq or not field or not value:
+                raise ValueError(f"label schedule entry '{entry}': '{kv.strip()}' is not field=value ({example})")
+            entry_labels[field] = value
+        frame = int(round(seconds * fps))
+        if out and frame <= out[-1][0]:
+            raise ValueError(f"label schedule entry '{entry}': times must increase (and be at least one frame apart)")
+        if frames is not None and out and frame >= frames:
+            raise ValueError(f"label schedule entry '{entry}': {seconds:g} s is past the motion's end ({frames / fps:g} s)")
+        out.append((frame, entry_labels))
+    if not out:
+        raise ValueError(f"the label schedule is empty ({example})")
+    if out[0][0] != 0:
+        raise ValueError(f"the label schedule must start at 0 s (its first entry is at {out[0][0] / fps:g} s; {example})")
+    return out
+
+
+def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddim", steps=50, eta=0.0,
+             guidance=1.0, smooth=1.0, progress=None, cancel=None, precision="fp32", schedule=None, overlap=OVERLAP):
+    """Samples ``num`` motions in one batched call; motion i uses seed ``seed + i`` (so any one of
+    them can be made again alone) and gets a ``.seed`` attribute.  labels: {field: value}; fields
+    left out or set to None are unconditioned.  ``frames`` 0: the model's window; longer motions,
+    and any with a ``schedule`` ([(frame, {field: value})], see :func:`parse_schedule`), are made
+    by ``Model.generate_long`` in windows overlapping by ``overlap`` frames.  progress(done, total)
+    counts denoising steps (windows for long motions); cancel is a vmdm.CancelToken; precision
+    "fp32" or "bf16".  Runs without Blender data: safe to call from a worker thread."""
+    model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
+    labels = check_labels(model, labels)
+    sampling = dict(num=num, sampler=sampler, steps=steps, eta=eta, guidance=guidance, seed=seed, smooth=smooth,
+                    progress=progress, cancel=cancel, precision=precision)
+    if schedule or frames > model.meta["window"]:
+        schedule = [(int(f), check_labels(model, lab)) for f, lab in schedule] if schedule else None
+        motions = model.generate_long(frames or model.meta["window"], schedule=schedule, labels=labels,
+                                      overlap=overlap, **sampling)
+    else:
+        motions = model.sample(labels=labels, frames=frames, **sampling)
     for i, m in enumerate(motions):
         m.seed = seed + i
     return motions
@@ -99,3 +158,245 @@ def retarget_to_rig(source_rig, target_rig, bone_map="auto", twist=False):
     result = _retarget.retarget_to_rig(source_rig, target_rig, bone_map, twist=twist)
     push_undo("vMDM: retarget to rig")
     return result
+
+
+# --- control: in-betweening keyed poses, following a curve, regenerating the upper body ---------
+#
+# Each comes in three parts, so that the operators can sample in a worker thread: a ``*_task``
+# function reads the Blender data on the main thread and returns a ControlTask; its ``sample``
+# uses numpy only (no bpy: safe in a thread); its ``bake`` writes a new Action (main thread).
+# ``inbetween`` / ``follow_path`` / ``edit`` are the sampling steps alone (arrays in, motions out),
+# and ``inbetween_keys`` / ``follow_curve`` / ``regenerate_upper_body`` do all three for scripts.
+# ``sampling`` keywords everywhere: sampler, steps, eta, guidance, seed, smooth, precision,
+# overlap, resample (as vmdm.Model.generate_long).
+
+def scene_fps(scene=None):
+    scene = scene or bpy.context.scene
+    return scene.render.fps / scene.render.fps_base
+
+
+def _check_fps(model_path, scene):
+    """Keys and actions are read frame by frame: the scene must run at the model's rate."""
+    fps, model_fps = scene_fps(scene), runtime.model_meta(model_path)["fps"]
+    if abs(fps - model_fps) > 1e-3:
+        raise ValueError(f"the scene runs at {fps:g} fps and the model at {model_fps:g} fps; set the "
+                         f"scene's frame rate to {model_fps:g} (Output Properties > Format)")
+
+
+class ControlTask:
+    """A control operation: ``sample(progress, cancel)`` -> [vmdm.Motion] (thread-safe; progress
+    counts windows, cancel takes effect between windows), ``bake(motions, rig)`` -> the new Action,
+    starting at ``frame_start``."""
+
+    def __init__(self, kind, work, frame_start, seed=0):
+        self.kind, self.work, self.frame_start, self.seed = kind, work, frame_start, seed
+
+    def sample(self, progress=None, cancel=None):
+        return self.work(progress=progress, cancel=cancel)
+
+    def bake(self, motions, rig):
+        motion = motions[0]
+        name = _bake.action_name(motion.labels, self.seed, prefix=self.kind)
+        action = _bake.bake(motion, rig, name=name, frame_start=self.frame_start, seed=self.seed)
+        action["vmdm_control"] = self.kind
+        return action
+
+    def run(self, rig, undo_message, progress=None, cancel=None):
+        action = self.bake(self.sample(progress, cancel), rig)
+        push_undo(undo_message)
+        return action
+
+
+def _controlled(method, model_path, labels, sampling, *args, **kw):
+    model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
+    motions = getattr(model, method)(*args, labels=check_labels(model, labels), **kw, **sampling)
+    for m in motions:
+        m.seed = sampling.get("seed", 0)
+    return motions
+
+
+def inbetween(model_path, key_poses, key_trans, key_frames, labels=None, frames=0, progress=None, cancel=None,
+              **sampling):
+    """A motion through keyed poses (``vmdm.Model.inbetween``): key_poses (K, 24, 3) axis-angle,
+    key_trans (K, 3) pelvis positions (Y up), key_frames (K,) increasing output frames from 0;
+    ``frames`` 0: up to the last key (at least the model's window).  No Blender data: thread-safe."""
+    return _controlled("inbetween", model_path, labels, sampling, np.asarray(key_poses, dtype=np.float64),
+                       np.asarray(key_trans, dtype=np.float64), [int(f) for f in key_frames], frames=frames,
+                       progress=progress, cancel=cancel)
+
+
+def inbetween_task(rig, model_path=None, labels=None, scene=None, **sampling):
+    """Reads the poses keyed on the SMPL rig ``rig`` (every frame where its action has a key of
+    some bone, the pose Blender shows there) into the ControlTask that fills the frames between the
+    first and the last key."""
+    model_path = model_path or DEFAULT_MODEL_PATH
+    if not is_smpl_rig(rig):
+        raise ValueError("select the SMPL rig whose poses you keyed")
+    action = rig.animation_data.action if rig.animation_data else None
+    if action is None:
+        raise ValueError(f"'{rig.name}' plays no action: key two or more poses on it first")
+    frames = _bake.keyed_frames(rig)
+    if len(frames) < 2:
+        raise ValueError(f"key at least two poses on '{rig.name}' (its action '{action.name}' has keys at "
+                         f"{'frame %d' % frames[0] if frames else 'no frame'})")
+    _check_fps(model_path, scene)
+    poses, trans = _bake.read_motion(rig, frames)
+    key_frames = [f - frames[0] for f in frames]
+    work = functools.partial(inbetween, model_path, poses, trans, key_frames, labels=labels,
+                             frames=key_frames[-1] + 1, **sampling)
+    return ControlTask("inbetween", work, frames[0], sampling.get("seed", 0))
+
+
+def inbetween_keys(rig, model_path=None, labels=None, progress=None, cancel=None, **sampling):
+    """The poses keyed on ``rig``, in-betweened: a new Action (assigned) from the first key to the
+    last that keeps the keyed poses and fills every frame between."""
+    return inbetween_task(rig, model_path, labels, **sampling).run(rig, "vMDM: in-between keys", progress, cancel)
+
+
+def _polyline_order(n, edges, name):
+    """Vertex indices along the one spline of a curve's wire mesh (the first point first; a closed
+    spline ends where it began)."""
+    adj = [[] for _ in range(n)]
+    for a, b in edges:
+        adj[a].append(b)
+        adj[b].append(a)
+    ends = [v for v in range(n) if len(adj[v]) == 1]
+    if any(len(a) not in (1, 2) for a in adj) or len(ends) not in (0, 2):
+        raise ValueError(f"the curve '{name}' is not one spline; follow path needs a single open or closed spline")
+    start = ends[0] if ends else 0
+    order, prev, v = [start], None, start
+    while True:
+        nxt = sorted(u for u in adj[v] if u != prev)
+        if not nxt or (prev is not None and nxt[0] == start and not ends):
+            break
+        prev, v = v, nxt[0]
+        order.append(v)
+        if v == start:
+            break
+    if len(set(order)) != n:
+        raise ValueError(f"the curve '{name}' is not one spline; follow path needs a single open or closed spline")
+    if not ends:
+        order.append(start)
+    return order
+
+
+def curve_path(curve, frames, rig=None, depsgraph=None):
+    """(frames, 2): the evaluated ``curve`` (modifiers and all, world space) from its first point to
+    its last at equal steps of its length on the floor, as floor positions (x, z) in vMDM axes
+    relative to ``rig``'s armature (the world without one): the root path of ``follow_path``, so
+    the rig's pelvis walks along the curve wherever the rig stands.  Heights are dropped."""
+    from vmdm import axes
+
+    if curve is None or curve.type != "CURVE":
+        raise ValueError("select a Curve object (the path to follow)")
+    if frames < 2:
+        raise ValueError(f"a path needs at least 2 frames, got {frames}")
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    ev = curve.evaluated_get(depsgraph)
+    mesh = ev.to_mesh()
+    try:
+        n = len(mesh.vertices)
+        co = np.empty(3 * n, dtype=np.float64)
+        mesh.vertices.foreach_get("co", co)
+        edges = np.empty(2 * len(mesh.edges), dtype=np.int64)
+        mesh.edges.foreach_get("vertices", edges)
+        faces = len(mesh.polygons)
+        world = np.array(ev.matrix_world)
+    finally:
+        ev.to_mesh_clear()
+    if faces:
+        raise ValueError(f"the curve '{curve.name}' has a bevel or an extrusion; follow path needs a plain curve "
+                         f"(Object Data Properties > Geometry: Extrude and Depth 0)")
+    if n < 2:
+        raise ValueError(f"the curve '{curve.name}' has no points")
+    order = _polyline_order(n, edges.reshape(-1, 2).tolist(), curve.name)
+    p = co.reshape(-1, 3)[order] @ world[:3, :3].T + world[:3, 3]
+    if rig is not None:
+        inv = np.linalg.inv(np.array(rig.matrix_world))
+        p = p @ inv[:3, :3].T + inv[:3, 3]
+    floor = axes.points_from_blender(p)[:, [0, 2]]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(floor, axis=0), axis=1))])
+    if s[-1] < 1e-4:
+        raise ValueError(f"the curve '{curve.name}' has no length on the floor")
+    at = np.linspace(0.0, s[-1], int(frames))
+    return np.stack([np.interp(at, s, floor[:, 0]), np.interp(at, s, floor[:, 1])], axis=1)
+
+
+def follow_path(model_path, path, labels=None, frames=0, progress=None, cancel=None, **sampling):
+    """A motion whose pelvis follows ``path`` (F, 2) floor positions (x, z; NaN rows free), as
+    ``vmdm.Model.follow_path``.  No Blender data: thread-safe."""
+    return _controlled("follow_path", model_path, labels, sampling, np.asarray(path, dtype=np.float64),
+                       frames=frames, progress=progress, cancel=cancel)
+
+
+def _frames_of(model_path, frames):
+    return int(frames) if frames and frames > 0 else int(runtime.model_meta(model_path)["window"])
+
+
+def follow_path_task(curve, rig=None, model_path=None, labels=None, frames=0, **sampling):
+    """The ControlTask of a motion of ``frames`` frames (0: the model's window) along ``curve``;
+    ``rig`` None: for a new rig at the world origin."""
+    model_path = model_path or DEFAULT_MODEL_PATH
+    path = curve_path(curve, _frames_of(model_path, frames), rig)
+    work = functools.partial(follow_path, model_path, path, labels=labels, **sampling)
+    return ControlTask("path", work, 1, sampling.get("seed", 0))
+
+
+def follow_curve(curve, rig=None, model_path=None, labels=None, frames=0, progress=None, cancel=None, **sampling):
+    """A motion whose root follows ``curve`` over ``frames`` frames, baked onto ``rig`` (a new SMPL
+    rig when None) as a new Action, which is returned."""
+    rig = rig or create_smpl_rig()
+    task = follow_path_task(curve, rig, model_path, labels, frames, **sampling)
+    return task.run(rig, "vMDM: follow path", progress, cancel)
+
+
+def action_motion(rig, frames=None, scene=None):
+    """The action ``rig`` (an SMPL rig) plays, read back as a vmdm.Motion at the scene's frame rate,
+    over ``frames`` (Blender frames; default: every frame of the action's range)."""
+    vmdm = runtime.get_vmdm()
+    if not is_smpl_rig(rig):
+        raise ValueError("select the SMPL rig whose action is to be edited")
+    action = rig.animation_data.action if rig.animation_data else None
+    if action is None:
+        raise ValueError(f"'{rig.name}' plays no action (generate or import a motion first)")
+    if frames is None:
+        start, end = action.frame_range
+        frames = range(int(round(start)), int(round(end)) + 1)
+    poses, trans = _bake.read_motion(rig, frames)
+    try:
+        labels = dict(json.loads(action.get("vmdm_labels", "{}")))
+    except (TypeError, ValueError):
+        labels = {}
+    return vmdm.Motion(poses=poses, trans=trans, fps=scene_fps(scene), labels=labels,
+                       source=f"Blender action '{action.name}'")
+
+
+def edit(model_path, source, keep_joints="legs", labels=None, progress=None, cancel=None, **sampling):
+    """Keeps ``keep_joints`` (indices or names / groups: "legs" keeps the pelvis, so the root path,
+    too) of ``source`` (a vmdm.Motion at the model's frame rate) at every frame and regenerates the
+    rest with ``labels`` (``vmdm.Model.edit``).  No Blender data: thread-safe."""
+    model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
+    if abs(float(source.fps) - model.meta["fps"]) > 1e-3:
+        raise ValueError(f"the source motion runs at {source.fps:g} fps, the model at {model.meta['fps']:g}")
+    return _controlled("edit", model_path, labels, sampling, source, keep_joints, progress=progress, cancel=cancel)
+
+
+def regenerate_task(rig, model_path=None, labels=None, keep="legs", scene=None, **sampling):
+    """The ControlTask that keeps ``keep`` of the action ``rig`` plays and regenerates the rest."""
+    vmdm = runtime.get_vmdm()
+    model_path = model_path or DEFAULT_MODEL_PATH
+    keep_joints = vmdm._core.joints_from_names(keep) if isinstance(keep, str) else [int(j) for j in keep]
+    source = action_motion(rig, scene=scene)
+    if source.num_frames < 2:
+        raise ValueError(f"the action '{rig.animation_data.action.name}' is a single frame; edit a motion")
+    _check_fps(model_path, scene)
+    start = int(round(rig.animation_data.action.frame_range[0]))
+    work = functools.partial(edit, model_path, source, keep_joints, labels=labels, **sampling)
+    return ControlTask("upper", work, start, sampling.get("seed", 0))
+
+
+def regenerate_upper_body(rig, model_path=None, labels=None, keep="legs", progress=None, cancel=None, **sampling):
+    """The action ``rig`` plays with its legs (and root) kept and the upper body regenerated with
+    ``labels``: a new Action on the same frames, assigned and returned."""
+    task = regenerate_task(rig, model_path, labels, keep, **sampling)
+    return task.run(rig, "vMDM: regenerate upper body", progress, cancel)

@@ -9,6 +9,11 @@ which is what tests/blender/fk_reference.py proves against Blender's evaluation.
 Keys go in with ``keyframe_points.add`` + ``foreach_set`` (one call per curve, not per key), all
 LINEAR: the motion is already sampled at every frame, Bezier handles would only overshoot.
 A new Action is made for every motion; existing actions and keys are never touched.
+
+Reading goes the other way (:func:`read_motion`, for in-betweening keyed poses and partial-body
+edits): the active action's F-curves are evaluated at the frames asked for, and each pose bone's
+rotation becomes R = C^T (B q B^-1) C, the root location trans = C^T (B loc + head_rest) — exactly
+the inverse of the bake, so reading a baked action gives the motion back.
 """
 import json
 import re
@@ -120,3 +125,89 @@ def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
     scene.frame_start = frame_start
     scene.frame_end = int(frames[-1])
     return action
+
+
+# --- Action -> motion (the inverse of bake) -----------------------------------------------------
+
+_ROTATION_CHANNELS = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
+
+
+def _bone_curves(obj):
+    """{(bone name, property, index): F-curve} of the action ``obj`` plays."""
+    out = {}
+    for fc in compat.action_fcurves(obj):
+        m = re.fullmatch(r'pose\.bones\["(.+)"\]\.(\w+)', fc.data_path)
+        if m is not None:
+            out[(m.group(1).replace('\\"', '"'), m.group(2), fc.array_index)] = fc
+    return out
+
+
+def keyed_frames(obj):
+    """The frames (sorted ints) at which the action ``obj`` plays keys any SMPL bone's rotation or
+    the root's location; sub-frame keys count at the nearest frame."""
+    names = set(rigmod.smpl_skeleton()[0])
+    frames = set()
+    for (bone, prop, _), fc in _bone_curves(obj).items():
+        if bone in names and (prop.startswith("rotation") or prop == "location"):
+            n = len(fc.keyframe_points)
+            co = np.empty(2 * n, dtype=np.float64)
+            fc.keyframe_points.foreach_get("co", co)
+            frames.update(int(round(f)) for f in co[0::2])
+    return sorted(frames)
+
+
+def _channel(curves, pb, prop, size, frames):
+    """(len(frames), size): the F-curve values at ``frames``, or the bone's own value where the
+    channel is not animated."""
+    static = getattr(pb, prop)
+    out = np.empty((len(frames), size), dtype=np.float64)
+    for i in range(size):
+        fc = curves.get((pb.name, prop, i))
+        out[:, i] = [fc.evaluate(f) for f in frames] if fc is not None else static[i]
+    return out
+
+
+def _rotation_matrices(curves, pb, frames):
+    """(F, 3, 3) rotations of the pose bone (relative to its rest) over ``frames``, in any rotation mode."""
+    vmdm = runtime.get_vmdm()
+    mode = pb.rotation_mode
+    if mode == "QUATERNION":
+        q = _channel(curves, pb, "rotation_quaternion", 4, frames)
+        norm = np.linalg.norm(q, axis=1, keepdims=True)
+        q = np.where(norm > 1e-12, q / np.maximum(norm, 1e-12), [1.0, 0.0, 0.0, 0.0])
+        return vmdm.quaternion_to_matrix(q)
+    if mode == "AXIS_ANGLE":
+        aa = _channel(curves, pb, "rotation_axis_angle", 4, frames)
+        axis = aa[:, 1:]
+        norm = np.linalg.norm(axis, axis=1, keepdims=True)
+        return vmdm.axis_angle_to_matrix(np.where(norm > 1e-12, axis / np.maximum(norm, 1e-12), 0.0) * aa[:, :1])
+    from mathutils import Euler
+
+    e = _channel(curves, pb, "rotation_euler", 3, frames)
+    return np.array([np.array(Euler(v, mode).to_matrix()) for v in e])
+
+
+def read_motion(obj, frames):
+    """(poses (F, 24, 3) local axis-angle, trans (F, 3) pelvis position, metres, Y up): the SMPL
+    motion that the action ``obj`` plays shows at ``frames`` (Blender frame numbers).  Channels
+    without F-curves hold the bone's current value; bone locations other than the root's, bone
+    scales, constraints and NLA strips are not part of an SMPL motion and are ignored."""
+    vmdm = runtime.get_vmdm()
+    from vmdm import axes
+
+    names, _, _ = rigmod.smpl_skeleton()
+    missing = [n for n in names if n not in obj.data.bones] if obj.type == "ARMATURE" else names
+    if missing:
+        raise ValueError(f"'{obj.name}' is not an SMPL armature (missing bones: {', '.join(missing[:5])}...)")
+    frames = [float(f) for f in frames]
+    curves = _bone_curves(obj)
+    bones = [obj.data.bones[n] for n in names]
+    B = np.array([np.array(b.matrix_local.to_3x3()) for b in bones])  # (24, 3, 3)
+    Q = np.stack([_rotation_matrices(curves, obj.pose.bones[n], frames) for n in names], axis=1)  # (F, 24, 3, 3)
+    R_blender = B[None] @ Q @ np.swapaxes(B, -1, -2)[None]
+    C = axes.YUP_TO_BLENDER
+    R = C.T @ R_blender @ C
+    poses = vmdm.matrix_to_axis_angle(np.ascontiguousarray(R))
+    loc = _channel(curves, obj.pose.bones[names[0]], "location", 3, frames)
+    trans = axes.points_from_blender(loc @ B[0].T + np.array(bones[0].head_local))
+    return np.asarray(poses, dtype=np.float64), trans

@@ -33,3 +33,24 @@ def new_fcurve(fcurves, data_path, index, group):
     if not SLOTTED_ACTIONS:
         return fcurves.new(data_path, index=index, action_group=group)
     return fcurves.new(data_path, index=index, group_name=group)
+
+
+def action_fcurves(obj):
+    """The F-curves of ``obj``'s active action that animate ``obj`` (read only: nothing is made or
+    assigned); [] when it plays no action."""
+    anim = obj.animation_data
+    action = anim.action if anim is not None else None
+    if action is None:
+        return []
+    if not SLOTTED_ACTIONS:
+        return list(action.fcurves)
+    slot = anim.action_slot
+    if slot is None:
+        return []
+    out = []
+    for layer in action.layers:
+        for strip in layer.strips:
+            bag = strip.channelbag(slot)
+            if bag is not None:
+                out.extend(bag.fcurves)
+    return out

@@ -15,8 +15,18 @@ FBX settings are chosen to survive other tools (Unity, Unreal, Maya, MotionBuild
 The rig's mannequin (mannequin.py) goes into an FBX only when asked (``mannequin=True``: a mesh
 skinned to the armature, one cluster per bone); other meshes parented to the rig always go.  A
 .blend copy keeps the mannequins unless ``mannequin=False``.
+
+Atomic writes: the file is written as ``.NAME.tmp-PID-N.EXT`` beside the target, fsynced and
+renamed over it (with ``overwrite=False`` it is hard-linked to the target instead, which fails if
+the target appeared meanwhile: a user's file is never replaced). When writing fails (a full disk,
+an exporter error) the temporary file is removed, the previous file stays as it was, and the error
+names the target: ``OSError(ENOSPC, "cannot write PATH: No space left on device ...")`` for a full
+disk. :func:`remove_stale_temp_files` removes what a killed writer left behind.
 """
+import errno
+import itertools
 import os
+import re
 
 import bpy
 
@@ -41,15 +51,109 @@ FBX_SETTINGS = dict(
 )
 
 
+_counter = itertools.count()
+
+
 def _temp_path(path):
     d, base = os.path.split(os.path.abspath(path))
     stem, ext = os.path.splitext(base)
-    return os.path.join(d, f".{stem}.tmp-{os.getpid()}{ext}")
+    return os.path.join(d, f".{stem}.tmp-{os.getpid()}-{next(_counter)}{ext}")
 
 
-def export_fbx(path, rig, frame_range=None, mannequin=False, **overrides):
+def _pid_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temp_files(path):
+    """Removes the temporary files of ``path`` (see _temp_path; Blender's own ``@`` files for .blend
+    too) whose writer process is gone, e.g. killed during a write. Returns the removed paths."""
+    d, base = os.path.split(os.path.abspath(path))
+    stem, ext = os.path.splitext(base)
+    pattern = re.compile(r"\." + re.escape(stem) + r"\.tmp-(\d+)(?:-\d+)?" + re.escape(ext) + r"@?")
+    removed = []
+    try:
+        names = os.listdir(d)
+    except FileNotFoundError:
+        return removed
+    for name in names:
+        m = pattern.fullmatch(name)
+        if m and not _pid_alive(int(m.group(1))):
+            try:
+                os.remove(os.path.join(d, name))
+                removed.append(os.path.join(d, name))
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+def _fsync_path(p, directory=False):
+    fd = os.open(p, os.O_RDONLY | (os.O_DIRECTORY if directory else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _commit(tmp, path, overwrite=True):
+    """Makes the written temporary file ``tmp`` the file ``path``: fsync, then rename (or, without
+    ``overwrite``, a hard link that fails when ``path`` exists, so nothing is ever replaced)."""
+    _fsync_path(tmp)
+    if overwrite:
+        os.replace(tmp, path)
+    else:
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            raise FileExistsError(errno.EEXIST, f"cannot write {path}: it exists (overwrite replaces it)") from None
+        except OSError as e:  # file systems without hard links
+            if e.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV):
+                raise
+            if os.path.exists(path):
+                raise FileExistsError(errno.EEXIST, f"cannot write {path}: it exists (overwrite replaces it)") from None
+            os.replace(tmp, path)
+        else:
+            os.remove(tmp)
+    _fsync_path(os.path.dirname(os.path.abspath(path)) or ".", directory=True)
+
+
+def _no_space(e):
+    while e is not None:
+        if getattr(e, "errno", None) == errno.ENOSPC or "No space left on device" in str(e) or "Errno 28" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _write_error(path, e):
+    """The error to raise when writing ``path`` failed with ``e``: it names the target file."""
+    if isinstance(e, OSError) and str(path) in str(e):
+        return e
+    if _no_space(e):
+        return OSError(errno.ENOSPC, f"cannot write {path}: No space left on device (the previous file, if any, "
+                                     "is unchanged)")
+    if isinstance(e, OSError):
+        return OSError(e.errno, f"cannot write {path}: {e.strerror or e}")
+    return RuntimeError(f"cannot write {path}: {e}")
+
+
+def _discard(tmp):
+    for p in (tmp, tmp + "@"):  # Blender saves a .blend as PATH@ first
+        try:
+            os.remove(p)
+        except FileNotFoundError:
+            pass
+
+
+def export_fbx(path, rig, frame_range=None, mannequin=False, overwrite=True, **overrides):
     """Writes ``rig`` (with its child meshes, its mannequin only with ``mannequin``) and its
-    current action to ``path``.
+    current action to ``path``, atomically (see the module's notes; ``overwrite=False``: fail
+    with FileExistsError rather than replace a file that exists).
 
     frame_range: (first, last); default the assigned action's range.  ``overrides`` change
     FBX_SETTINGS (e.g. ``global_scale``).  Returns the path."""
@@ -74,13 +178,20 @@ def export_fbx(path, rig, frame_range=None, mannequin=False, **overrides):
         if frame_range is not None:
             scene.frame_start, scene.frame_end = frame_range
         settings = dict(FBX_SETTINGS, **overrides)
-        result = bpy.ops.export_scene.fbx(filepath=tmp, **settings)
-        if "FINISHED" not in result:
-            raise RuntimeError(f"FBX export of '{rig.name}' failed")
-        os.replace(tmp, path)
+        try:
+            result = bpy.ops.export_scene.fbx(filepath=tmp, **settings)
+            if "FINISHED" not in result:
+                raise RuntimeError(f"FBX export of '{rig.name}' failed")
+            with open(tmp, "rb") as f:  # an exporter that reported success but wrote no whole header
+                if f.read(18) != b"Kaydara FBX Binary":
+                    raise RuntimeError("the exporter wrote no FBX")
+            _commit(tmp, path, overwrite)
+        except FileExistsError:
+            raise
+        except Exception as e:
+            raise _write_error(path, e) from e
     finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+        _discard(tmp)
         for o in bpy.context.selected_objects:
             o.select_set(False)
         for o in kept[0]:
@@ -90,9 +201,10 @@ def export_fbx(path, rig, frame_range=None, mannequin=False, **overrides):
     return path
 
 
-def save_blend(path, compress=True, mannequin=True):
-    """Saves a copy of the current file to ``path`` (the open file keeps its own name); without
-    ``mannequin``, the copy leaves out the rigs' mannequins (they stay in the open file)."""
+def save_blend(path, compress=True, mannequin=True, overwrite=True):
+    """Saves a copy of the current file to ``path`` (the open file keeps its own name), atomically
+    as export_fbx; without ``mannequin``, the copy leaves out the rigs' mannequins (they stay in
+    the open file)."""
     from .mannequin import is_mannequin
 
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -103,14 +215,18 @@ def save_blend(path, compress=True, mannequin=True):
         for obj, collections in unlinked:
             for c in collections:
                 c.objects.unlink(obj)
-        result = bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True, compress=compress, check_existing=False)
-        if "FINISHED" not in result:
-            raise RuntimeError(f"could not save {path}")
-        os.replace(tmp, path)
+        try:
+            result = bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True, compress=compress, check_existing=False)
+            if "FINISHED" not in result or not os.path.exists(tmp):
+                raise RuntimeError("Blender did not save the file")
+            _commit(tmp, path, overwrite)
+        except FileExistsError:
+            raise
+        except Exception as e:
+            raise _write_error(path, e) from e
     finally:
         for obj, collections in unlinked:
             for c in collections:
                 c.objects.link(obj)
-        if os.path.exists(tmp):
-            os.remove(tmp)
+        _discard(tmp)
     return path

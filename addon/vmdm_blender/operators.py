@@ -83,15 +83,20 @@ class VMDM_OT_add_mannequin(bpy.types.Operator):
 
 class SampleJob:
     """Sampling in a Python thread: vmdm releases the GIL inside, so Blender's UI keeps running.
-    The thread never touches bpy; the main thread bakes the motions when it is done."""
+    The thread never touches bpy; the main thread bakes the motions when it is done.
+
+    ``request``: api.generate's keywords; or ``work``: any callable(progress=, cancel=) -> motions
+    (a ControlTask's ``sample``).  ``unit``: what progress counts (steps, or windows)."""
 
     current = None  # the running job, for the panel (progress, Cancel button)
 
-    def __init__(self, request):
+    def __init__(self, request=None, work=None, unit=None, what="sampling"):
         vmdm = runtime.get_vmdm()
-        self.request = request
+        self.request, self.work, self.what = request, work, what
         self.token = vmdm.CancelToken()
-        self.done, self.total = 0, max(1, request["steps"] if request["sampler"] == "ddim" else 1000)
+        steps = request.get("steps", 50) if request and request.get("sampler", "ddim") == "ddim" else 1000
+        self.unit = unit or ("steps" if work is None else "windows")
+        self.done, self.total = 0, max(1, steps if self.unit == "steps" else 1)
         self.motions, self.error, self.cancelled = None, None, False
         self.thread = threading.Thread(target=self._run, name="vmdm-sample", daemon=True)
 
@@ -99,11 +104,15 @@ class SampleJob:
         self.done, self.total = done, total
 
     def _run(self):
+        """The sampling itself: the thread's body, or run in place (``blender -b``, EXEC_DEFAULT)."""
         from . import api
 
         vmdm = runtime.get_vmdm()
         try:
-            self.motions = api.generate(progress=self._progress, cancel=self.token, **self.request)
+            if self.work is not None:
+                self.motions = self.work(progress=self._progress, cancel=self.token)
+            else:
+                self.motions = api.generate(progress=self._progress, cancel=self.token, **self.request)
         except vmdm.SamplingCancelled:
             self.cancelled = True
         except Exception as e:  # handed to the main thread, which reports it
@@ -114,13 +123,24 @@ class SampleJob:
         return min(1.0, self.done / self.total) if self.total else 0.0
 
 
+def _sampling(settings):
+    """The sampler settings of the panel, as keywords of api.generate and the control functions."""
+    return dict(seed=settings.seed, sampler=settings.sampler, steps=settings.steps, guidance=settings.guidance,
+                smooth=settings.smooth, precision=settings.precision)
+
+
 def _request(settings):
     """The sampling request from the scene settings; raises VmdmUnavailable / ValueError."""
+    from . import api
+
     path = bpy.path.abspath(settings.model_path)
-    runtime.model_meta(path)  # a clear message now rather than from the worker thread
-    return dict(model_path=path, labels=settings.labels(), num=settings.num, seed=settings.seed,
-                frames=settings.frames, sampler=settings.sampler, steps=settings.steps,
-                guidance=settings.guidance, smooth=settings.smooth, precision=settings.precision)
+    meta = runtime.model_meta(path)  # a clear message now rather than from the worker thread
+    frames = settings.frame_count(meta)
+    labels = settings.labels()
+    schedule = api.parse_schedule(settings.schedule, meta["fps"], frames or meta["window"], labels) \
+        if settings.schedule.strip() else None
+    return dict(model_path=path, labels=labels, num=settings.num, frames=frames, schedule=schedule,
+                **_sampling(settings))
 
 
 def _tag_redraw(context):
@@ -133,48 +153,50 @@ def _tag_redraw(context):
                         region.tag_redraw()
 
 
-class VMDM_OT_generate_motion(bpy.types.Operator):
-    """Generate motions with the vMDM model and bake each onto the selected SMPL rig (or a new
-    one) as its own Action.  Esc cancels"""
-    bl_idname = "vmdm.generate_motion"
-    bl_label = "Generate Motion"
-    bl_options = {"REGISTER", "UNDO"}
+class SamplingOperator:
+    """What every sampling operator shares (a mixin before bpy.types.Operator): ``_prepare(context)``
+    reads the scene and returns an unstarted SampleJob; the job samples, in a worker thread with a
+    progress bar when invoked from the UI (Esc or the panel's Cancel stops it), in place under
+    ``blender -b`` and from scripts (EXEC_DEFAULT); then ``_finish(context, job)`` writes the
+    result.  Nothing in the scene changes before ``_finish``: a cancelled job leaves it as it was,
+    and with 'UNDO' in bl_options one undo step takes the result away."""
 
+    _what = "Sample"  # the reports' prefix
     _timer = None
     _job = None
-    _rig_name = ""
 
     def _prepare(self, context):
-        from . import rig
+        raise NotImplementedError
 
-        request = _request(context.scene.vmdm)
-        target = rig.find_smpl_rig(context)
-        self._rig_name = target.name if target else ""
-        return request
-
-    def _finish(self, context, motions):
-        from . import bake, rig
-
-        _ensure_object_mode(context)
-        target = bpy.data.objects.get(self._rig_name) if self._rig_name else None
-        if target is None or not rig.is_smpl_rig(target):
-            target = rig.create_smpl_rig(**context.scene.vmdm.rig_options())
-        actions = [bake.bake(m, target) for m in motions]
-        target.animation_data.action = actions[0]
-        names = ", ".join(a.name for a in actions)
-        self.report({"INFO"}, f"Baked {len(actions)} motion(s) onto '{target.name}': {names}")
-        return {"FINISHED"}
+    def _finish(self, context, job):
+        raise NotImplementedError
 
     def execute(self, context):
         """Synchronous: scripts, redo, and ``blender -b``."""
-        from . import api
-
+        if SampleJob.current is not None:
+            self.report({"WARNING"}, "vMDM is already generating (Esc cancels it)")
+            return {"CANCELLED"}
         try:
-            request = self._prepare(context)
-            motions = api.generate(**request)
-            return self._finish(context, motions)
+            job = self._prepare(context)
         except Exception as e:
-            return report_error(self, e, "Generate motion")
+            return report_error(self, e, self._what)
+        SampleJob.current = job
+        try:
+            job._run()
+        finally:
+            SampleJob.current = None
+        return self._conclude(context, job)
+
+    def _conclude(self, context, job):
+        if job.cancelled:
+            self.report({"WARNING"}, f"{self._what}: cancelled")
+            return {"CANCELLED"}
+        if job.error is not None:
+            return report_error(self, job.error, self._what)
+        try:
+            return self._finish(context, job)
+        except Exception as e:
+            return report_error(self, e, self._what)
 
     def invoke(self, context, event):
         if bpy.app.background:
@@ -183,9 +205,9 @@ class VMDM_OT_generate_motion(bpy.types.Operator):
             self.report({"WARNING"}, "vMDM is already generating (Esc cancels it)")
             return {"CANCELLED"}
         try:
-            self._job = SampleJob(self._prepare(context))
+            self._job = self._prepare(context)
         except Exception as e:
-            return report_error(self, e, "Generate motion")
+            return report_error(self, e, self._what)
         SampleJob.current = self._job
         self._job.thread.start()
         wm = context.window_manager
@@ -211,25 +233,157 @@ class VMDM_OT_generate_motion(bpy.types.Operator):
             return {"PASS_THROUGH"}  # the UI stays usable while sampling
         if job.thread.is_alive():
             context.window_manager.progress_update(int(1000 * job.fraction))
-            context.workspace.status_text_set(f"vMDM: sampling {job.done}/{job.total} steps (Esc to cancel)")
+            context.workspace.status_text_set(f"vMDM: {job.what} {job.done}/{job.total} {job.unit} (Esc to cancel)")
             _tag_redraw(context)
             return {"RUNNING_MODAL"}
         self._stop(context)
-        if job.cancelled:
-            self.report({"WARNING"}, "Generation cancelled")
-            return {"CANCELLED"}
-        if job.error is not None:
-            return report_error(self, job.error, "Generate motion")
-        try:
-            return self._finish(context, job.motions)
-        except Exception as e:
-            return report_error(self, e, "Bake motion")
+        return self._conclude(context, job)
 
     def cancel(self, context):  # Blender ends the modal operator (file load, window closed)
         if self._job is not None:
             self._job.token.cancel()
             self._job.thread.join()
             self._stop(context)
+
+
+class VMDM_OT_generate_motion(SamplingOperator, bpy.types.Operator):
+    """Generate motions with the vMDM model and bake each onto the selected SMPL rig (or a new
+    one) as its own Action.  Esc cancels"""
+    bl_idname = "vmdm.generate_motion"
+    bl_label = "Generate Motion"
+    bl_options = {"REGISTER", "UNDO"}
+
+    _what = "Generate motion"
+    _rig_name = ""
+
+    def _prepare(self, context):
+        from . import rig
+
+        request = _request(context.scene.vmdm)
+        target = rig.find_smpl_rig(context)
+        self._rig_name = target.name if target else ""
+        meta = runtime.model_meta(request["model_path"])
+        long = request["schedule"] or request["frames"] > meta["window"]
+        return SampleJob(request, unit="windows" if long else "steps")
+
+    def _finish(self, context, job):
+        from . import bake, rig
+
+        _ensure_object_mode(context)
+        target = bpy.data.objects.get(self._rig_name) if self._rig_name else None
+        if target is None or not rig.is_smpl_rig(target):
+            target = rig.create_smpl_rig(**context.scene.vmdm.rig_options())
+        actions = [bake.bake(m, target) for m in job.motions]
+        target.animation_data.action = actions[0]
+        names = ", ".join(a.name for a in actions)
+        self.report({"INFO"}, f"Baked {len(actions)} motion(s) onto '{target.name}': {names}")
+        return {"FINISHED"}
+
+
+class ControlOperator(SamplingOperator):
+    """A control operation of api.py (``_make_task(...)`` -> ControlTask) baked onto the selected
+    SMPL rig as a new Action; the rig's previous action keeps its keys."""
+
+    _rig_name = ""
+    _task = None
+    _done = "Baked"
+    _needs_rig = "select the SMPL rig"
+
+    def _make_task(self, context, settings, model_path, rig):
+        raise NotImplementedError
+
+    def _target(self, context):
+        from . import rig
+
+        target = rig.find_smpl_rig(context)
+        if target is None:
+            raise ValueError(self._needs_rig)
+        return target
+
+    def _prepare(self, context):
+        settings = context.scene.vmdm
+        model_path = bpy.path.abspath(settings.model_path)
+        runtime.model_meta(model_path)
+        target = self._target(context)
+        self._rig_name = target.name if target else ""
+        self._task = self._make_task(context, settings, model_path, target)
+        return SampleJob(work=self._task.sample, unit="windows", what=self._what.lower())
+
+    def _finish(self, context, job):
+        from . import rig
+
+        target = bpy.data.objects.get(self._rig_name) if self._rig_name else None
+        if self._rig_name and not rig.is_smpl_rig(target):  # deleted or changed while sampling
+            raise ValueError(f"the SMPL rig '{self._rig_name}' is gone")
+        if target is None:  # a new rig (pose mode, where poses are keyed, stays otherwise)
+            _ensure_object_mode(context)
+            target = rig.create_smpl_rig(**context.scene.vmdm.rig_options())
+        action = self._task.bake(job.motions, target)
+        self.report({"INFO"}, f"{self._done} '{action.name}' onto '{target.name}' "
+                              f"(frames {int(action.frame_range[0])}-{int(action.frame_range[1])})")
+        return {"FINISHED"}
+
+
+class VMDM_OT_inbetween_keys(ControlOperator, bpy.types.Operator):
+    """Fill the frames between the poses keyed on the SMPL rig with motion that passes through
+    them (a new Action from the first key to the last; the keyed action stays).  Esc cancels"""
+    bl_idname = "vmdm.inbetween_keys"
+    bl_label = "In-between Keyed Poses"
+    bl_options = {"REGISTER", "UNDO"}
+
+    _what = "In-between keyed poses"
+    _done = "In-betweened"
+    _needs_rig = "select the SMPL rig whose poses you keyed"
+
+    def _make_task(self, context, settings, model_path, rig):
+        from . import api
+
+        return api.inbetween_task(rig, model_path, settings.labels(), scene=context.scene, **_sampling(settings))
+
+
+class VMDM_OT_follow_path(ControlOperator, bpy.types.Operator):
+    """Generate a motion of the panel's length whose root follows the selected Curve (evaluated,
+    world space, at constant speed from its first point to its last), baked onto the selected SMPL
+    rig or a new one.  Esc cancels"""
+    bl_idname = "vmdm.follow_path"
+    bl_label = "Follow Path"
+    bl_options = {"REGISTER", "UNDO"}
+
+    _what = "Follow path"
+    _done = "Baked"
+
+    def _target(self, context):
+        from . import rig
+
+        return rig.find_smpl_rig(context)  # None: a new rig at the origin
+
+    def _make_task(self, context, settings, model_path, rig):
+        from . import api
+
+        candidates = [context.active_object, *context.selected_objects]
+        curve = next((o for o in candidates if o is not None and o.type == "CURVE"), None)
+        if curve is None:
+            raise ValueError("select a Curve object (the path to follow)")
+        frames = settings.frame_count(runtime.model_meta(model_path))
+        return api.follow_path_task(curve, rig, model_path, settings.labels(), frames, **_sampling(settings))
+
+
+class VMDM_OT_regenerate_upper_body(ControlOperator, bpy.types.Operator):
+    """Keep the legs and root of the SMPL rig's action and regenerate the rest of the body with
+    the panel's labels (a new Action on the same frames).  Esc cancels"""
+    bl_idname = "vmdm.regenerate_upper_body"
+    bl_label = "Regenerate Upper Body"
+    bl_options = {"REGISTER", "UNDO"}
+
+    _what = "Regenerate upper body"
+    _done = "Regenerated"
+    _needs_rig = "select the SMPL rig whose action is to be edited"
+
+    def _make_task(self, context, settings, model_path, rig):
+        from . import api
+
+        return api.regenerate_task(rig, model_path, settings.labels(), keep="legs", scene=context.scene,
+                                   **_sampling(settings))
 
 
 class VMDM_OT_cancel_generation(bpy.types.Operator):
@@ -399,6 +553,9 @@ classes = (
     VMDM_OT_create_smpl_rig,
     VMDM_OT_add_mannequin,
     VMDM_OT_generate_motion,
+    VMDM_OT_inbetween_keys,
+    VMDM_OT_follow_path,
+    VMDM_OT_regenerate_upper_body,
     VMDM_OT_cancel_generation,
     VMDM_OT_reload_model,
     VMDM_OT_import_bvh_retargeted,

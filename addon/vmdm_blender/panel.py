@@ -1,4 +1,5 @@
-"""Sidebar (N panel) tab "vMDM": Generate Motion, plus import/retarget and export sub-panels."""
+"""Sidebar (N panel) tab "vMDM": Generate Motion, plus control (in-between, follow path,
+regenerate upper body), import/retarget and export sub-panels."""
 
 import bpy
 
@@ -25,6 +26,7 @@ class VMDM_PT_generate(bpy.types.Panel):
     bl_label = "Generate Motion"
 
     def draw(self, context):
+        from . import api
         from .operators import SampleJob
 
         layout = self.layout
@@ -48,7 +50,14 @@ class VMDM_PT_generate(bpy.types.Panel):
             for slot, (field, _) in enumerate(props.label_fields(settings)):
                 col.prop(settings, f"label_{slot}", text=field.capitalize())
         col = layout.column(align=True)
-        col.prop(settings, "frames")
+        col.prop(settings, "length")
+        if meta is not None:
+            frames = settings.frame_count(meta) or meta["window"]
+            step = meta["window"] - api.OVERLAP  # windows start every `step` frames
+            windows = 1 if frames <= meta["window"] else -(-(frames - api.OVERLAP) // step)
+            col.label(text=f"{frames} frames" + (f", {windows} windows" if windows > 1 else ""), icon="TIME")
+        col.prop(settings, "schedule", icon="SEQUENCE")
+        col = layout.column(align=True)
         row = col.row(align=True)
         row.prop(settings, "sampler", text="")
         sub = row.row(align=True)
@@ -79,6 +88,27 @@ class VMDM_PT_generate(bpy.types.Panel):
         row.prop(settings, "add_mannequin", toggle=True, icon="OUTLINER_OB_MESH")
         row.prop(settings, "add_ground", toggle=True, icon="MESH_GRID")
         row.operator("vmdm.add_mannequin", text="", icon="ADD")
+
+
+class VMDM_PT_control(bpy.types.Panel):
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "vMDM"
+    bl_label = "Control"
+    bl_parent_id = "VMDM_PT_generate"
+
+    def draw(self, context):
+        from .operators import SampleJob
+
+        layout = self.layout
+        col = layout.column(align=True)
+        col.enabled = SampleJob.current is None and runtime.vmdm_status()[0]
+        col.label(text="With the labels and sampler above:")
+        col.operator("vmdm.inbetween_keys", icon="KEYFRAME_HLT")
+        col.operator("vmdm.follow_path", icon="CURVE_PATH")
+        col.operator("vmdm.regenerate_upper_body", icon="MOD_ARMATURE")
+        _wrap(layout, "In-between: key poses on the SMPL rig. Follow Path: select a curve (and the rig), "
+                      "the motion lasts Length. Regenerate: keeps the legs of the rig's action.", icon="INFO")
 
 
 class VMDM_PT_import_retarget(bpy.types.Panel):
@@ -115,4 +145,4 @@ class VMDM_PT_export(bpy.types.Panel):
         row.operator("vmdm.export_blend", icon="FILE_BLEND")
 
 
-classes = (VMDM_PT_generate, VMDM_PT_import_retarget, VMDM_PT_export)
+classes = (VMDM_PT_generate, VMDM_PT_control, VMDM_PT_import_retarget, VMDM_PT_export)

@@ -65,8 +65,14 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
     label_1: EnumProperty(name="Label 2", items=_label_items(1))
     label_2: EnumProperty(name="Label 3", items=_label_items(2))
     label_3: EnumProperty(name="Label 4", items=_label_items(3))
-    frames: IntProperty(name="Frames", default=0, min=0, soft_max=600,
-                        description="Frames per motion; 0 = the model's training window")
+    length: FloatProperty(name="Length", default=0.0, min=0.0, max=600.0, soft_max=60.0, step=50, precision=2,
+                          unit="TIME_ABSOLUTE",
+                          description="Seconds per motion (0 = the model's window, 2.1 s at 30 fps); longer motions "
+                                      "are made in overlapping windows.  Follow Path uses it too")
+    schedule: StringProperty(name="Schedule", default="",
+                             description="Labels changing over time: SECONDS:field=value[;field=value],... e.g. "
+                                         "0:content=walk,4:content=run,7:content=kick (empty: the labels above "
+                                         "throughout).  The fields it names override the labels above")
     sampler: EnumProperty(name="Sampler", default="ddim", items=[
         ("ddim", "DDIM", "Few steps (Steps below), deterministic with eta 0"),
         ("ddpm", "DDPM", "Ancestral sampling with all 1000 steps (slow)"),
@@ -99,6 +105,10 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
     def rig_options(self):
         """Keyword arguments for rig.create_smpl_rig from these settings."""
         return dict(mannequin=self.add_mannequin, ground=self.add_ground)
+
+    def frame_count(self, meta):
+        """Frames per motion at the model's rate from ``length``; 0 = the model's window."""
+        return int(round(self.length * meta["fps"])) if self.length > 0 else 0
 
     def labels(self):
         """{field: value} of the chosen labels ('any' ones left out)."""

@@ -1,4 +1,4 @@
-// vmdm info FILE: what a .npz / .npy / .bvh holds (keys, shapes, fps, vocabularies, window counts).
+// vmdm info FILE: what a .npz / .npy / .bvh / .pt checkpoint holds (keys, shapes, fps, vocabularies, window counts).
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "commands.h"
+#include "vmdm/diffusion/model.h"
 #include "vmdm/io/bvh.h"
 #include "vmdm/io/npz.h"
 
@@ -139,11 +140,25 @@ void info_bvh(const std::string& path) {
     if (!m.animated_offsets.empty()) std::cout << "every joint has position channels (animated offsets)\n";
 }
 
+// Loads the whole checkpoint (so the checksum is checked) and prints what a user picks a model by.
+void info_checkpoint(const std::string& path) {
+    auto model = MotionModel::load(path);
+    const auto& m = model->meta;
+    std::cout << path << ": vMDM checkpoint, format version " << model->file_format_version
+              << (model->file_format_version >= 2 ? " (checksum verified), " : " (written before checksums: not verified), ")
+              << representation_name(m.representation) << "/" << objective_name(m.objective) << ", " << m.step << " steps, "
+              << model->net->num_parameters() << " parameters\n";
+    std::cout << "skeleton " << m.skeleton << ", window " << m.window << " frames at " << m.fps << " fps\n";
+    if (m.label_fields.empty()) std::cout << "unconditional\n";
+    for (size_t k = 0; k < m.label_fields.size(); ++k)
+        std::cout << m.label_fields[k] << " (" << m.vocabularies[k].size() << "): " << list_text(m.vocabularies[k]) << "\n";
+}
+
 }  // namespace
 
 void add_info_command(CLI::App& app) {
     auto path = std::make_shared<std::string>();
-    CLI::App* cmd = app.add_subcommand("info", "Print what a .npz (training data, motion, AMASS), .npy or .bvh file holds.");
+    CLI::App* cmd = app.add_subcommand("info", "Print what a .npz (training data, motion, AMASS), .npy, .bvh or .pt (checkpoint) file holds.");
     cmd->add_option("FILE", *path, "File to describe")->required()->check(CLI::ExistingFile);
     cmd->callback([path]() {
         std::string ext = std::filesystem::path(*path).extension().string();
@@ -153,7 +168,8 @@ void add_info_command(CLI::App& app) {
             NpyArray a = read_npy(*path);
             std::cout << *path << ": .npy, " << dtype_name(a.dtype) << " " << a.shape_string() << "\n";
         } else if (ext == ".bvh") info_bvh(*path);
-        else throw std::invalid_argument("unsupported file type '" + ext + "' (expected .npz, .npy or .bvh): " + *path);
+        else if (ext == ".pt") info_checkpoint(*path);
+        else throw std::invalid_argument("unsupported file type '" + ext + "' (expected .npz, .npy, .bvh or .pt): " + *path);
     });
 }
 

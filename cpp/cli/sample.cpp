@@ -10,6 +10,7 @@
 #include <iostream>
 #include <memory>
 #include <nlohmann/json.hpp>
+#include <torch/cuda.h>
 
 #include "commands.h"
 #include "vmdm/data/motion_io.h"
@@ -27,7 +28,7 @@ namespace vmdm::cli {
 
 namespace {
 struct SampleArgs {
-    std::string model, out, precision = "fp32";
+    std::string model, out, precision = "fp32", device = "cpu";
     std::vector<std::string> labels;
     SampleConfig config;
     bool no_progress = false;
@@ -196,6 +197,7 @@ void add_sample_command(CLI::App& app) {
                     "with AVX-512-BF16 or AMX")
         ->check(CLI::IsMember({"fp32", "bf16"}))
         ->capture_default_str();
+    cmd->add_option("--device", a->device, "cpu or cuda[:N] (where LibTorch has CUDA)")->capture_default_str();
     cmd->add_flag("--no-progress", a->no_progress, "no progress bar");
     cmd->callback([a] {
         configure_runtime();
@@ -207,7 +209,10 @@ void add_sample_command(CLI::App& app) {
         }
         const auto ext = fs::path(a->out).extension().string();
         if (ext != ".npz" && ext != ".bvh") throw std::invalid_argument("--out must end in .npz or .bvh, got '" + a->out + "'");
-        auto model = MotionModel::load(a->model);
+        const at::Device device(a->device);
+        if (device.is_cuda() && !torch::cuda::is_available())
+            throw std::invalid_argument("--device cuda: this LibTorch build has no CUDA (Debian's is CPU-only); use --device cpu");
+        auto model = MotionModel::load(a->model, device);
         auto t0 = std::chrono::steady_clock::now();
         std::unique_ptr<ProgressBar> bar;
         SampleProgress progress;

@@ -1,8 +1,11 @@
 // vmdm train: fit vMDM (v) or MDM (x0) on prepared training data. See vmdm/diffusion/trainer.h.
+#include <cstdlib>
+#include <fstream>
 #include <iostream>
 #include <memory>
 
 #include "commands.h"
+#include "vmdm/diffusion/distributed.h"
 #include "vmdm/diffusion/trainer.h"
 #include "vmdm/runtime.h"
 
@@ -13,11 +16,19 @@ void add_train_command(CLI::App& app) {
     auto no_geo = std::make_shared<bool>(false);
     auto no_progress = std::make_shared<bool>(false);
     auto labels = std::make_shared<std::string>();
+    auto no_overlap = std::make_shared<bool>(false);
+    auto stats_json = std::make_shared<std::string>();
+    auto no_plot = std::make_shared<bool>(false);
     CLI::App* cmd = app.add_subcommand("train", "Train the Transformer denoiser on a training-data .npz from `vmdm prepare`.");
     cmd->footer(
         "Writes RUN_DIR/checkpoint.pt (every --checkpoint-every steps and at the end; weights, optimizer, config,\n"
         "normalisation, vocabularies), RUN_DIR/log.jsonl (every loss term of every step) and RUN_DIR/loss.png.\n"
         "--resume continues RUN_DIR/checkpoint.pt up to --steps; the loss curve matches an uninterrupted run.\n"
+        "--distributed: one rank of a data-parallel job; the launcher sets MASTER_ADDR, MASTER_PORT, RANK, WORLD_SIZE,\n"
+        "LOCAL_RANK (torchrun, srun, a Kubernetes job), e.g. two processes on one machine:\n"
+        "  for r in 0 1; do MASTER_ADDR=127.0.0.1 MASTER_PORT=29500 WORLD_SIZE=2 RANK=$r LOCAL_RANK=$r LOCAL_WORLD_SIZE=2 \\\n"
+        "    vmdm train --distributed --global-batch 64 --data bandai.npz --out runs/dp & done; wait\n"
+        "--batch is per rank (global batch = batch x world size) unless --global-batch is given; see README 'Running on a cluster'.\n"
         "Example: vmdm train --data bandai.npz --out runs/jp_v --rep jp --objective v --steps 2000");
     cmd->add_option("--data", c->data, "training-data .npz")->required()->check(CLI::ExistingFile);
     cmd->add_option("--out", c->out_dir, "run directory")->required();
@@ -52,9 +63,25 @@ void add_train_command(CLI::App& app) {
         ->capture_default_str();
     cmd->add_option("--device", c->device, "cpu or cuda (where LibTorch has CUDA)")->capture_default_str();
     cmd->add_flag("--resume", c->resume, "continue the run in --out from its checkpoint");
+    cmd->add_flag("--distributed", c->distributed,
+                  "data-parallel training over the ranks the launcher environment describes (Gloo on CPU, NCCL on CUDA)");
+    cmd->add_option("--global-batch", c->global_batch, "--distributed: windows per step over all ranks (split evenly; default batch x world size)");
+    cmd->add_option("--dist-backend", c->dist_backend, "--distributed: auto, gloo or nccl")
+        ->check(CLI::IsMember({"auto", "gloo", "nccl"}))
+        ->capture_default_str();
+    cmd->add_option("--dist-timeout", c->dist_timeout_s, "--distributed: seconds a collective may wait before the job fails")->capture_default_str();
+    cmd->add_option("--bucket-mb", c->bucket_mb, "--distributed: gradient all-reduce bucket size in MiB")->capture_default_str();
+    cmd->add_flag("--no-overlap", *no_overlap, "--distributed: all-reduce after backward instead of during it (for measurements)");
+    cmd->add_option("--stats-json", *stats_json, "write steps/s and the distributed timings of this process to this JSON file");
     cmd->add_flag("--no-progress", *no_progress, "no progress bar");
-    cmd->callback([c, no_geo, no_progress, labels] {
-        configure_runtime();
+    cmd->add_flag("--no-plot", *no_plot, "do not draw RUN_DIR/loss.png at the end");
+    cmd->callback([c, no_geo, no_progress, labels, no_overlap, stats_json, no_plot] {
+        // Ranks sharing a machine share its cores (torchrun sets LOCAL_WORLD_SIZE); VMDM_NUM_THREADS wins.
+        int threads = 0;
+        if (c->distributed && !std::getenv("VMDM_NUM_THREADS")) threads = dist::threads_per_rank(dist::LaunchEnv::from_environment().local_world_size);
+        configure_runtime(threads);
+        c->dist_overlap = !*no_overlap;
+        c->plot = !*no_plot;
         c->geo_loss = !*no_geo;
         c->progress = !*no_progress;
         c->label_fields.clear();
@@ -65,6 +92,11 @@ void add_train_command(CLI::App& app) {
             rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
         }
         auto r = train(*c);
+        if (!stats_json->empty()) {
+            nlohmann::json j = {{"steps_done", r.steps_done}, {"steps_per_second", r.steps_per_second}, {"distributed", r.distributed}};
+            std::ofstream(*stats_json) << j.dump(2) << "\n";
+        }
+        if (c->distributed && r.distributed.value("rank", 0) != 0) return;  // rank 0 reports for the job
         std::cout << "trained " << r.steps_done << " steps at " << r.steps_per_second << " steps/s; final loss";
         for (const auto& [k, v] : r.last_losses) std::cout << " " << k << " " << v;
         std::cout << "\ncheckpoint: " << r.checkpoint << "\n";

@@ -153,6 +153,8 @@ SampleTiming time_sample(MotionModel& model, SampleConfig config, int timed, dou
     return r;
 }
 
+}  // namespace
+
 // Synthetic training data of the SMPL-24 shape (random poses, FK positions, random contacts and
 // labels), written where the real trainer reads it.
 std::string synthetic_training_data(const fs::path& dir, int64_t windows) {
@@ -190,6 +192,8 @@ std::string synthetic_training_data(const fs::path& dir, int64_t windows) {
     save_training_data(path, d);
     return path;
 }
+
+namespace {
 
 fs::path scratch_dir(const std::string& name) {
     auto dir = fs::temp_directory_path() / ("vmdm-bench-" + std::to_string(::getpid()) + "-" + name);

@@ -47,11 +47,12 @@ class Model:
         if isinstance(keep_joints, str):
             keep_joints = _core.joints_from_names(keep_joints)
         src_poses = src_trans = None
+        src_fps = 0.0
         if source is not None:
-            src_poses, src_trans = source.poses, source.trans
+            src_poses, src_trans, src_fps = source.poses, source.trans, float(source.fps)
         r = self._core.sample_controlled(num, dict(labels or {}), sampler, steps, eta, guidance, seed, smooth, precision,
                                          frames, overlap, schedule or "", list(key_frames), key_poses, key_trans, path,
-                                         list(keep_joints), src_poses, src_trans, resample, progress, cancel)
+                                         list(keep_joints), src_poses, src_trans, src_fps, resample, progress, cancel)
         return [Motion.from_dict(d) for d in r["motions"]]
 
     def generate_long(self, frames, schedule=None, labels=None, overlap=16, **kw):

@@ -236,3 +236,63 @@ TEST(AsfAmc, CmuSubject02WalkIsPlausible) {
     EXPECT_NEAR((P[s.find("ltibia")] - P[s.find("lfemur")]).norm(), 7.59371 * 0.0254 / 0.45, 1e-9);
     EXPECT_NEAR((P[s.find("lfoot")] - P[s.find("ltibia")]).norm(), 7.28717 * 0.0254 / 0.45, 1e-9);
 }
+
+// ---- size limits (issue 13) ----
+
+namespace {
+// A root and `bones` bones without dofs, all children of the root (or a chain when `chain`).
+std::string many_bones_asf(int bones, bool chain) {
+    std::string s = ":units\n  length 1\n  angle deg\n:root\n  order TX TY TZ RX RY RZ\n  axis XYZ\n  position 0 0 0\n"
+                    "  orientation 0 0 0\n:bonedata\n";
+    for (int b = 0; b < bones; ++b)
+        s += "begin\nname b" + std::to_string(b) + "\ndirection 0 1 0\nlength 1\naxis 0 0 0 XYZ\nend\n";
+    s += ":hierarchy\nbegin\n";
+    if (chain) {
+        s += "root b0\n";
+        for (int b = 1; b < bones; ++b) s += "b" + std::to_string(b - 1) + " b" + std::to_string(b) + "\n";
+    } else {
+        s += "root";
+        for (int b = 0; b < bones; ++b) s += " b" + std::to_string(b);
+        s += "\n";
+    }
+    return s + "end\n";
+}
+std::string root_only_frames(int frames) {
+    std::string s = ":FULLY-SPECIFIED\n:DEGREES\n";
+    for (int f = 1; f <= frames; ++f) s += std::to_string(f) + "\nroot 0 0 0 0 0 0\n";
+    return s;
+}
+}  // namespace
+
+TEST(AsfAmcLimits, JointFramesAreBoundedByTheFileSize) {
+    const std::string asf = many_bones_asf(1000, false);  // 1001 joints, ~60 kB
+    EXPECT_EQ(vmdm::read_asf_amc_strings(asf, root_only_frames(50)).num_frames, 50);
+    const std::string amc = root_only_frames(5000);       // ~100 kB asking for 5 M poses
+    try {
+        vmdm::read_asf_amc_strings(asf, amc, "x.asf", "x.amc");
+        FAIL() << "5000 frames of 1001 joints were read from " << asf.size() + amc.size() << " bytes";
+    } catch (const vmdm::MotionFileError& e) {
+        EXPECT_EQ(e.file(), "x.amc");
+        EXPECT_GT(e.line(), 0);
+        EXPECT_NE(std::string(e.what()).find("for 1001 joints"), std::string::npos) << e.what();
+    }
+}
+
+TEST(AsfAmcLimits, HierarchyDepthAndBoneCount) {
+    EXPECT_EQ(vmdm::read_asf_amc_strings(many_bones_asf(1000, true), "").skeleton.num_joints(), 1001);
+    try {
+        vmdm::read_asf_amc_strings(many_bones_asf(1001, true), "", "deep.asf");
+        FAIL() << "a chain of 1001 bones was read";
+    } catch (const vmdm::MotionFileError& e) {
+        EXPECT_EQ(e.file(), "deep.asf");
+        EXPECT_NE(std::string(e.what()).find("at most 1000 bones deep"), std::string::npos) << e.what();
+        EXPECT_NE(std::string(e.what()).find("'b1000'"), std::string::npos) << e.what();
+    }
+    EXPECT_EQ(vmdm::read_asf_amc_strings(many_bones_asf(9999, false), "").skeleton.num_joints(), 10000);
+    try {
+        vmdm::read_asf_amc_strings(many_bones_asf(10000, false), "", "wide.asf");
+        FAIL() << "10000 bones were read";
+    } catch (const vmdm::MotionFileError& e) {
+        EXPECT_NE(std::string(e.what()).find("at most 9999 bones"), std::string::npos) << e.what();
+    }
+}

@@ -405,3 +405,59 @@ TEST(BvhWriter, WritesAtomicallyAndRejectsBadInput) {
     EXPECT_EQ(vmdm::read_bvh(p.string()).num_frames, 4);  // the good file is untouched by the failures
     fs::remove_all(dir);
 }
+
+// ---- size limits (issue 13) ----
+
+namespace {
+// ROOT with one rotation channel, then `joints - 1` children of the root without channels.
+std::string flat_hierarchy(int joints) {
+    std::string s = "HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 1 Zrotation\n";
+    for (int j = 1; j < joints; ++j) s += "JOINT j" + std::to_string(j) + "\n{\nOFFSET 0 1 0\nCHANNELS 0\n}\n";
+    return s + "}\n";
+}
+std::string with_frames(const std::string& hierarchy, int frames) {
+    std::string s = hierarchy + "MOTION\nFrames: " + std::to_string(frames) + "\nFrame Time: 0.01\n";
+    for (int f = 0; f < frames; ++f) s += "0\n";
+    return s;
+}
+}  // namespace
+
+TEST(BvhLimits, JointFramesAreBoundedByTheFileSize) {
+    // 400 joints without values: each 2-byte motion line would add 400 poses (~40 kB).
+    const std::string h = flat_hierarchy(400);
+    EXPECT_EQ(vmdm::read_bvh_string(with_frames(h, 100), "ok.bvh", 1.0).num_frames, 100);
+    const std::string big = with_frames(h, 20000);
+    try {
+        vmdm::read_bvh_string(big, "big.bvh", 1.0);
+        FAIL() << "a file of " << big.size() << " bytes asking for 400 x 20000 poses was read";
+    } catch (const vmdm::MotionFileError& e) {
+        EXPECT_EQ(e.file(), "big.bvh");
+        EXPECT_GT(e.line(), 0);
+        EXPECT_NE(std::string(e.what()).find("joint-frames per byte"), std::string::npos) << e.what();
+        EXPECT_NE(std::string(e.what()).find("for 400 joints"), std::string::npos) << e.what();
+    }
+}
+
+TEST(BvhLimits, HierarchyDepthAndJointCount) {
+    auto chain = [](int joints) {
+        std::string s = "HIERARCHY\nROOT j0\n{\nOFFSET 0 0 0\nCHANNELS 1 Zrotation\n";
+        for (int j = 1; j < joints; ++j) s += "JOINT j" + std::to_string(j) + "\n{\nOFFSET 0 1 0\nCHANNELS 0\n";
+        for (int j = 0; j < joints; ++j) s += "}\n";
+        return s + "MOTION\nFrames: 1\nFrame Time: 0.01\n5\n";
+    };
+    EXPECT_EQ(vmdm::read_bvh_string(chain(1000), "deep.bvh", 1.0).skeleton.num_joints(), 1000);
+    try {
+        vmdm::read_bvh_string(chain(1001), "deeper.bvh", 1.0);
+        FAIL() << "a hierarchy 1001 deep was read";
+    } catch (const vmdm::MotionFileError& e) {
+        EXPECT_NE(std::string(e.what()).find("at most 1000 joints deep"), std::string::npos) << e.what();
+        EXPECT_EQ(e.line(), 5 + 4 * 999 + 1);  // the JOINT line of the 1001st joint
+    }
+    EXPECT_EQ(vmdm::read_bvh_string(with_frames(flat_hierarchy(10000), 0), "wide.bvh", 1.0).skeleton.num_joints(), 10000);
+    try {
+        vmdm::read_bvh_string(with_frames(flat_hierarchy(10001), 0), "wider.bvh", 1.0);
+        FAIL() << "10001 joints were read";
+    } catch (const vmdm::MotionFileError& e) {
+        EXPECT_NE(std::string(e.what()).find("at most 10000 joints"), std::string::npos) << e.what();
+    }
+}

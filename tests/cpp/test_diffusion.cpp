@@ -5,7 +5,10 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <functional>
+#include <iterator>
 #include <nlohmann/json.hpp>
+#include <torch/serialize/output-archive.h>
 
 #include "vmdm/data/prepare.h"
 #include "vmdm/data/retarget.h"
@@ -243,6 +246,67 @@ TEST(Checkpoint, BadFilesGiveClearErrors) {
     std::ofstream(dir / "text.pt") << "hello";
     EXPECT_THROW(MotionModel::load((dir / "text.pt").string()), CheckpointError);
     EXPECT_THROW(MotionModel::load((dir / "missing.pt").string()), CheckpointError);
+    fs::remove_all(dir);
+}
+
+// The checksum catches what the torch archive itself accepts: an entry rewritten with other values.
+TEST(Checkpoint, EditedEntriesAreRefusedByTheChecksum) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_checksum";
+    fs::create_directories(dir);
+    ModelMeta meta;
+    meta.net = DenoiserConfig::preset("tiny");
+    meta.net.feature_dim = 72;
+    MotionModel model(meta, at::zeros({72}), at::ones({72}));
+    auto expect_refused = [&](const std::string& name, const std::function<void(torch::serialize::OutputArchive&)>& edit) {
+        const auto path = (dir / name).string();
+        model.save(path, edit);  // `edit` runs after the real entries: it overwrites one of them
+        try {
+            MotionModel::load(path);
+            ADD_FAILURE() << name << ": an edited checkpoint loaded";
+        } catch (const CheckpointError& e) {
+            EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+            EXPECT_NE(std::string(e.what()).find("checksum mismatch"), std::string::npos) << e.what();
+        }
+    };
+    expect_refused("mean.pt", [](torch::serialize::OutputArchive& a) { a.write("mean", at::full({72}, 0.5)); });
+    auto edited = meta.to_json();
+    edited["fps"] = 60.0;
+    expect_refused("meta.pt", [&](torch::serialize::OutputArchive& a) { a.write("meta", c10::IValue(edited.dump())); });
+    // Unedited, it loads, and the stored checksum is the content's.
+    model.save((dir / "good.pt").string());
+    EXPECT_NO_THROW(MotionModel::load((dir / "good.pt").string()));
+    // A version-1 file (written before checksums) still loads.
+    auto v1 = meta.to_json();
+    v1["format_version"] = 1;
+    model.save((dir / "v1.pt").string(), [&](torch::serialize::OutputArchive& a) {
+        a.write("meta", c10::IValue(v1.dump()));
+        a.write("mean", at::full({72}, 0.25));
+    });
+    auto v1_model = MotionModel::load((dir / "v1.pt").string());
+    EXPECT_FLOAT_EQ(v1_model->mean[3].item<float>(), 0.25f);
+    EXPECT_EQ(v1_model->file_format_version, 1);
+    EXPECT_EQ(MotionModel::load((dir / "good.pt").string())->file_format_version, kCheckpointFormatVersion);
+    // A flipped byte anywhere gives a CheckpointError (from the archive's CRC or ours), never a crash,
+    // or, where it lands in the archive's alignment padding, a model with exactly the saved content.
+    auto good_model = MotionModel::load((dir / "good.pt").string());
+    std::string bytes;
+    {
+        std::ifstream in(dir / "good.pt", std::ios::binary);
+        bytes.assign(std::istreambuf_iterator<char>(in), {});
+    }
+    for (size_t pos : {bytes.size() / 5, bytes.size() / 2, bytes.size() * 4 / 5}) {
+        std::string bad = bytes;
+        bad[pos] = static_cast<char>(bad[pos] ^ 0x5a);
+        std::ofstream(dir / "flip.pt", std::ios::binary | std::ios::trunc) << bad;
+        try {
+            auto loaded = MotionModel::load((dir / "flip.pt").string());
+            auto a = good_model->net->parameters(), b = loaded->net->parameters();
+            ASSERT_EQ(a.size(), b.size());
+            for (size_t k = 0; k < a.size(); ++k) EXPECT_TRUE(a[k].equal(b[k])) << "byte " << pos << " changed a weight silently";
+            EXPECT_TRUE(loaded->mean.equal(good_model->mean));
+        } catch (const CheckpointError&) {
+        }
+    }
     fs::remove_all(dir);
 }
 

@@ -273,3 +273,137 @@ TEST(Npy, WriteAndReadFile) {
     EXPECT_THROW(NpyArray::from<float>({3}, {1.f, 2.f}), std::invalid_argument);
     EXPECT_THROW(NpyArray::from_strings({1}, {"\xc3"}), std::invalid_argument);  // truncated UTF-8
 }
+
+// ---- archive safety and size limits (issue 13) ----
+
+namespace {
+uint32_t le32(const std::string& s, size_t at) {
+    uint32_t v;
+    std::memcpy(&v, s.data() + at, 4);
+    return v;
+}
+void set16(std::string& s, size_t at, uint16_t v) { std::memcpy(&s[at], &v, 2); }
+void set32(std::string& s, size_t at, uint32_t v) { std::memcpy(&s[at], &v, 4); }
+}  // namespace
+
+TEST(NpzSafety, ZipBombIsRefusedByRatio) {
+    TempDir dir;
+    NpzFile f;
+    f.set("zeros", NpyArray::empty(DType::UInt8, {100 << 20}));  // 100 MiB of zeros deflate to ~100 kB
+    const std::string bytes = npz_to_bytes(f, {true});
+    ASSERT_LT(bytes.size(), size_t{1} << 20);
+    write_bytes(dir.file("bomb.npz"), bytes);
+    expect_npz_error([&] { read_npz(dir.file("bomb.npz")); }, {"bomb.npz", "zeros.npy", "zip bomb", "200:1"});
+    expect_npz_error([&] { read_npz_bytes(bytes, "mem.npz"); }, {"mem.npz", "zip bomb"});
+    // listing reads only the header: still allowed, and it shows the claimed size
+    const auto entries = list_npz(dir.file("bomb.npz"));
+    ASSERT_EQ(entries.size(), 1u);
+    EXPECT_EQ(entries[0].uncompressed_size, (uint64_t{100} << 20) + 128);  // data + .npy header
+    // the same data under the limit reads
+    NpzFile small;
+    small.set("zeros", NpyArray::empty(DType::UInt8, {8 << 20}));
+    EXPECT_EQ(read_npz_bytes(npz_to_bytes(small, {true})).at("zeros").size(), 8 << 20);
+}
+
+TEST(NpzSafety, ZipBombOfSharedDataIsRefusedByTotalSize) {
+    // One deflated 1 MiB entry, then 100 central-directory entries that all point at its data:
+    // 100 MiB from a ~7 kB archive, each entry on its own within the per-entry ratio.
+    NpzFile f;
+    f.set("aa", NpyArray::empty(DType::UInt8, {1 << 20}));
+    const std::string one = npz_to_bytes(f, {true});
+    const size_t eocd = one.size() - 22;
+    ASSERT_EQ(le32(one, eocd), 0x06054b50u);
+    const uint32_t cd_offset = le32(one, eocd + 16), cd_size = le32(one, eocd + 12);
+    const std::string entry = one.substr(cd_offset, cd_size);
+    ASSERT_EQ(entry.size(), 46u + 6u);  // "aa.npy", no extra field
+    std::string bomb = one.substr(0, cd_offset);
+    const int n = 100;
+    for (int i = 0; i < n; ++i) {
+        std::string e = entry;
+        e[46] = static_cast<char>('a' + i / 26);
+        e[47] = static_cast<char>('a' + i % 26);
+        bomb += e;
+    }
+    std::string tail = one.substr(eocd);
+    set16(tail, 8, n);
+    set16(tail, 10, n);
+    set32(tail, 12, static_cast<uint32_t>(n * entry.size()));
+    bomb += tail;
+    expect_npz_error([&] { read_npz_bytes(bomb, "shared.npz"); }, {"shared.npz", "zip bomb", "104870400"});
+    // one of the entries alone is fine: the limit is on what is unpacked
+    EXPECT_EQ(read_npz_bytes(bomb, "shared.npz", {"ab"}).at("ab").size(), 1 << 20);
+    EXPECT_EQ(list_npz_bytes(bomb).size(), size_t(n));
+}
+
+TEST(NpzSafety, MemberNamesCannotEscapeOnWrite) {
+    TempDir dir;
+    for (const std::string bad : {"../evil", "a/b", "/abs", "..", ".", "c:\\x", "x\\y", "C:evil", "new\nline", ""}) {
+        NpzFile f;
+        if (bad.empty()) continue;  // NpzFile::set refuses empty names itself
+        f.set(bad, NpyArray::scalar(1.0));
+        EXPECT_THROW(npz_to_bytes(f), std::invalid_argument) << bad;
+        const std::string path = dir.file("out.npz");
+        try {
+            write_npz(path, f);
+            ADD_FAILURE() << "wrote an entry named '" << bad << "'";
+        } catch (const NpzError& e) {
+            EXPECT_NE(std::string(e.what()).find("out.npz"), std::string::npos) << e.what();
+            EXPECT_NE(std::string(e.what()).find("entry name"), std::string::npos) << e.what();
+        }
+        EXPECT_FALSE(fs::exists(path)) << bad;
+    }
+    NpzFile ok;
+    ok.set("label_style-2.v1", NpyArray::scalar(1.0));
+    write_npz(dir.file("ok.npz"), ok);
+    EXPECT_EQ(read_npz(dir.file("ok.npz")).names(), std::vector<std::string>{"label_style-2.v1"});
+}
+
+TEST(NpzSafety, ZeroWidthStringsCannotClaimElements) {
+    // Regression: '<U0' has no bytes per element, so the data size (0) matched any shape and the
+    // reader allocated one string per claimed element (10^12 here).
+    std::string dict = "{'descr': '<U0', 'fortran_order': False, 'shape': (1000000000000,), }";
+    dict.resize(117, ' ');
+    dict += '\n';
+    std::string npy = std::string("\x93NUMPY\x01\x00", 8);
+    npy += static_cast<char>(dict.size() & 0xFF);
+    npy += static_cast<char>(dict.size() >> 8);
+    npy += dict;
+    expect_npz_error([&] { npy_from_bytes(npy, "u0.npy"); }, {"u0.npy", "zero width"});
+    // an empty '<U0' array is fine
+    std::string empty = npy;
+    const size_t at = empty.find("1000000000000");
+    empty.replace(at, 13, "0            ");
+    EXPECT_EQ(npy_from_bytes(empty, "u0.npy").size(), 0);
+}
+
+TEST(NpzSafety, HugeHeadersGiveShortMessages) {
+    std::string dict = "{'descr': '<f8', 'fortran_order': False, 'shape': (1,), 'junk" + std::string(200000, 'x') + "': 1}";
+    dict += '\n';
+    std::string npy = std::string("\x93NUMPY\x02\x00", 8);
+    const uint32_t len = static_cast<uint32_t>(dict.size());
+    npy.append(reinterpret_cast<const char*>(&len), 4);
+    npy += dict + std::string(8, '\0');
+    try {
+        npy_from_bytes(npy, "junk.npy");
+        FAIL() << "a header with an unknown key was read";
+    } catch (const NpzError& e) {
+        EXPECT_LT(std::string(e.what()).size(), 600u) << "message of " << std::string(e.what()).size() << " bytes";
+        EXPECT_NE(std::string(e.what()).find("unknown header key"), std::string::npos);
+    }
+}
+
+TEST(NpzSafety, MemoryReadersMatchTheFileReaders) {
+    TempDir dir;
+    const NpzFile f = sample_file();
+    for (bool compress : {false, true}) {
+        const std::string bytes = npz_to_bytes(f, {compress});
+        write_bytes(dir.file("s.npz"), bytes);
+        const NpzFile a = read_npz(dir.file("s.npz")), b = read_npz_bytes(bytes, "s.npz");
+        ASSERT_EQ(a.names(), b.names());
+        for (const auto& name : a.names()) {
+            EXPECT_EQ(a.at(name).bytes, b.at(name).bytes) << name;
+            EXPECT_EQ(a.at(name).strings, b.at(name).strings) << name;
+        }
+        EXPECT_EQ(list_npz(dir.file("s.npz")).size(), list_npz_bytes(bytes).size());
+    }
+}

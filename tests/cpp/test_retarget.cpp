@@ -96,3 +96,33 @@ TEST(Retarget, Cmu02) {
         expect_quality(r);
     }
 }
+
+// ---- preset JSON (issue 13: fuzzed; these were nlohmann exceptions, not std::invalid_argument) ----
+
+TEST(RetargetPreset, MalformedJsonNamesTheFileAndField) {
+    auto expect_bad = [](const std::string& text, const std::string& part) {
+        try {
+            RetargetPreset::parse(text, "my.json");
+            ADD_FAILURE() << "accepted " << text;
+        } catch (const std::invalid_argument& e) {
+            EXPECT_NE(std::string(e.what()).find("my.json"), std::string::npos) << e.what();
+            EXPECT_NE(std::string(e.what()).find(part), std::string::npos) << e.what() << " lacks " << part;
+        } catch (const std::exception& e) {
+            ADD_FAILURE() << "wrong exception type for " << text << ": " << e.what();
+        }
+    };
+    expect_bad("[1, 2]", "expected a JSON object");
+    expect_bad("7", "expected a JSON object");
+    expect_bad(R"({"name": 5, "joints": {"pelvis": "Hips"}})", "name: expected a string");
+    expect_bad(R"({"strip_prefix": [], "joints": {"pelvis": "Hips"}})", "strip_prefix: expected a string");
+    expect_bad(R"({"joints": {"pelvis": "Hips", "neck": {"between": [1, 2]}}})", "joints.neck: expected a joint name");
+    expect_bad(R"({"joints": {"pelvis": "Hips", "neck": {"between": ["A", "B"], "t": "half"}}})", "joints.neck.t: expected a finite number");
+    expect_bad(R"({"joints": {"pelvis": "Hips", "neck": {"between": ["A", "B"], "t": 1e999}}})", "not valid JSON");
+    expect_bad(R"({"joints": {"pelvis": "Hips", "nose": "Nose"}})", "joints.nose");
+    expect_bad(R"({"joints": {"left_hip": "L"}})", "joints.pelvis must be mapped");
+    expect_bad("{\"joints\": ", "not valid JSON");
+    const auto p = RetargetPreset::parse(R"({"joints": {"pelvis": "Hips", "neck": {"between": ["A", "B"], "t": 1}}})", "dir/rig.json");
+    EXPECT_EQ(p.name, "rig");
+    EXPECT_EQ(p.joints[12].kind, RetargetPreset::Source::Kind::Between);
+    EXPECT_EQ(p.joints[12].t, 1.0);
+}

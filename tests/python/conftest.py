@@ -51,7 +51,8 @@ def run_blender(blender_exe, script, *args, timeout=600):
     return proc
 
 
-VMDM = ROOT / "build" / "bin" / "vmdm"
+# VMDM_CLI: another build's binary (`make test-sanitize` runs the CLI tests against build-sanitize).
+VMDM = pathlib.Path(os.environ.get("VMDM_CLI", pathlib.Path(os.environ.get("VMDM_BUILD", ROOT / "build")) / "bin" / "vmdm"))
 
 
 def run_vmdm(*args, check=True, timeout=600):

@@ -201,3 +201,60 @@ def test_blend_samples_open_and_are_small(blender, tmp_path):
         assert path.stat().st_size < 1024 * 1024
         assert info["animated_armatures"] >= 1
         assert path.name in readme
+
+
+def test_control_operators(blender, tmp_path):
+    """Issue 12 in Blender, with the bundled model (DDIM 10 steps): the panel's length and label
+    schedule; In-between Keyed Poses on three poses keyed on a rig (keys kept within 2 cm, every
+    frame between filled); Follow Path along a Bezier curve (the pelvis within 10 cm of it on
+    average); Regenerate Upper Body (legs unchanged); user errors, cancel (scene unchanged) and
+    undo (the previous action back), all as Blender evaluates the rigs."""
+    model = ROOT / "models" / "default.pt"
+    if not model.is_file():
+        pytest.skip(f"SKIPPED: {model} not found")
+    out = tmp_path / "control.json"
+    t = time.perf_counter()
+    run_blender(blender, BLENDER_TESTS / "addon_control.py", model, out, timeout=300)
+    seconds = time.perf_counter() - t
+    r = json.loads(out.read_text())
+    failed = {k: v for k, v in r.items() if not v["ok"]}
+    assert not failed, json.dumps(failed, indent=1)
+    ib, fp, ub = r["inbetween"], r["follow_path"], r["regenerate_upper_body"]
+    print(f"control in Blender ({seconds:.1f} s with start-up): in-between of 3 keys over 81 frames: joint error at "
+          f"the keys mean {[round(e * 1000, 4) for e in ib['key_error_mean_m']]} mm, max {ib['key_error_max_m'] * 1000:.4f} "
+          f"mm, largest joint step {ib['max_joint_step_m'] * 100:.1f} cm/frame; follow path: pelvis to curve mean "
+          f"{fp['mean_distance_m'] * 100:.2f} cm, max {fp['max_distance_m'] * 100:.2f} cm; regenerate upper body "
+          f"({ub['label']}): legs max {ub['legs_max_error_m'] * 1000:.4f} mm, arms moved {ub['arms_mean_change_m'] * 100:.1f} "
+          f"cm on average; walk/run schedule: {r['generate_long_moves']}")
+    for op in ("inbetween", "follow_path", "regenerate"):
+        assert r[f"{op}_cancel"]["status"] == "CANCELLED" and r[f"{op}_undo"]["status"] == "FINISHED"
+    assert ib["key_error_max_m"] <= 0.02 and ib["keys_per_curve"] == [81]
+    assert fp["mean_distance_m"] <= 0.10
+    assert ub["legs_max_error_m"] <= 1e-3
+    assert len([k for k in r if k.startswith("schedule_")]) == 8
+    assert len(r) >= 30
+
+
+def test_control_modal_in_ui(blender, tmp_path):
+    """In-between Keyed Poses from its button (INVOKE_DEFAULT, Blender with a window under Xvfb):
+    modal with progress while the UI runs, baked at the end; Esc cancels and the scene is unchanged."""
+    import shutil
+
+    xvfb = shutil.which("xvfb-run")
+    if xvfb is None:
+        pytest.skip("SKIPPED: xvfb-run not installed (apt-get install xvfb) - the modal UI path is not tested")
+    model = ROOT / "models" / "default.pt"
+    if not model.is_file():
+        pytest.skip(f"SKIPPED: {model} not found")
+    out = tmp_path / "control_modal.json"
+    env = dict(os.environ, TEMP=str(tmp_path), TMPDIR=str(tmp_path))
+    env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])
+    cmd = [xvfb, "-a", blender, "--factory-startup", "-noaudio", "--enable-event-simulate",
+           "--python", str(BLENDER_TESTS / "addon_control_modal.py"), "--", str(model), str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert out.exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["ok"], r.get("error")
+    assert r["invoke"] == ["RUNNING_MODAL"] and r["ui_ran"] and r["ticks_while_sampling"] >= 3
+    assert r["new_action"] != r["keyed_action"] and r["frame_range"] == [1.0, 81.0] and r["keys_per_curve"] == [81]
+    assert r["esc"] and r["cancelled"] and r["unchanged_after_cancel"]

@@ -1,5 +1,6 @@
 """Sampling with known values (vmdm/diffusion/control.h): long motions in windows, label schedules,
 keyframes, root paths and partial-body edits, from Python and from `vmdm sample`."""
+import dataclasses
 import json
 
 import numpy as np
@@ -116,3 +117,6 @@ def test_control_input_errors(model, source):
         model.inbetween(source.poses[[5, 2]], source.trans[[5, 2]], [5, 2], steps=2)
     with pytest.raises(ValueError, match="floor positions"):
         model.follow_path(np.zeros((10, 3)), steps=2)
+    fast = dataclasses.replace(source, fps=60.0)  # a source at another rate must be resampled first
+    with pytest.raises(ValueError, match="60.* fps, the model at 30"):
+        model.edit(fast, "legs", steps=2)

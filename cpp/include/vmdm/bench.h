@@ -2,6 +2,7 @@
 // explains every number). Sampling and training are timed through the real code paths, sample()
 // and train(), and compared with bench/reference_pytorch.py run in the same invocation.
 #pragma once
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -36,6 +37,10 @@ struct BenchTrainOptions {
 // Steps/s of the real trainer (rp6jr, v objective, geometric losses, Adam) on synthetic data of
 // the SMPL-24 shape, the CPU time spent in the kernel, peak RSS, and the reference's x0-MSE step.
 nlohmann::json bench_train(const BenchTrainOptions& options);
+
+// Synthetic training data of the SMPL-24 shape (random poses, FK positions, contacts, two label
+// fields): writes DIR/data.npz and returns its path.
+std::string synthetic_training_data(const std::filesystem::path& dir, int64_t windows);
 
 // GFLOP/s of the network's own products (batch 64 x 65 tokens) per backend: oneDNN fp32 and bf16
 // (what the denoiser uses) and OpenBLAS fp32 through at::mm; best of `repeats` per shape.

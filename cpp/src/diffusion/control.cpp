@@ -353,7 +353,14 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
             sc.known = known;
             sc.known_mask = mask;
         }
-        auto r = sample(model, sc);
+        // Progress counts the steps of every window; cancel is polled at each step, not only between windows.
+        const int64_t n_windows = static_cast<int64_t>(result.window_starts.size());
+        SampleProgress window_progress;
+        if (progress)
+            window_progress = [&progress, w, n_windows](int64_t done, int64_t total) {
+                progress(static_cast<int64_t>(w) * total + done, n_windows * total);
+            };
+        auto r = sample(model, sc, window_progress, cancel);
         // The model's own completion (before the known values were put back), decoded.
         auto generated = r.unimposed.defined()
                              ? features_to_motions(r.unimposed, rep, skel, meta.fps, {}, sc.ik_refine_iterations, nullptr)
@@ -390,7 +397,6 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
         const int64_t n_new = s + W - fresh_from;
         out_poses.narrow(1, fresh_from, n_new).copy_(wp.narrow(1, fresh_from - s, n_new));
         out_trans.narrow(1, fresh_from, n_new).copy_(wt.narrow(1, fresh_from - s, n_new));
-        if (progress) progress(static_cast<int64_t>(w + 1), static_cast<int64_t>(result.window_starts.size()));
     }
 
     auto positions = forward_kinematics_axis_angle(out_poses, out_trans, skel).positions.contiguous();

@@ -12,32 +12,7 @@
 
 namespace vmdm {
 
-DenoiserConfig DenoiserConfig::preset(const std::string& name) {
-    DenoiserConfig c;
-    if (name == "paper") c.latent = 512, c.layers = 8, c.ffn = 1024, c.heads = 4;
-    else if (name == "cpu") c.latent = 256, c.layers = 4, c.ffn = 512, c.heads = 4;
-    else if (name == "tiny") c.latent = 64, c.layers = 2, c.ffn = 128, c.heads = 2;
-    else throw std::invalid_argument("unknown model preset '" + name + "'; expected paper, cpu or tiny");
-    return c;
-}
-
-nlohmann::json DenoiserConfig::to_json() const {
-    return {{"feature_dim", feature_dim}, {"latent", latent}, {"layers", layers}, {"ffn", ffn}, {"heads", heads},
-            {"dropout", dropout}, {"max_frames", max_frames}, {"label_sizes", label_sizes}};
-}
-
-DenoiserConfig DenoiserConfig::from_json(const nlohmann::json& j) {
-    DenoiserConfig c;
-    c.feature_dim = j.at("feature_dim");
-    c.latent = j.at("latent");
-    c.layers = j.at("layers");
-    c.ffn = j.at("ffn");
-    c.heads = j.at("heads");
-    c.dropout = j.at("dropout");
-    c.max_frames = j.value("max_frames", int64_t{1024});
-    c.label_sizes = j.at("label_sizes").get<std::vector<int64_t>>();
-    return c;
-}
+// DenoiserConfig::preset, to_json and from_json: model_meta.cpp (torch-free).
 
 namespace {
 // Sinusoidal table (n, d): even columns sin, odd columns cos, frequencies 10000^(-2i/d).

@@ -16,6 +16,8 @@ uint64_t splitmix64(uint64_t z) {
     return z ^ (z >> 31);
 }
 
+thread_local int64_t slice_offset = 0, slice_local = 0;
+
 uint64_t draw_seed() {
     auto gen = at::detail::getDefaultCPUGenerator();
     std::lock_guard<std::mutex> lock(gen.mutex());
@@ -41,7 +43,9 @@ at::Tensor apply_mask(const at::Tensor& in_any, uint64_t seed, double p) {
 
 struct HashDropout : torch::autograd::Function<HashDropout> {
     static at::Tensor forward(torch::autograd::AutogradContext* ctx, const at::Tensor& x, double p) {
-        const uint64_t seed = draw_seed();
+        uint64_t seed = draw_seed();
+        if (slice_local > 0 && x.dim() > 0 && x.size(0) % slice_local == 0)  // DropoutBatchSlice
+            seed += static_cast<uint64_t>(x.numel() / slice_local) * static_cast<uint64_t>(slice_offset);
         ctx->saved_data["seed"] = static_cast<int64_t>(seed);
         ctx->saved_data["p"] = p;
         return apply_mask(x, seed, p);
@@ -52,6 +56,15 @@ struct HashDropout : torch::autograd::Function<HashDropout> {
     }
 };
 }  // namespace
+
+DropoutBatchSlice::DropoutBatchSlice(int64_t offset, int64_t local) : saved_offset_(slice_offset), saved_local_(slice_local) {
+    slice_offset = offset;
+    slice_local = local;
+}
+DropoutBatchSlice::~DropoutBatchSlice() {
+    slice_offset = saved_offset_;
+    slice_local = saved_local_;
+}
 
 at::Tensor hash_dropout(const at::Tensor& x, double p, bool train) {
     if (!train || p <= 0) return x;

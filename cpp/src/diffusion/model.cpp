@@ -3,65 +3,16 @@
 #include "vmdm/io/atomic_file.h"
 
 #include <torch/serialize.h>
+#include <zlib.h>
 
+#include <algorithm>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 
 namespace vmdm {
 
-nlohmann::json ModelMeta::to_json() const {
-    return {{"format", "vmdm.checkpoint"},
-            {"format_version", kCheckpointFormatVersion},
-            {"representation", representation_name(representation)},
-            {"objective", objective_name(objective)},
-            {"loss_weighting", loss_weighting_name(weighting)},
-            {"skeleton", skeleton},
-            {"window", window},
-            {"fps", fps},
-            {"cond_dropout", cond_dropout},
-            {"label_fields", label_fields},
-            {"vocabularies", vocabularies},
-            {"net", net.to_json()},
-            {"train_config", train_config},
-            {"step", step}};
-}
-
-ModelMeta ModelMeta::from_json(const nlohmann::json& j) {
-    ModelMeta m;
-    m.representation = representation_from_name(j.at("representation"));
-    m.objective = objective_from_name(j.at("objective"));
-    m.weighting = loss_weighting_from_name(j.at("loss_weighting"));
-    m.skeleton = j.at("skeleton");
-    m.window = j.at("window");
-    m.fps = j.at("fps");
-    m.cond_dropout = j.at("cond_dropout");
-    m.label_fields = j.at("label_fields").get<std::vector<std::string>>();
-    m.vocabularies = j.at("vocabularies").get<std::vector<std::vector<std::string>>>();
-    m.net = DenoiserConfig::from_json(j.at("net"));
-    m.train_config = j.value("train_config", nlohmann::json::object());
-    m.step = j.value("step", int64_t{0});
-    return m;
-}
-
-const Skeleton& ModelMeta::skeleton_ref() const {
-    return skeleton == "humanml22" ? Skeleton::humanml22() : Skeleton::smpl24();
-}
-
-int64_t ModelMeta::label_id(const std::string& field, const std::string& value) const {
-    for (size_t k = 0; k < label_fields.size(); ++k) {
-        if (label_fields[k] != field) continue;
-        for (size_t i = 0; i < vocabularies[k].size(); ++i)
-            if (vocabularies[k][i] == value) return static_cast<int64_t>(i);
-        if (value == "none" || value.empty()) return -1;  // "no label" for this field
-        std::string valid;
-        for (const auto& v : vocabularies[k]) valid += (valid.empty() ? "" : ", ") + v;
-        throw std::invalid_argument("unknown " + field + " '" + value + "'; this model knows: " + valid + " (or none)");
-    }
-    std::string fields;
-    for (const auto& f : label_fields) fields += (fields.empty() ? "" : ", ") + f;
-    throw std::invalid_argument("this model has no label field '" + field + "'" +
-                                (fields.empty() ? std::string(" (it is unconditional)") : "; its fields are: " + fields));
-}
+// ModelMeta::to_json, from_json, skeleton_ref and label_id: model_meta.cpp (torch-free).
 
 MotionModel::MotionModel(ModelMeta m, at::Tensor mu, at::Tensor sd)
     : meta(std::move(m)), net(std::make_unique<Denoiser>(meta.net)), schedule(1000), mean(std::move(mu)), std(std::move(sd)) {}
@@ -75,20 +26,51 @@ void MotionModel::to(const at::Device& device) {
     std = std.to(device);
 }
 
+std::string content_checksum(const std::string& text, const std::vector<at::Tensor>& tensors) {
+    uLong crc = crc32(0L, Z_NULL, 0);
+    auto feed = [&](const unsigned char* p, size_t n) {
+        while (n > 0) {  // zlib takes 32-bit lengths
+            const uInt chunk = static_cast<uInt>(std::min<size_t>(n, 1u << 30));
+            crc = crc32(crc, p, chunk);
+            p += chunk;
+            n -= chunk;
+        }
+    };
+    feed(reinterpret_cast<const unsigned char*>(text.data()), text.size());
+    for (const auto& t : tensors) {
+        const auto c = t.detach().cpu().contiguous();
+        feed(static_cast<const unsigned char*>(c.data_ptr()), c.nbytes());
+    }
+    char buf[16];
+    std::snprintf(buf, sizeof buf, "%08lx", static_cast<unsigned long>(crc));
+    return std::string("crc32:") + buf;
+}
+
+namespace {
+std::string model_checksum(const std::string& meta_text, const MotionModel& m) {
+    auto tensors = m.net->parameters();  // in registration order, as saved
+    tensors.insert(tensors.begin(), {m.mean, m.std});
+    return content_checksum(meta_text, tensors);
+}
+}  // namespace
+
 void MotionModel::save(const std::string& path, const std::function<void(torch::serialize::OutputArchive&)>& extra) const {
     torch::serialize::OutputArchive archive;
-    archive.write("meta", c10::IValue(meta.to_json().dump()));
+    const std::string meta_text = meta.to_json().dump();
+    archive.write("meta", c10::IValue(meta_text));
+    archive.write("checksum", c10::IValue(model_checksum(meta_text, *this)));
     archive.write("mean", mean.cpu());
     archive.write("std", std.cpu());
     torch::serialize::OutputArchive weights;
     net->save(weights);
     archive.write("model", weights);
     if (extra) extra(archive);
-    write_file_atomically(path, [&](const std::string& tmp) { archive.save_to(tmp); });
+    write_stream_atomically(path, [&](const ByteSink& sink) { archive.save_to(sink); });
 }
 
 namespace {
-ModelMeta parse_meta(torch::serialize::InputArchive& archive, const std::string& path) {
+ModelMeta parse_meta(torch::serialize::InputArchive& archive, const std::string& path, std::string* meta_text = nullptr,
+                     int* format_version = nullptr) {
     c10::IValue meta_value;
     if (!archive.try_read("meta", meta_value) || !meta_value.isString())
         throw CheckpointError(path + ": not a vMDM checkpoint (no meta entry)");
@@ -98,11 +80,9 @@ ModelMeta parse_meta(torch::serialize::InputArchive& archive, const std::string&
     } catch (const std::exception& e) {
         throw CheckpointError(path + ": corrupt checkpoint meta: " + e.what());
     }
-    if (j.value("format", "") != "vmdm.checkpoint") throw CheckpointError(path + ": not a vMDM checkpoint");
-    const int version = j.value("format_version", -1);
-    if (version != kCheckpointFormatVersion)
-        throw CheckpointError(path + ": checkpoint format version " + std::to_string(version) + ", this build reads version " +
-                              std::to_string(kCheckpointFormatVersion) + " (retrain or use the matching vMDM version)");
+    const int version = checkpoint_format_version(j, path);  // format and version (model_meta.cpp)
+    if (meta_text) *meta_text = meta_value.toStringRef();
+    if (format_version) *format_version = version;
     try {
         return ModelMeta::from_json(j);
     } catch (const std::exception& e) {
@@ -130,7 +110,9 @@ std::unique_ptr<MotionModel> MotionModel::load(const std::string& path, const at
                                                const std::function<void(torch::serialize::InputArchive&)>& extra) {
     torch::serialize::InputArchive archive;
     open_archive(archive, path);
-    auto meta = parse_meta(archive, path);
+    std::string meta_text;
+    int version = 0;
+    auto meta = parse_meta(archive, path, &meta_text, &version);
     try {
         at::Tensor mean, std;
         archive.read("mean", mean);
@@ -139,6 +121,17 @@ std::unique_ptr<MotionModel> MotionModel::load(const std::string& path, const at
         torch::serialize::InputArchive weights;
         archive.read("model", weights);
         model->net->load(weights);
+        model->file_format_version = version;
+        if (version >= 2) {
+            c10::IValue stored;
+            if (!archive.try_read("checksum", stored) || !stored.isString())
+                throw CheckpointError(path + ": checkpoint has no checksum entry (format version " + std::to_string(version) +
+                                      " requires one): the file was altered or is incomplete");
+            const std::string actual = model_checksum(meta_text, *model);
+            if (stored.toStringRef() != actual)
+                throw CheckpointError(path + ": checkpoint checksum mismatch (stored " + stored.toStringRef() + ", content " +
+                                      actual + "): the file is corrupt or was edited");
+        }
         if (extra) extra(archive);
         model->to(device);
         model->net->train(false);

@@ -5,37 +5,7 @@
 
 namespace vmdm {
 
-std::string objective_name(Objective o) {
-    switch (o) {
-        case Objective::V: return "v";
-        case Objective::X0: return "x0";
-        case Objective::Eps: return "eps";
-    }
-    return "";
-}
-
-Objective objective_from_name(const std::string& n) {
-    if (n == "v") return Objective::V;
-    if (n == "x0" || n == "x_start" || n == "sample") return Objective::X0;
-    if (n == "eps" || n == "epsilon" || n == "noise") return Objective::Eps;
-    throw std::invalid_argument("unknown objective '" + n + "'; expected v (vMDM), x0 (MDM) or eps");
-}
-
-std::string loss_weighting_name(LossWeighting w) {
-    switch (w) {
-        case LossWeighting::Paper: return "paper";
-        case LossWeighting::None: return "none";
-        case LossWeighting::MinSnr: return "min-snr";
-    }
-    return "";
-}
-
-LossWeighting loss_weighting_from_name(const std::string& n) {
-    if (n == "paper") return LossWeighting::Paper;
-    if (n == "none") return LossWeighting::None;
-    if (n == "min-snr" || n == "snr") return LossWeighting::MinSnr;
-    throw std::invalid_argument("unknown loss weighting '" + n + "'; expected paper, none or min-snr");
-}
+// Objective and LossWeighting names: model_meta.cpp.
 
 CosineSchedule::CosineSchedule(int64_t T) : T_(T) {
     if (T < 2) throw std::invalid_argument("diffusion needs at least 2 steps, got " + std::to_string(T));

@@ -1,7 +1,10 @@
 #include "vmdm/diffusion/trainer.h"
 
+#include "vmdm/io/atomic_file.h"
+
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -9,6 +12,8 @@
 #include <iostream>
 #include <sstream>
 
+#include "vmdm/diffusion/distributed.h"
+#include "vmdm/diffusion/dropout.h"
 #include "vmdm/geometry/kinematics.h"
 #include "vmdm/runtime.h"
 
@@ -168,23 +173,43 @@ void truncate_log(const fs::path& log, int64_t step) {
         }
     }
     in.close();
-    std::ofstream out(log, std::ios::trunc);
-    for (const auto& l : keep) out << l << "\n";
+    std::string text;
+    for (const auto& l : keep) text += l + "\n";
+    AtomicFile out(log.string());  // a kill here must not lose the log
+    out.write(text.data(), text.size());
+    out.commit();
 }
 }  // namespace
 
 TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     if (config.steps < 0 || config.batch < 1) throw std::invalid_argument("train: steps must be >= 0 and batch >= 1");
-    const at::Device device(config.device);
+    // --distributed: this process is one rank of a data-parallel job (vmdm/diffusion/distributed.h).
+    const auto launch = config.distributed ? dist::LaunchEnv::from_environment() : dist::LaunchEnv{};
+    const int64_t world = launch.world_size, rank = launch.rank;
+    const bool writer = rank == 0;  // rank 0 writes the checkpoints, the log and the plot
+    at::Device device(config.device);
     if (device.is_cuda() && !torch::cuda::is_available())
         throw std::invalid_argument("--device cuda: this LibTorch build has no CUDA (Debian's is CPU-only); use --device cpu");
+    if (config.distributed && device.is_cuda() && !device.has_index()) device = at::Device(at::kCUDA, static_cast<c10::DeviceIndex>(launch.local_rank));
+    if (config.global_batch > 0 && config.global_batch % world != 0)
+        throw std::invalid_argument("--global-batch " + std::to_string(config.global_batch) + " does not split evenly over " + std::to_string(world) + " ranks");
+    const int64_t batch = config.global_batch > 0 ? config.global_batch / world : config.batch;  // this rank's
+    const int64_t global_batch = batch * world;
     const auto rep = representation_from_name(config.representation);
     auto data = load_training_data(config.data);
     auto enc = encode_training_data(data, rep, config.label_fields);
     auto [mean, std] = feature_statistics(enc.features, enc.split);
+    std::unique_ptr<dist::ProcessGroup> group;  // world size 1 needs none
+    if (world > 1) {
+        dist::Options o;
+        o.backend = config.dist_backend;
+        o.timeout_s = config.dist_timeout_s;
+        group = dist::ProcessGroup::create(launch, o, device);
+    }
 
-    fs::create_directories(config.out_dir);
+    if (writer) fs::create_directories(config.out_dir);
     const fs::path ckpt = fs::path(config.out_dir) / "checkpoint.pt";
+    if (writer) remove_stale_temp_files(ckpt.string());  // a run killed while writing its checkpoint left one
     const fs::path log_path = fs::path(config.out_dir) / "log.jsonl";
 
     std::unique_ptr<MotionModel> model;
@@ -193,10 +218,13 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     };
     std::unique_ptr<torch::optim::Adam> optimizer;
     int64_t start = 0;
-    if (config.resume && fs::exists(ckpt)) {
+    // Distributed: every rank resumes from rank 0's checkpoint (sent over the group, no shared disk needed).
+    auto resume_file = config.resume && group ? dist::share_file_from_rank0(*group, ckpt.string()) : nullptr;
+    const std::string resume_from = resume_file ? resume_file->path : config.resume && fs::exists(ckpt) ? ckpt.string() : "";
+    if (!resume_from.empty()) {
         torch::serialize::InputArchive opt_archive;
         bool have_opt = false;
-        model = MotionModel::load(ckpt.string(), device, [&](torch::serialize::InputArchive& a) {
+        model = MotionModel::load(resume_from, device, [&](torch::serialize::InputArchive& a) {
             have_opt = a.try_read("optimizer", opt_archive);
         });
         if (model->meta.representation != rep || model->meta.objective != objective_from_name(config.objective))
@@ -204,7 +232,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         optimizer = make_optimizer(*model);
         if (have_opt) optimizer->load(opt_archive);
         start = model->meta.step;
-        truncate_log(log_path, start);
+        if (writer) truncate_log(log_path, start);
     } else {
         ModelMeta meta;
         meta.representation = rep;
@@ -229,9 +257,15 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         model = std::make_unique<MotionModel>(meta, mean, std);
         model->to(device);
         optimizer = make_optimizer(*model);
-        std::ofstream(log_path, std::ios::trunc);
+        if (writer) std::ofstream(log_path, std::ios::trunc);
     }
+    resume_file.reset();
+    // Every log line up to a checkpoint's step is on disk before that checkpoint: after a kill,
+    // --resume truncates the log to the checkpoint and it still holds every step.
+    std::ofstream log;
+    if (writer) log.open(log_path, std::ios::app);
     auto save = [&](int64_t step) {
+        log.flush();
         model->meta.step = step;
         model->save(ckpt.string(), [&](torch::serialize::OutputArchive& a) {
             torch::serialize::OutputArchive opt;
@@ -249,8 +283,19 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     auto L = enc.labels.defined() ? enc.labels.index_select(0, train_idx).to(device) : at::Tensor();
     const int64_t N = X.size(0);
     const int64_t T = model->schedule.num_steps();
+    std::unique_ptr<dist::GradientSync> sync;
+    dist::EpochSampler sampler(N, config.seed);
+    if (group) {
+        // Same data and settings everywhere, rank 0's weights everywhere, then the gradient buckets.
+        const std::string same = std::to_string(N) + "/" + std::to_string(X.size(1)) + "/" + std::to_string(X.size(2)) + "/" +
+                                 std::to_string(global_batch) + "/" + std::to_string(config.steps) + "/" + std::to_string(config.seed) + "/" +
+                                 std::to_string(start) + "/" + model->meta.net.to_json().dump();
+        dist::check_same_everywhere(*group, std::hash<std::string>{}(same), "the data, the global batch, --steps, --seed, the network or the resume step");
+        dist::broadcast_parameters(*group, model->net->parameters());
+        sync = std::make_unique<dist::GradientSync>(*group, model->net->parameters(), config.bucket_mb, config.dist_overlap);
+    }
+    std::vector<double> step_seconds;
 
-    std::ofstream log(log_path, std::ios::app);
     model->net->train(true);
     model->net->set_precision(precision_from_name(config.precision));
     TrainResult result;
@@ -259,54 +304,105 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     for (step = start + 1; step <= config.steps; ++step) {
         // Everything random in this step comes from (seed, step): resumable and reproducible.
         at::manual_seed(config.seed * 1000003ULL + static_cast<uint64_t>(step));
-        auto idx = at::randint(0, N, {config.batch}, at::TensorOptions().dtype(at::kLong)).to(device);
-        auto t = at::randint(0, T, {config.batch}, at::TensorOptions().dtype(at::kLong)).to(device);
-        auto x0 = X.index_select(0, idx);
-        auto eps = at::randn(x0.sizes(), x0.options());
-        at::Tensor labels;
-        if (L.defined()) {
-            labels = L.index_select(0, idx);
-            labels = drop_labels(labels, config.cond_dropout, config.field_dropout);
+        const auto step_t0 = std::chrono::steady_clock::now();
+        if (group) group->set_step(step);
+        at::Tensor idx, t, x0, eps, labels;
+        std::map<std::string, at::Tensor> terms;
+        if (config.distributed) {
+            // The global batch's windows, timesteps, noise and label dropout, drawn alike on every rank;
+            // this rank keeps samples [rank * batch, (rank + 1) * batch) and its dropout masks match.
+            const int64_t off = rank * batch;
+            auto gidx = sampler.positions((step - 1) * global_batch, global_batch);
+            idx = gidx.narrow(0, off, batch).to(device);
+            t = at::randint(0, T, {global_batch}, at::TensorOptions().dtype(at::kLong)).narrow(0, off, batch).to(device);
+            eps = at::randn({global_batch, X.size(1), X.size(2)}, X.options()).narrow(0, off, batch);
+            if (L.defined())
+                labels = drop_labels(L.index_select(0, gidx.to(device)), config.cond_dropout, config.field_dropout).narrow(0, off, batch);
+            x0 = X.index_select(0, idx);
+            DropoutBatchSlice slice(off, batch);
+            terms = diffusion_loss(*model, x0, P.index_select(0, idx), C.index_select(0, idx), labels, t, eps, config);
+        } else {
+            idx = at::randint(0, N, {batch}, at::TensorOptions().dtype(at::kLong)).to(device);
+            t = at::randint(0, T, {batch}, at::TensorOptions().dtype(at::kLong)).to(device);
+            x0 = X.index_select(0, idx);
+            eps = at::randn(x0.sizes(), x0.options());
+            if (L.defined()) {
+                labels = L.index_select(0, idx);
+                labels = drop_labels(labels, config.cond_dropout, config.field_dropout);
+            }
+            terms = diffusion_loss(*model, x0, P.index_select(0, idx), C.index_select(0, idx), labels, t, eps, config);
         }
-        auto terms = diffusion_loss(*model, x0, P.index_select(0, idx), C.index_select(0, idx), labels, t, eps, config);
         if (config.lr_final >= 0) {
             const double frac = config.steps > 1 ? static_cast<double>(step - 1) / (config.steps - 1) : 1.0;
             for (auto& group : optimizer->param_groups())
                 static_cast<torch::optim::AdamOptions&>(group.options()).lr(config.lr + frac * (config.lr_final - config.lr));
         }
         optimizer->zero_grad();
+        if (sync) sync->begin_step();
         terms["total"].backward();
-        optimizer->step();
-
         std::map<std::string, double> values;
-        for (const auto& [k, v] : terms) values[k] = v.item<double>();
+        if (sync) {
+            // Averaged gradients in .grad; the logged loss terms are the global batch's (rank mean).
+            std::vector<at::Tensor> parts;
+            for (const auto& [k, v] : terms) parts.push_back(v.detach().reshape({1}));
+            auto avg = sync->finish(at::cat(parts));
+            size_t i = 0;
+            for (const auto& [k, v] : terms) values[k] = avg[static_cast<int64_t>(i++)].item<double>();
+        } else {
+            for (const auto& [k, v] : terms) values[k] = v.item<double>();
+        }
+        optimizer->step();
         const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         const double rate = (step - start) / std::max(elapsed, 1e-9);
         nlohmann::json line = {{"step", step}, {"elapsed_s", elapsed}};
         for (const auto& [k, v] : values) line[k] = v;
         log << line.dump() << "\n";
         if (step % std::max<int64_t>(1, config.log_every) == 0) log.flush();
-        if (config.progress && (step % std::max<int64_t>(1, config.log_every) == 0 || step == config.steps))
+        step_seconds.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - step_t0).count());
+        if (writer && config.progress && (step % std::max<int64_t>(1, config.log_every) == 0 || step == config.steps))
             draw_progress(step, config.steps, rate, values);
         result.last_losses = values;
         bool stop = callback && !callback(step, values);
-        if (config.checkpoint_every > 0 && step % config.checkpoint_every == 0) save(step);
+        if (group && callback) {  // the ranks stop together
+            auto flag = at::full({1}, stop ? 1.0f : 0.0f);
+            group->allreduce_max(flag, "agreeing to stop");
+            stop = flag[0].item<float>() > 0;
+        }
+        if (writer && config.checkpoint_every > 0 && step % config.checkpoint_every == 0) save(step);
         if (stop) {
             ++step;
             break;
         }
     }
     const int64_t last = step - 1;
+    if (writer && config.progress) std::fprintf(stderr, "\n");
+    if (writer) save(last);
+    if (group) group->barrier("waiting for rank 0's final checkpoint");
     log.close();
-    if (config.progress) std::fprintf(stderr, "\n");
-    save(last);
     const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     result.steps_done = last - start;
     result.steps_per_second = result.steps_done / std::max(elapsed, 1e-9);
     result.checkpoint = ckpt.string();
+    if (config.distributed) {
+        std::vector<double> sorted = step_seconds;
+        std::sort(sorted.begin(), sorted.end());
+        const double median = sorted.empty() ? 0 : sorted[sorted.size() / 2];
+        result.distributed = {{"world_size", world}, {"rank", rank}, {"per_rank_batch", batch}, {"global_batch", global_batch},
+                              {"backend", group ? group->backend() : std::string("none")}, {"median_step_s", median}};
+        if (sync) {
+            const double exposed = sync->exposed_seconds() / std::max<int64_t>(1, sync->steps());
+            result.distributed["buckets"] = sync->num_buckets();
+            result.distributed["bucket_mb"] = config.bucket_mb;
+            result.distributed["overlap"] = config.dist_overlap;
+            result.distributed["allreduce_bytes_per_step"] = sync->bytes_per_step();
+            result.distributed["buckets_started_during_backward"] = sync->buckets_started_in_backward();
+            result.distributed["exposed_allreduce_s_per_step"] = exposed;
+            result.distributed["exposed_allreduce_share"] = median > 0 ? exposed / (result.steps_done > 0 ? elapsed / result.steps_done : median) : 0;
+        }
+    }
     X = P = C = L = at::Tensor();
     release_cached_memory();
-    if (config.plot) {
+    if (writer && config.plot) {
         // The loss curve is drawn by the Python package's plotting helper (matplotlib).
         const std::string cmd = "/usr/bin/python3 '" + std::string(VMDM_SOURCE_DIR_STR) + "/python/vmdm/plots.py' loss '" +
                                 log_path.string() + "' '" + (fs::path(config.out_dir) / "loss.png").string() + "' >/dev/null 2>&1";

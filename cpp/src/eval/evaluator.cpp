@@ -178,7 +178,9 @@ void Evaluator::save(const std::string& path) const {
                            {"net", net.to_json()},  {"input", "joints minus pelvis (J*3), pelvis displacement per frame (3), pelvis height (1)"},
                            {"train", train_info}};
     torch::serialize::OutputArchive archive;
-    archive.write("meta", c10::IValue(meta.dump()));
+    const std::string meta_text = meta.dump();
+    archive.write("meta", c10::IValue(meta_text));
+    archive.write("checksum", c10::IValue(checksum(meta_text)));
     archive.write("mean", mean.cpu());
     archive.write("std", std.cpu());
     archive.write("feature_mean", feature_mean.cpu());
@@ -186,7 +188,13 @@ void Evaluator::save(const std::string& path) const {
     torch::serialize::OutputArchive weights;
     impl_->net->save(weights);
     archive.write("model", weights);
-    write_file_atomically(path, [&](const std::string& tmp) { archive.save_to(tmp); });
+    write_stream_atomically(path, [&](const ByteSink& sink) { archive.save_to(sink); });
+}
+
+std::string Evaluator::checksum(const std::string& meta_text) const {
+    auto tensors = impl_->net->parameters();
+    tensors.insert(tensors.begin(), {mean, std, feature_mean, feature_std});
+    return content_checksum(meta_text, tensors);
 }
 
 std::unique_ptr<Evaluator> Evaluator::load(const std::string& path, const at::Device& device) {
@@ -240,9 +248,18 @@ std::unique_ptr<Evaluator> Evaluator::load(const std::string& path, const at::De
         torch::serialize::InputArchive weights;
         archive.read("model", weights);
         ev->impl_->net->load(weights);
+        // Files written before the checksum existed have none; every newer one is checked.
+        c10::IValue stored;
+        if (archive.try_read("checksum", stored)) {
+            const std::string actual = ev->checksum(meta_value.toStringRef());
+            if (!stored.isString() || stored.toStringRef() != actual)
+                throw CheckpointError(path + ": evaluator checksum mismatch (content " + actual + "): the file is corrupt or was edited");
+        }
         ev->to(device);
         ev->train(false);
         return ev;
+    } catch (const CheckpointError&) {
+        throw;
     } catch (const std::exception& e) {
         throw CheckpointError(path + ": evaluator file does not match its meta data: " + std::string(e.what()).substr(0, 300));
     }

@@ -7,32 +7,7 @@
 
 namespace vmdm {
 
-const std::vector<Representation>& all_representations() {
-    static const std::vector<Representation> all = {Representation::JP,    Representation::RP6JR,
-                                                    Representation::RPQJR, Representation::RPAJR,
-                                                    Representation::RPEJR, Representation::RPMJR};
-    return all;
-}
-
-std::string representation_name(Representation rep) {
-    switch (rep) {
-        case Representation::JP: return "jp";
-        case Representation::RP6JR: return "rp6jr";
-        case Representation::RPQJR: return "rpqjr";
-        case Representation::RPAJR: return "rpajr";
-        case Representation::RPEJR: return "rpejr";
-        case Representation::RPMJR: return "rpmjr";
-    }
-    return "";
-}
-
-Representation representation_from_name(const std::string& name) {
-    std::string lower = name;
-    std::transform(lower.begin(), lower.end(), lower.begin(), [](unsigned char c) { return std::tolower(c); });
-    for (auto rep : all_representations())
-        if (representation_name(rep) == lower) return rep;
-    throw std::invalid_argument("unknown representation '" + name + "'; expected one of jp, rp6jr, rpqjr, rpajr, rpejr, rpmjr");
-}
+// all_representations(), representation_name() and representation_from_name(): diffusion/model_meta.cpp.
 
 bool is_rotation_representation(Representation rep) { return rep != Representation::JP; }
 

@@ -223,6 +223,8 @@ private:
     void parse_bone() {
         AsfBone b;
         b.line = r_.line_number();
+        if (a_.bones.size() + 1 >= static_cast<size_t>(kMaxJoints))
+            r_.fail("expected at most " + std::to_string(kMaxJoints - 1) + " bones, got more");
         bool has_name = false, has_dof = false;
         for (;;) {
             if (!r_.next_line()) r_.fail("unexpected end of file: expected 'end' closing the bone begun at line " + std::to_string(b.line));
@@ -374,12 +376,17 @@ SourceMotion read_asf_amc_strings(const std::string& asf_text, const std::string
     s.offsets.push_back(asf.root_position * scale);
     s.end_sites.push_back(Eigen::Vector3d::Zero());
     std::vector<std::pair<int, int>> stack;  // (bone, parent joint)
+    std::vector<int> depth = {0};            // per joint: the root is at depth 0
     for (auto it = asf.root_children.rbegin(); it != asf.root_children.rend(); ++it) stack.push_back({*it, 0});
     while (!stack.empty()) {
         const auto [b, parent_joint] = stack.back();
         stack.pop_back();
         const AsfBone& bone = asf.bones[b];
         const int j = s.num_joints();
+        depth.push_back(depth[parent_joint] + 1);
+        if (depth.back() > kMaxHierarchyDepth)
+            throw MotionFileError(asf_name, bone.line, "expected a hierarchy at most " + std::to_string(kMaxHierarchyDepth) +
+                                                           " bones deep, got " + show(bone.name) + " deeper");
         joint_of_bone[b] = j;
         bone_of_joint.push_back(b);
         s.names.push_back(bone.name);
@@ -412,6 +419,9 @@ SourceMotion read_asf_amc_strings(const std::string& asf_text, const std::string
     const int root_dofs = static_cast<int>(asf.root_order.size());
     std::vector<std::vector<double>> values(J);  // per joint, this frame's dof values
     std::vector<bool> seen(J, false);
+    // Poses are stored per joint and frame: their number is bounded by the files' size (text_lines.h).
+    const size_t input_bytes = asf_text.size() + amc_text.size();
+    const long long max_frames = std::min<long long>(kMaxAmcFrames, joint_frame_budget(input_bytes) / J);
     long long frame_number = 0;
     int frame_line = 0;
     bool in_frame = false;
@@ -454,6 +464,10 @@ SourceMotion read_asf_amc_strings(const std::string& asf_text, const std::string
             if (in_frame && n != frame_number + 1)
                 r.fail("expected frame number " + std::to_string(frame_number + 1) + ", got " + show(t[0]));
             if (m.num_frames >= kMaxAmcFrames) r.fail("expected at most " + std::to_string(kMaxAmcFrames) + " frames, got more");
+            if (m.num_frames >= max_frames)
+                r.fail("expected at most " + std::to_string(max_frames) + " frames for " + std::to_string(J) +
+                       " joints in files of " + std::to_string(input_bytes) + " bytes (at most " +
+                       std::to_string(kJointFramesPerByte) + " joint-frames per byte), got more");
             frame_number = n;
             frame_line = r.line_number();
             in_frame = true;

@@ -1,9 +1,12 @@
 #include "vmdm/io/atomic_file.h"
 
 #include <fcntl.h>
+#include <signal.h>
+#include <sys/statvfs.h>
 #include <unistd.h>
 
 #include <atomic>
+#include <exception>
 #include <cerrno>
 #include <cstring>
 #include <filesystem>
@@ -53,10 +56,84 @@ void AtomicFile::fail(const std::string& what) const {
     throw std::runtime_error("cannot write " + path_ + ": " + what + " (" + std::strerror(errno) + ")");
 }
 
+namespace {
+
+// Whether the file system holding `path` is (nearly) full: after a failed write the temporary file
+// still holds what fit, so a full disk shows as almost no free space.
+bool file_system_full(const std::string& path) {
+    struct statvfs st {};
+    if (::statvfs(path.c_str(), &st) != 0) return false;
+    return static_cast<unsigned long long>(st.f_bavail) * st.f_frsize < (64u << 10);
+}
+
+std::string first_line(const char* what) {
+    std::string s(what ? what : "");
+    s = s.substr(0, s.find('\n'));
+    return s.size() > 300 ? s.substr(0, 300) + "..." : s;
+}
+
+}  // namespace
+
 void write_file_atomically(const std::string& path, const std::function<void(const std::string&)>& fill) {
     AtomicFile file(path);
-    fill(file.temp_path());
+    try {
+        errno = 0;
+        fill(file.temp_path());
+    } catch (const std::exception& e) {
+        // Writers that open the file by name (LibTorch) report the temporary name and often not the
+        // cause: say which file could not be written, and when the disk is full, say so. The
+        // destructor removes the temporary file; `path` is untouched.
+        const int err = errno;
+        const bool full = err == ENOSPC || file_system_full(file.temp_path());
+        throw std::runtime_error("cannot write " + path + ": " +
+                                 (full ? std::string(std::strerror(ENOSPC)) + " (the previous file, if any, is unchanged; "
+                                       : std::string("(")) +
+                                 first_line(e.what()) + ")");
+    }
     file.commit();
+}
+
+void write_stream_atomically(const std::string& path, const std::function<void(const ByteSink&)>& fill) {
+    AtomicFile file(path);
+    std::exception_ptr failure;
+    const ByteSink sink = [&](const void* data, std::size_t n) -> std::size_t {
+        if (!failure) {
+            try {
+                file.write(static_cast<const char*>(data), n);
+            } catch (...) {
+                failure = std::current_exception();
+            }
+        }
+        return n;
+    };
+    fill(sink);
+    if (failure) std::rethrow_exception(failure);
+    file.commit();
+}
+
+int remove_stale_temp_files(const std::string& path) {
+    namespace fs = std::filesystem;
+    const fs::path target(path);
+    const fs::path dir = target.parent_path().empty() ? fs::path(".") : target.parent_path();
+    const std::string prefix = target.filename().string() + ".tmp-";
+    std::error_code ec;
+    int removed = 0;
+    for (const auto& entry : fs::directory_iterator(dir, ec)) {
+        const std::string name = entry.path().filename().string();
+        if (name.compare(0, prefix.size(), prefix) != 0) continue;
+        const std::string rest = name.substr(prefix.size());  // <pid>-<n>
+        const auto dash = rest.find('-');
+        if (dash == std::string::npos || dash == 0) continue;
+        pid_t pid = 0;
+        try {
+            pid = static_cast<pid_t>(std::stol(rest.substr(0, dash)));
+        } catch (...) {
+            continue;
+        }
+        // kill(pid, 0) fails with ESRCH only when no such process exists: that writer is gone.
+        if (pid > 0 && ::kill(pid, 0) != 0 && errno == ESRCH && fs::remove(entry.path(), ec)) ++removed;
+    }
+    return removed;
 }
 
 }  // namespace vmdm

@@ -48,7 +48,7 @@ Eigen::Matrix3d axis_rotation(int axis, double radians) {
 
 class BvhParser {
 public:
-    BvhParser(std::string_view text, std::string name) : lines_(text), name_(std::move(name)) {}
+    BvhParser(std::string_view text, std::string name) : lines_(text), name_(std::move(name)), bytes_(text.size()) {}
 
     // Parses the whole file; lengths stay in file units.
     SourceMotion parse() {
@@ -62,6 +62,7 @@ public:
 private:
     LineReader lines_;
     std::string name_;
+    size_t bytes_;  // size of the text, for the size limits
     std::string_view line_;
     std::vector<std::string_view> tokens_;
     std::vector<BvhJoint> joints_;
@@ -114,6 +115,10 @@ private:
         const bool opened = !parts.empty() && parts.back() == "{";
         if (opened) parts.pop_back();
         if (parts.empty()) fail("expected a joint name after " + std::string(tokens_[0]));
+        if (joints_.size() >= static_cast<size_t>(kMaxJoints))
+            fail("expected at most " + std::to_string(kMaxJoints) + " joints, got more");
+        if (stack.size() >= static_cast<size_t>(kMaxHierarchyDepth))
+            fail("expected a hierarchy at most " + std::to_string(kMaxHierarchyDepth) + " joints deep, got a deeper joint");
         std::string name(parts[0]);
         for (size_t i = 1; i < parts.size(); ++i) name += "_" + std::string(parts[i]);
         const auto [it, inserted] = name_lines_.emplace(name, lines_.line_number());
@@ -255,10 +260,16 @@ private:
             fail("expected no frames: the hierarchy declares no channels, but Frames is " + std::to_string(declared_frames_));
         std::vector<double> values(num_channels_);
         long long frames = 0;
+        // Poses are stored per joint and frame: their number is bounded by the file's size (text_lines.h).
+        const long long max_frames = joint_frame_budget(bytes_) / J;
         while (next_line()) {
             if (frames == declared_frames_)
                 fail("expected " + std::to_string(declared_frames_) + " frames (Frames: at line " +
                      std::to_string(frames_line_) + "), got more motion lines");
+            if (frames == max_frames)
+                fail("expected at most " + std::to_string(max_frames) + " frames for " + std::to_string(J) +
+                     " joints in a file of " + std::to_string(bytes_) + " bytes (at most " +
+                     std::to_string(kJointFramesPerByte) + " joint-frames per byte), got more");
             if (static_cast<int>(tokens_.size()) != num_channels_)
                 fail("expected " + std::to_string(num_channels_) + " channel values on motion line " + std::to_string(frames + 1) +
                      " (one per channel of the " + std::to_string(J) + " joints), got " + std::to_string(tokens_.size()));

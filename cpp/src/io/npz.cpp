@@ -425,7 +425,13 @@ public:
 
 private:
     [[noreturn]] void fail(const std::string& what) const {
-        throw NpzError(file_, entry_, "bad .npy header: " + what + " in " + s_);
+        // the header is quoted, shortened: a hostile one can be megabytes long
+        constexpr size_t kShown = 200;
+        std::string shown = s_.substr(0, kShown);
+        for (auto& c : shown)
+            if (static_cast<unsigned char>(c) < 0x20 || static_cast<unsigned char>(c) >= 0x7F) c = '?';
+        const std::string said = what.size() > kShown ? what.substr(0, kShown) + "..." : what;
+        throw NpzError(file_, entry_, "bad .npy header: " + said + " in " + shown + (s_.size() > kShown ? "..." : ""));
     }
     char peek() const { return i_ < s_.size() ? s_[i_] : '\0'; }
     void skip_ws() { while (i_ < s_.size() && std::isspace(static_cast<unsigned char>(s_[i_]))) ++i_; }
@@ -598,6 +604,11 @@ NpyArray decode_npy(const std::string& bytes, const std::string& file, const std
         throw NpzError(file, entry, "truncated .npy: the header needs " + std::to_string(needed) + " bytes, got " +
                                         std::to_string(bytes.size()));
     int64_t n = element_count(h.shape, file, entry);
+    // A zero-width string dtype ('<U0', '|S0') has no bytes per element: the data size cannot bound
+    // the element count, so refuse it rather than allocate one string per claimed element.
+    if (h.itemsize == 0 && n > 0)
+        throw NpzError(file, entry, "dtype '" + h.descr + "' has zero width, which an array of " + std::to_string(n) +
+                                        " elements cannot have");
     int64_t data_bytes;
     if (mul_overflows(n, static_cast<int64_t>(h.itemsize), &data_bytes)) throw NpzError(file, entry, "shape is too large");
     size_t have = bytes.size() - h.data_offset;
@@ -834,7 +845,27 @@ private:
     std::vector<Entry> entries_;
 };
 
+// Entry names become file names when an archive is unpacked (unzip, numpy users' scripts), so they
+// must be plain names: nothing that could climb out of the folder or name another one.
+void check_member_name(const std::string& name) {
+    std::string why;
+    if (name.empty()) why = "is empty";
+    else if (name == "." || name == "..") why = "is a folder reference";
+    for (char ch : name) {
+        if (!why.empty()) break;
+        const unsigned char c = static_cast<unsigned char>(ch);
+        if (c == '/' || c == '\\') why = "contains a path separator";
+        else if (c == ':') why = "contains ':' (a drive or stream name on Windows)";
+        else if (c < 0x20 || c == 0x7F) why = "contains a control character";
+    }
+    if (!why.empty())
+        throw std::invalid_argument("npz: entry name '" + name + "' " + why +
+                                    "; entry names become file names when the archive is unpacked, so they must be plain "
+                                    "names (no '/', '\\', ':', '..' or control characters)");
+}
+
 void write_archive(const NpzFile& file, const NpzWriteOptions& options, uint64_t zip64_threshold, Sink sink) {
+    for (const auto& name : file.names()) check_member_name(name);  // before anything is written
     ZipWriter zip(std::move(sink), zip64_threshold);
     for (const auto& name : file.names()) zip.add(name + ".npy", npy_to_bytes(file.at(name)), options.compress);
     zip.finish();
@@ -857,9 +888,17 @@ public:
     explicit ZipReader(const std::string& path) : path_(path), in_(path, std::ios::binary) {
         if (!in_) throw NpzError(path, "", std::string("cannot open the file (") + std::strerror(errno) + ")");
         in_.seekg(0, std::ios::end);
-        size_ = static_cast<uint64_t>(in_.tellg());
+        const std::streamoff end = in_.tellg();
+        if (end < 0) throw NpzError(path, "", "cannot read the file");
+        size_ = static_cast<uint64_t>(end);
         read_directory();
     }
+    // An archive in memory; `name` stands for the file in messages. `bytes` must outlive the reader.
+    ZipReader(const std::string& name, const std::string& bytes) : path_(name), mem_(&bytes), size_(bytes.size()) {
+        read_directory();
+    }
+
+    uint64_t archive_size() const { return size_; }
 
     const std::vector<ZipEntry>& entries() const { return entries_; }
 
@@ -869,6 +908,7 @@ public:
         if (e.method != 0 && e.method != 8)
             throw NpzError(path_, e.name, "compression method " + std::to_string(e.method) +
                                               " is not supported (stored and deflate only, as numpy writes)");
+        if (limit >= e.usize) check_sizes(e);
         uint8_t lh[30];
         read_at(e.offset, lh, 30, e.name);
         if (get32(lh) != 0x04034b50) throw NpzError(path_, e.name, "bad local file header (archive corrupt)");
@@ -877,9 +917,6 @@ public:
             throw NpzError(path_, e.name, "entry data runs past the end of the file (truncated archive?)");
         if (e.method == 0 && e.csize != e.usize)
             throw NpzError(path_, e.name, "stored entry with different compressed and uncompressed sizes");
-        // deflate cannot expand data more than ~1032:1, so a larger claimed size is a corrupt or hostile header
-        if (e.method == 8 && e.usize > e.csize * 1032 + 1024)
-            throw NpzError(path_, e.name, "implausible uncompressed size " + std::to_string(e.usize));
         uint64_t want = std::min(limit, e.usize);
         if (e.method == 0) {
             std::string out(static_cast<size_t>(want), '\0');
@@ -895,10 +932,27 @@ public:
         return out;
     }
 
+    // The per-entry size rules, checked before an entry is unpacked in full.
+    void check_sizes(const ZipEntry& e) const {
+        if (e.method == 0 && e.csize != e.usize)
+            throw NpzError(path_, e.name, "stored entry with different compressed and uncompressed sizes");
+        // deflate cannot expand data more than ~1032:1, so a larger claimed size is a corrupt or hostile header
+        if (e.method == 8 && e.usize > e.csize * 1032 + 1024)
+            throw NpzError(path_, e.name, "implausible uncompressed size " + std::to_string(e.usize));
+        if (e.method == 8 && e.usize > kNpzRatioAllowanceBytes && e.usize / kNpzMaxCompressionRatio > e.csize)
+            throw NpzError(path_, e.name, "refusing a possible zip bomb: " + std::to_string(e.csize) + " compressed bytes claim to unpack to " +
+                                              std::to_string(e.usize) + " (a ratio above " + std::to_string(kNpzMaxCompressionRatio) +
+                                              ":1 for an entry over " + std::to_string(kNpzRatioAllowanceBytes >> 20) + " MiB)");
+    }
+
 private:
     void read_at(uint64_t offset, void* dst, uint64_t n, const std::string& entry) {
         if (offset > size_ || n > size_ - offset)
             throw NpzError(path_, entry, "unexpected end of file (truncated archive?)");
+        if (mem_) {
+            if (n > 0) std::memcpy(dst, mem_->data() + offset, static_cast<size_t>(n));
+            return;
+        }
         in_.clear();
         in_.seekg(static_cast<std::streamoff>(offset));
         in_.read(static_cast<char*>(dst), static_cast<std::streamsize>(n));
@@ -909,35 +963,45 @@ private:
         if (crc32_of(data) != e.crc) throw NpzError(path_, e.name, "CRC-32 mismatch (the file is corrupt)");
     }
 
+    // Inflates up to `want` bytes. The output grows with the data actually produced (doubling, up
+    // to `want`), so a header that claims a large size for a small stream allocates little.
     std::string inflate_raw(const std::string& packed, const ZipEntry& e, uint64_t want) {
-        std::string out(static_cast<size_t>(want), '\0');
+        std::string out;
+        size_t produced = 0;
         z_stream zs{};
         if (inflateInit2(&zs, -MAX_WBITS) != Z_OK) throw NpzError(path_, e.name, "inflateInit2 failed");
         zs.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(packed.data()));
-        zs.next_out = reinterpret_cast<Bytef*>(out.empty() ? nullptr : &out[0]);
-        size_t in_left = packed.size(), out_left = out.size();
+        size_t in_left = packed.size();
         bool prefix_only = want < e.usize;
         auto fail = [&](const std::string& what) {
             inflateEnd(&zs);
             throw NpzError(path_, e.name, what);
         };
         while (true) {
+            if (produced == out.size() && out.size() < want) {
+                const uint64_t grown = std::max<uint64_t>(uint64_t{1} << 16, 2 * static_cast<uint64_t>(out.size()));
+                out.resize(static_cast<size_t>(std::min<uint64_t>(want, grown)));
+            }
+            size_t out_left = out.size() - produced;
+            zs.next_out = reinterpret_cast<Bytef*>(out.empty() ? nullptr : &out[produced]);
             uInt in_chunk = static_cast<uInt>(std::min<size_t>(in_left, 1u << 30));
             uInt out_chunk = static_cast<uInt>(std::min<size_t>(out_left, 1u << 30));
             zs.avail_in = in_chunk;
             zs.avail_out = out_chunk;
             int rc = inflate(&zs, Z_NO_FLUSH);
             in_left -= in_chunk - zs.avail_in;
-            out_left -= out_chunk - zs.avail_out;
-            if (prefix_only && out_left == 0 && (rc == Z_OK || rc == Z_BUF_ERROR || rc == Z_STREAM_END)) break;
+            produced += out_chunk - zs.avail_out;
+            const uint64_t missing = want - produced;
+            if (prefix_only && missing == 0 && (rc == Z_OK || rc == Z_BUF_ERROR || rc == Z_STREAM_END)) break;
             if (rc == Z_STREAM_END) {
-                if (out_left != 0) fail("deflate data is shorter than the recorded size (archive corrupt)");
+                if (missing != 0) fail("deflate data is shorter than the recorded size (archive corrupt)");
                 break;
             }
             if (rc == Z_OK) continue;
             if (rc == Z_BUF_ERROR) {  // no progress possible
-                if (out_left == 0) fail("deflate data is longer than the recorded size (archive corrupt)");
-                fail("deflate data ends early (truncated archive?)");
+                if (missing == 0) fail("deflate data is longer than the recorded size (archive corrupt)");
+                if (produced < out.size() || in_left == 0) fail("deflate data ends early (truncated archive?)");
+                continue;  // the output buffer was full: it grows on the next round
             }
             fail(std::string("deflate data is corrupt (") + (zs.msg ? zs.msg : "zlib error") + ")");
         }
@@ -1015,6 +1079,7 @@ private:
 
     std::string path_;
     std::ifstream in_;
+    const std::string* mem_ = nullptr;  // the archive's bytes when reading from memory
     uint64_t size_ = 0;
     std::vector<ZipEntry> entries_;
 };
@@ -1065,14 +1130,37 @@ void write_npz(const std::string& path, const NpzFile& file, const NpzWriteOptio
     }
 }
 
-NpzFile read_npz(const std::string& path, const std::vector<std::string>& keys) {
-    ZipReader zip(path);
+namespace {
+
+// Refuses to read entries whose sizes add up to more than the limits of npz.h (a zip bomb: small
+// archive, huge contents, maybe through several directory entries sharing the same data).
+void check_total_size(const ZipReader& zip, const std::vector<const ZipEntry*>& entries, const std::string& path) {
+    for (const ZipEntry* e : entries) zip.check_sizes(*e);  // the clearer per-entry message first
+    uint64_t total = 0;
+    for (const ZipEntry* e : entries)
+        if (__builtin_add_overflow(total, e->usize, &total)) total = std::numeric_limits<uint64_t>::max();
+    if (total > kNpzMaxTotalBytes)
+        throw NpzError(path, "", "the entries would unpack to " + std::to_string(total) + " bytes, more than the limit of " +
+                                     std::to_string(kNpzMaxTotalBytes >> 30) + " GiB");
+    const uint64_t size = zip.archive_size();
+    const uint64_t allowed = size > (kNpzMaxTotalBytes / kNpzMaxCompressionRatio)
+                                 ? kNpzMaxTotalBytes
+                                 : kNpzRatioAllowanceBytes + kNpzMaxCompressionRatio * size;
+    if (total > allowed)
+        throw NpzError(path, "", "refusing a possible zip bomb: the entries would unpack to " + std::to_string(total) +
+                                     " bytes from an archive of " + std::to_string(size) + " bytes (at most " +
+                                     std::to_string(kNpzRatioAllowanceBytes >> 20) + " MiB + " +
+                                     std::to_string(kNpzMaxCompressionRatio) + " x the archive size)");
+}
+
+NpzFile read_archive(ZipReader& zip, const std::string& path, const std::vector<std::string>& keys) {
     NpzFile out(path);
     std::map<std::string, const ZipEntry*> by_key;
     for (const auto& e : zip.entries()) by_key.emplace(key_of(e.name), &e);
     std::vector<std::string> wanted = keys;
     if (wanted.empty())
         for (const auto& e : zip.entries()) wanted.push_back(key_of(e.name));
+    bool checked = false;  // the size limits, checked once before the first entry is unpacked
     for (const auto& key : wanted) {
         auto it = by_key.find(key);
         if (it == by_key.end()) {
@@ -1091,6 +1179,19 @@ NpzFile read_npz(const std::string& path, const std::vector<std::string>& keys) 
             continue;
         }
         if (out.contains(key)) continue;
+        if (!checked) {
+            std::vector<const ZipEntry*> to_read;
+            std::map<std::string, bool> counted;
+            for (const auto& k : wanted) {
+                auto w = by_key.find(k);
+                if (w != by_key.end() && is_npy_member(w->second->name) && !counted[k]) {
+                    counted[k] = true;
+                    to_read.push_back(w->second);
+                }
+            }
+            check_total_size(zip, to_read, path);
+            checked = true;
+        }
         try {
             out.set(key, decode_npy(zip.data(e), path, e.name));
         } catch (const UnsupportedDtype& u) {
@@ -1101,8 +1202,7 @@ NpzFile read_npz(const std::string& path, const std::vector<std::string>& keys) 
     return out;
 }
 
-std::vector<NpzEntryInfo> list_npz(const std::string& path) {
-    ZipReader zip(path);
+std::vector<NpzEntryInfo> list_archive(ZipReader& zip, const std::string& path) {
     std::vector<NpzEntryInfo> out;
     for (const auto& e : zip.entries()) {
         NpzEntryInfo info;
@@ -1141,6 +1241,28 @@ std::vector<NpzEntryInfo> list_npz(const std::string& path) {
         out.push_back(info);
     }
     return out;
+}
+
+}  // namespace
+
+NpzFile read_npz(const std::string& path, const std::vector<std::string>& keys) {
+    ZipReader zip(path);
+    return read_archive(zip, path, keys);
+}
+
+NpzFile read_npz_bytes(const std::string& bytes, const std::string& name, const std::vector<std::string>& keys) {
+    ZipReader zip(name, bytes);
+    return read_archive(zip, name, keys);
+}
+
+std::vector<NpzEntryInfo> list_npz(const std::string& path) {
+    ZipReader zip(path);
+    return list_archive(zip, path);
+}
+
+std::vector<NpzEntryInfo> list_npz_bytes(const std::string& bytes, const std::string& name) {
+    ZipReader zip(name, bytes);
+    return list_archive(zip, name);
 }
 
 }  // namespace vmdm

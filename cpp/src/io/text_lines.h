@@ -17,6 +17,22 @@ namespace vmdm::io_detail {
 // the supported datasets are a few tens of MB).
 inline constexpr std::streamoff kMaxFileBytes = std::streamoff(1) << 30;
 
+// Size limits shared by the BVH and ASF/AMC readers, so that a short file cannot make a reader
+// allocate gigabytes. A reader produces one pose per joint and frame (a 3x3 rotation and maybe an
+// offset, ~100 bytes); it accepts at most kJointFramesPerByte of them per byte of input, plus
+// kJointFramesAllowance (a 100-byte file gets at most ~65,900 joint-frames, ~7 MB). A dense real
+// file needs several bytes per joint-frame (a 3-channel joint with "0 0 0 " is 6), so the limit
+// only stops files made mostly of joints without values and frames without data.
+inline constexpr long long kJointFramesPerByte = 4;
+inline constexpr long long kJointFramesAllowance = 1 << 16;
+inline long long joint_frame_budget(size_t input_bytes) {
+    return kJointFramesAllowance + kJointFramesPerByte * static_cast<long long>(input_bytes);
+}
+// Joints per skeleton and depth of a hierarchy (skeletons of real capture data have at most a few
+// hundred joints and are a few dozen deep; the limits keep recursive consumers safe).
+inline constexpr int kMaxJoints = 10000;
+inline constexpr int kMaxHierarchyDepth = 1000;
+
 inline std::string read_text_file(const std::string& path) {
     std::ifstream in(path, std::ios::binary);
     if (!in) throw MotionFileError(path, 0, "cannot open the file for reading");

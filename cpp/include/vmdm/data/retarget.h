@@ -22,27 +22,12 @@
 #include <vector>
 
 #include "vmdm/data/motion.h"
+#include "vmdm/data/retarget_preset.h"
 #include "vmdm/io/source_motion.h"
 
 namespace vmdm {
 
-struct RetargetPreset {
-    struct Source {
-        enum class Kind { None, Joint, EndSite, Between } kind = Kind::None;
-        std::string a, b;  // joint names (b only for Between)
-        double t = 0.5;    // Between: fraction from a to b
-    };
-    std::string name, description, strip_prefix, path;
-    std::array<Source, 24> joints;  // in SMPL joint order
-
-    // A preset by name (a file in preset_directory()) or by path to a .json file. Throws
-    // std::invalid_argument listing the available presets, or naming the field that is wrong.
-    static RetargetPreset load(const std::string& name_or_path);
-};
-
-// VMDM_PRESET_DIR if set, else the source tree's presets/retarget.
-std::string preset_directory();
-std::vector<std::string> preset_names();
+// RetargetPreset, preset_directory() and preset_names() are declared in retarget_preset.h.
 
 struct RetargetOptions {
     bool scale_root = true;   // scale the root trajectory by the leg-length ratio

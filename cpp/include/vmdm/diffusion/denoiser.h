@@ -13,6 +13,8 @@
 #include <string>
 #include <vector>
 
+#include "vmdm/diffusion/model_meta.h"  // DenoiserConfig (torch-free)
+
 namespace torch::serialize {
 class OutputArchive;
 class InputArchive;
@@ -26,21 +28,7 @@ enum class Precision { FP32, BF16 };
 std::string precision_name(Precision p);
 Precision precision_from_name(const std::string& name);  // "fp32" | "bf16"; throws otherwise
 
-struct DenoiserConfig {
-    int64_t feature_dim = 0;
-    int64_t latent = 256;
-    int64_t layers = 4;
-    int64_t ffn = 512;
-    int64_t heads = 4;
-    double dropout = 0.1;
-    int64_t max_frames = 1024;
-    std::vector<int64_t> label_sizes;  // classes per label field (0 fields = unconditional)
-
-    // "paper" 512/8/1024/4, "cpu" 256/4/512/4, "tiny" 64/2/128/2 (tests). Throws on other names.
-    static DenoiserConfig preset(const std::string& name);
-    nlohmann::json to_json() const;
-    static DenoiserConfig from_json(const nlohmann::json& j);
-};
+// DenoiserConfig is declared in vmdm/diffusion/model_meta.h.
 
 class Denoiser {
 public:

@@ -14,4 +14,20 @@ namespace vmdm {
 // x itself otherwise. Differentiable (the mask is a constant factor). Other devices: at::dropout.
 at::Tensor hash_dropout(const at::Tensor& x, double p, bool train);
 
+// Data-parallel training (vmdm/diffusion/distributed.h): while one lives on this thread, the batch
+// being computed is samples [offset, offset + local) of a larger global batch, and masks are drawn
+// as for the global batch: element i of a (local * k, ...) input gets the mask bit of element
+// i + offset * (numel / local) of the global one. Inputs are batch-major, so a rank's masks are its
+// slice of the single-process masks and 1, 2 or 4 processes train the same network.
+class DropoutBatchSlice {
+public:
+    DropoutBatchSlice(int64_t offset, int64_t local);
+    ~DropoutBatchSlice();
+    DropoutBatchSlice(const DropoutBatchSlice&) = delete;
+    DropoutBatchSlice& operator=(const DropoutBatchSlice&) = delete;
+
+private:
+    int64_t saved_offset_, saved_local_;
+};
+
 }  // namespace vmdm

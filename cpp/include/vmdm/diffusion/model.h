@@ -4,7 +4,10 @@
 // objective, loss weighting, skeleton, window, fps, label fields and vocabularies, network config,
 // condition dropout, the full training config, step), "mean"/"std" (normalisation, per feature dim),
 // "model" (weights) and, in training checkpoints, "optimizer" (Adam state). Written to a temporary
-// file and renamed, so a crash never leaves a half-written checkpoint.
+// file and renamed, so a crash never leaves a half-written checkpoint. Since format version 2 it also
+// holds "checksum": CRC-32 over the meta text, mean, std and every weight, checked on load, so a
+// truncated or edited file is refused by name (it detects corruption; it is not a signature).
+// Version-1 files (no checksum) still load.
 #pragma once
 #include <ATen/ATen.h>
 
@@ -15,40 +18,18 @@
 #include <vector>
 
 #include "vmdm/diffusion/denoiser.h"
+#include "vmdm/diffusion/model_meta.h"
 #include "vmdm/diffusion/schedule.h"
 #include "vmdm/geometry/representations.h"
 #include "vmdm/geometry/skeleton.h"
 
 namespace vmdm {
 
-inline constexpr int kCheckpointFormatVersion = 1;
+// kCheckpointFormatVersion, kOldestCheckpointFormatVersion, CheckpointError and ModelMeta (with its
+// JSON form) are declared in vmdm/diffusion/model_meta.h, torch-free, so the meta parsing can be fuzzed.
 
-// A checkpoint that cannot be used: missing, truncated, not a vMDM checkpoint, or another format version.
-class CheckpointError : public std::runtime_error {
-public:
-    using std::runtime_error::runtime_error;
-};
-
-struct ModelMeta {
-    Representation representation = Representation::JP;
-    Objective objective = Objective::V;
-    LossWeighting weighting = LossWeighting::Paper;
-    std::string skeleton = "smpl24";  // "smpl24" or "humanml22"
-    int64_t window = 64;
-    double fps = 30.0;
-    double cond_dropout = 0.1;
-    std::vector<std::string> label_fields;               // e.g. {"content", "style"}
-    std::vector<std::vector<std::string>> vocabularies;  // per field, index = class id
-    DenoiserConfig net;
-    nlohmann::json train_config;  // as given to the trainer
-    int64_t step = 0;
-
-    nlohmann::json to_json() const;
-    static ModelMeta from_json(const nlohmann::json& j);
-    const Skeleton& skeleton_ref() const;
-    // Class id of a label value; throws std::invalid_argument listing the valid values.
-    int64_t label_id(const std::string& field, const std::string& value) const;
-};
+// "crc32:xxxxxxxx" over `text` and the bytes of `tensors` in order (each made contiguous on the CPU).
+std::string content_checksum(const std::string& text, const std::vector<at::Tensor>& tensors);
 
 class MotionModel {
 public:
@@ -57,6 +38,7 @@ public:
     std::unique_ptr<Denoiser> net;
     CosineSchedule schedule;
     at::Tensor mean, std;  // (D) float32 feature statistics of the training split
+    int file_format_version = kCheckpointFormatVersion;  // of the file it was loaded from (1: no checksum)
 
     at::Tensor normalize(const at::Tensor& features) const;    // (..., D)
     at::Tensor denormalize(const at::Tensor& normalized) const;

@@ -12,17 +12,15 @@
 #include <string>
 #include <vector>
 
+#include "vmdm/diffusion/model_meta.h"  // Objective, LossWeighting and their names (torch-free)
+
 namespace vmdm {
 
-enum class Objective { V, X0, Eps };
-std::string objective_name(Objective o);            // "v", "x0", "eps"
-Objective objective_from_name(const std::string&);  // throws std::invalid_argument listing the names
+// Objective, objective_name() and objective_from_name() are in vmdm/diffusion/model_meta.h.
 
 // Per-timestep weight of the objective's MSE: the paper's omega(t) = alpha_bar_t for v (= SNR/(SNR+1),
 // which makes the weighted v-loss equal the eps-MSE), none, or SNR-based (min-SNR-5 style, clipped).
-enum class LossWeighting { Paper, None, MinSnr };
-std::string loss_weighting_name(LossWeighting w);
-LossWeighting loss_weighting_from_name(const std::string&);
+// LossWeighting and its names are in vmdm/diffusion/model_meta.h.
 
 class CosineSchedule {
 public:

@@ -48,6 +48,15 @@ struct TrainConfig {
     bool resume = false;
     std::string device = "cpu";
     std::string precision = "fp32";        // "bf16": products in bfloat16, fp32 master weights (denoiser.h)
+    // Data parallel (vmdm/diffusion/distributed.h): one process of a job launched torchrun-style.
+    // `batch` is then per rank and the global batch is batch x world size (or global_batch, split
+    // evenly over the ranks, when > 0); batches come from per-epoch permutations of the windows.
+    bool distributed = false;
+    int64_t global_batch = 0;
+    std::string dist_backend = "auto";  // auto, gloo, nccl
+    double dist_timeout_s = 180;        // a collective waiting longer fails the job
+    double bucket_mb = 4;               // gradient all-reduce bucket size
+    bool dist_overlap = true;           // all-reduce buckets during backward (autograd hooks)
     bool progress = true;                   // progress bar on stderr
     bool plot = true;                       // loss.png at the end (matplotlib via /usr/bin/python3)
 
@@ -64,6 +73,7 @@ struct TrainResult {
     double steps_per_second = 0;
     std::map<std::string, double> last_losses;  // the final step's terms
     std::string checkpoint;                     // path of the final checkpoint
+    nlohmann::json distributed;                 // --distributed: world size, buckets, timings (else null)
 };
 
 // Per-step callback (step, loss terms); return false to stop early (a checkpoint is written).

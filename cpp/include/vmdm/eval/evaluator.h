@@ -107,6 +107,7 @@ public:
     static std::unique_ptr<Evaluator> load(const std::string& path, const at::Device& device = at::kCPU);
 
 private:
+    std::string checksum(const std::string& meta_text) const;  // over meta, statistics and weights
     struct Impl;
     std::unique_ptr<Impl> impl_;
 };

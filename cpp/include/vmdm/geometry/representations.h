@@ -15,17 +15,14 @@
 #include <string>
 #include <vector>
 
+#include "vmdm/diffusion/model_meta.h"  // Representation and its names (torch-free)
 #include "vmdm/geometry/rotations.h"
 #include "vmdm/geometry/skeleton.h"
 
 namespace vmdm {
 
-enum class Representation { JP, RP6JR, RPQJR, RPAJR, RPEJR, RPMJR };
-
-const std::vector<Representation>& all_representations();
-std::string representation_name(Representation rep);  // "jp", "rp6jr", ...
-// Accepts any case ("RP6JR" or "rp6jr"); throws std::invalid_argument listing the valid names.
-Representation representation_from_name(const std::string& name);
+// Representation, all_representations(), representation_name() and representation_from_name()
+// are declared in vmdm/diffusion/model_meta.h.
 bool is_rotation_representation(Representation rep);
 // Rotation format of a rotation representation (throws for jp).
 RotationFormat representation_rotation_format(Representation rep);

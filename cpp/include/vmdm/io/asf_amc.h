@@ -32,6 +32,10 @@
 // or keywords, missing begin/end, bones missing from or repeated in the hierarchy, unknown bones,
 // translation or length dofs on a bone, wrong value counts, non-numbers, NaN/inf, frame numbers
 // out of sequence, a frame without values for some bone, more than kMaxAmcFrames frames.
+//
+// Size limits (so that short files cannot ask for gigabytes): at most 9,999 bones, a hierarchy at
+// most 1,000 deep, and at most 65,536 + 4 x (ASF + AMC size in bytes) joint-frames (joints x
+// frames), checked as the frames are read; files over a limit throw MotionFileError naming the line.
 #pragma once
 #include <optional>
 #include <string>

@@ -30,7 +30,22 @@ private:
     bool committed_ = false;
 };
 
-// `fill(temp_path)` writes the content by name; then it is committed as above.
+// `fill(temp_path)` writes the content by name; then it is committed as above. An exception from
+// `fill` becomes "cannot write PATH: ..." (saying "No space left on device" when the disk is full).
 void write_file_atomically(const std::string& path, const std::function<void(const std::string& temp_path)>& fill);
+
+// `fill(sink)` streams the content through sink(data, n) (the form LibTorch's
+// OutputArchive::save_to(std::function<size_t(const void*, size_t)>) takes); then it is committed
+// as above. The sink always returns n: a failed write (a full disk) is remembered, the rest is
+// dropped, and the error ("cannot write PATH: write failed (No space left on device)") is thrown
+// once fill returns. LibTorch must never see a failing write: its writer's destructor then
+// throws a second time and the process aborts (std::terminate) instead of reporting.
+using ByteSink = std::function<std::size_t(const void* data, std::size_t n)>;
+void write_stream_atomically(const std::string& path, const std::function<void(const ByteSink& sink)>& fill);
+
+// Removes temporary files PATH.tmp-<pid>-<n> left by writers that were killed (their pid is no
+// longer running), so a SIGKILL during a write leaves nothing behind once the next run starts.
+// Returns how many were removed.
+int remove_stale_temp_files(const std::string& path);
 
 }  // namespace vmdm

@@ -34,6 +34,10 @@
 // ROOTs, motion lines with the wrong number of values, non-numbers, NaN/inf, a frame count above
 // kMaxBvhFrames or different from the number of motion lines present. Memory grows with the frames
 // actually present, never with the declared count.
+//
+// Size limits (so that a short file cannot ask for gigabytes): at most 10,000 joints, a hierarchy at
+// most 1,000 deep, and at most 65,536 + 4 x (file size in bytes) joint-frames (joints x frames),
+// checked as the frames are read; a file over a limit throws MotionFileError naming the line.
 #pragma once
 #include <optional>
 #include <string>

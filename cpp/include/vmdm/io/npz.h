@@ -21,6 +21,21 @@
 // Every malformed input (not a zip, truncated, bad CRC, bad .npy header, data size not matching
 // the shape, unsupported compression) throws NpzError naming the file and the entry. Memory stays
 // bounded by the file: declared sizes are checked against the archive before anything is allocated.
+//
+// Zip bombs are refused (NpzError "refusing a possible zip bomb ..."), before anything is unpacked:
+//  - an entry over kNpzRatioAllowanceBytes (64 MiB) unpacked may be at most kNpzMaxCompressionRatio
+//    (200) times its compressed size (real motion data compresses 2-10:1; deflate's own ceiling,
+//    ~1032:1, is refused as corrupt for every entry);
+//  - the entries read together may unpack to at most 64 MiB + 200 x the archive's size (this also
+//    catches several directory entries sharing the same compressed data), and never to more than
+//    kNpzMaxTotalBytes (16 GiB).
+// Inflated output grows with the data actually produced, so a header that lies costs nothing.
+// Zero-width string dtypes ('<U0') with elements are refused (the data size cannot bound them).
+//
+// Entry names: on write, a name that would escape or misname a file when the archive is unpacked
+// is refused (std::invalid_argument, or NpzError from write_npz): empty, "." or "..", or holding
+// '/', '\\', ':' or a control character. Reading accepts any name (numpy writes 'a/b.npy' for the key
+// "a/b"); vMDM never turns a member name into a file name.
 #pragma once
 #include <cstdint>
 #include <cstring>
@@ -45,6 +60,11 @@ public:
 private:
     std::string file_, entry_;
 };
+
+// Zip-bomb limits (see above).
+inline constexpr uint64_t kNpzMaxCompressionRatio = 200;
+inline constexpr uint64_t kNpzRatioAllowanceBytes = uint64_t{64} << 20;
+inline constexpr uint64_t kNpzMaxTotalBytes = uint64_t{16} << 30;
 
 enum class DType { Bool, UInt8, Int8, Int16, Int32, Int64, UInt16, UInt32, UInt64, Float32, Float64, Unicode };
 
@@ -174,6 +194,9 @@ struct NpzWriteOptions {
 // with unreadable entries recorded in NpzFile::unreadable() instead of failing).
 NpzFile read_npz(const std::string& path, const std::vector<std::string>& keys = {});
 std::vector<NpzEntryInfo> list_npz(const std::string& path);
+// The same for an archive in memory; `name` stands for the file in messages.
+NpzFile read_npz_bytes(const std::string& bytes, const std::string& name = "<npz>", const std::vector<std::string>& keys = {});
+std::vector<NpzEntryInfo> list_npz_bytes(const std::string& bytes, const std::string& name = "<npz>");
 // Atomic write of every entry of `file` as "<name>.npy". Throws NpzError when the file cannot be written.
 void write_npz(const std::string& path, const NpzFile& file, const NpzWriteOptions& options = {});
 // Same layout as bytes in memory (used by write_npz and the tests). Entries and offsets at or above

@@ -1,0 +1,180 @@
+"""vmdm train --distributed (c10d: TCPStore + ProcessGroupGloo): 1, 2 and 4 processes with the same
+global batch and seed train the same loss curve; a killed rank makes the others fail fast and
+--resume (with another world size) continues; the same run across two network namespaces."""
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+
+import pytest
+
+from conftest import VMDM
+
+STEPS = 60          # the must-show is 50 steps; 60 leaves room for the kill/resume test
+GLOBAL_BATCH = 8
+ARGS = ["--rep", "jp", "--preset", "tiny", "--no-plot", "--global-batch", str(GLOBAL_BATCH), "--max-windows", "256",
+        "--no-progress", "--dist-timeout", "60"]
+# Adam over 60 steps amplifies the float rounding of a different summation order a little; a
+# different seed moves the curve by far more than this (checked below).
+RTOL = 2e-3
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def launch(world, data, out, steps, extra=(), addr="127.0.0.1", port=None, prefix=(), resume=False):
+    """Starts `world` ranks torchrun-style; returns the Popen objects (rank order)."""
+    port = port or free_port()
+    procs = []
+    for rank in range(world):
+        # with a prefix (one network namespace per rank) every rank is alone on its "host"
+        local_rank, local_world = (0, 1) if prefix else (rank, world)
+        env = dict(os.environ, MASTER_ADDR=addr, MASTER_PORT=str(port), WORLD_SIZE=str(world), RANK=str(rank),
+                   LOCAL_RANK=str(local_rank), LOCAL_WORLD_SIZE=str(local_world), VMDM_NUM_THREADS="1")
+        cmd = list(prefix[rank]) if prefix else []  # e.g. ip netns exec NAME (the environment passes through)
+        cmd += [str(VMDM), "train", "--distributed", "--data", str(data), "--out", str(out), "--steps", str(steps),
+                "--checkpoint-every", "5", "--stats-json", str(out.parent / f"{out.name}_rank{rank}.json"), *ARGS, *extra]
+        if resume:
+            cmd.append("--resume")
+        procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    return procs
+
+
+def wait_all(procs, timeout=120):
+    outs = []
+    for p in procs:
+        try:
+            out, err = p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            for q in procs:
+                q.kill()
+            raise
+        outs.append((p.returncode, out, err))
+    return outs
+
+
+def run(world, data, out, steps=STEPS, **kw):
+    outs = wait_all(launch(world, data, out, steps, **kw))
+    for rank, (rc, o, e) in enumerate(outs):
+        assert rc == 0, f"rank {rank} of {world} failed ({rc}):\n{o}\n{e}"
+    return read_log(out)
+
+
+def read_log(out):
+    rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    return {r["step"]: r for r in rows}
+
+
+def assert_same_curve(a, b, steps):
+    for s in steps:
+        for k in ("total", "diffusion", "pos", "vel", "foot"):
+            assert a[s][k] == pytest.approx(b[s][k], rel=RTOL, abs=1e-6), f"step {s} {k}: {a[s][k]} vs {b[s][k]}"
+
+
+@pytest.fixture(scope="module")
+def reference(bandai_data, tmp_path_factory):
+    """One process, global batch 8, STEPS steps."""
+    out = tmp_path_factory.mktemp("dist_ref") / "w1"
+    return run(1, bandai_data, out)
+
+
+@pytest.mark.parametrize("world", [2, 4])
+def test_world_size_reproduces_the_single_process_curve(bandai_data, reference, tmp_path, world):
+    out = tmp_path / f"w{world}"
+    log = run(world, bandai_data, out)
+    assert sorted(log) == list(range(1, STEPS + 1))  # rank 0 alone wrote the log: one line per step
+    assert_same_curve(log, reference, range(1, STEPS + 1))
+    stats = json.loads((tmp_path / f"w{world}_rank0.json").read_text())["distributed"]
+    assert stats["world_size"] == world and stats["per_rank_batch"] == GLOBAL_BATCH // world
+    assert stats["backend"] == "gloo" and stats["buckets"] >= 1
+    # with 4 ranks the shards differ per rank: the loss is not simply one rank's (sanity of the test)
+    assert (out / "checkpoint.pt").is_file()
+
+
+def test_a_different_seed_moves_the_curve_beyond_the_tolerance(bandai_data, reference, tmp_path):
+    log = run(2, bandai_data, tmp_path / "seed1", steps=10, extra=["--seed", "1"])
+    diffs = [abs(log[s]["total"] - reference[s]["total"]) / abs(reference[s]["total"]) for s in range(1, 11)]
+    assert max(diffs) > 20 * RTOL
+
+
+def test_killed_rank_fails_the_job_fast_and_resume_with_another_world_size_continues(bandai_data, reference, tmp_path):
+    out = tmp_path / "killed"
+    procs = launch(2, bandai_data, out, steps=100000)
+    log = out / "log.jsonl"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and not (log.is_file() and len(log.read_text().splitlines()) >= 12):
+        assert all(p.poll() is None for p in procs), [p.communicate() for p in procs]
+        time.sleep(0.05)
+    procs[1].send_signal(signal.SIGKILL)
+    killed_at = time.monotonic()
+    try:
+        _, err = procs[0].communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        procs[0].kill()
+        pytest.fail("rank 0 still running 30 s after rank 1 was killed")
+    waited = time.monotonic() - killed_at
+    procs[1].communicate()
+    assert procs[0].returncode != 0
+    assert waited < 30
+    assert "lost the process group" in err and "--resume" in err, err
+    # The last checkpoint is at a multiple of 5 below STEPS; resume it with 4 ranks (same global batch).
+    resumed = run(4, bandai_data, out, resume=True)
+    assert sorted(resumed) == list(range(1, STEPS + 1))
+    assert_same_curve(resumed, reference, range(1, STEPS + 1))
+
+
+def _sh(*cmd):
+    return subprocess.run(cmd, capture_output=True, text=True)
+
+
+@pytest.fixture
+def two_namespaces():
+    """Two network namespaces joined by a veth pair: 10.231.7.1 and 10.231.7.2."""
+    tag = uuid.uuid4().hex[:6]
+    a, b = f"vmdm_a_{tag}", f"vmdm_b_{tag}"
+    va, vb = f"vma{tag}", f"vmb{tag}"
+    steps = [["ip", "netns", "add", a], ["ip", "netns", "add", b],
+             ["ip", "link", "add", va, "type", "veth", "peer", "name", vb],
+             ["ip", "link", "set", va, "netns", a], ["ip", "link", "set", vb, "netns", b],
+             ["ip", "-n", a, "addr", "add", "10.231.7.1/24", "dev", va], ["ip", "-n", b, "addr", "add", "10.231.7.2/24", "dev", vb],
+             ["ip", "-n", a, "link", "set", va, "up"], ["ip", "-n", b, "link", "set", vb, "up"],
+             ["ip", "-n", a, "link", "set", "lo", "up"], ["ip", "-n", b, "link", "set", "lo", "up"]]
+    try:
+        for cmd in steps:
+            try:
+                r = _sh(*cmd)
+            except FileNotFoundError:
+                pytest.skip("SKIPPED: iproute2 (ip) is not installed")
+            if r.returncode != 0:
+                pytest.skip(f"SKIPPED: cannot make network namespaces here ({' '.join(cmd)}: {r.stderr.strip()})")
+        # a TCP connection from a to b over the veth pair (no ping needed)
+        server = subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-c",
+                                   "import socket; s = socket.socket(); s.bind(('10.231.7.2', 29518)); s.listen(1); "
+                                   "s.settimeout(10); s.accept()[0].close()"])
+        client = _sh("ip", "netns", "exec", a, sys.executable, "-c",
+                     "import socket, time\nfor _ in range(50):\n    try:\n        socket.create_connection(('10.231.7.2', 29518), 1).close(); break\n"
+                     "    except OSError: time.sleep(0.1)\nelse:\n    raise SystemExit(1)")
+        server.wait(timeout=15)
+        if client.returncode != 0:
+            pytest.skip("SKIPPED: the veth pair between the namespaces does not pass TCP traffic")
+        yield a, b
+    finally:
+        _sh("ip", "netns", "del", a)
+        _sh("ip", "netns", "del", b)
+
+
+def test_two_network_namespaces(bandai_data, reference, tmp_path, two_namespaces):
+    a, b = two_namespaces
+    out = tmp_path / "netns"
+    prefix = [["ip", "netns", "exec", a], ["ip", "netns", "exec", b]]
+    log = run(2, bandai_data, out, steps=20, addr="10.231.7.1", port=29517, prefix=prefix)
+    assert_same_curve(log, reference, range(1, 21))
+    stats = json.loads((tmp_path / "netns_rank1.json").read_text())["distributed"]
+    assert stats["world_size"] == 2
