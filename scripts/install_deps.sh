@@ -7,7 +7,9 @@ libtorch-dev libdnnl-dev pybind11-dev libeigen3-dev libgtest-dev libbenchmark-de
 libcli11-dev nlohmann-json3-dev zlib1g-dev libspdlog-dev libopenblas0-pthread \
 python3-pytest python3-numpy python3-matplotlib ffmpeg blender xz-utils \
 libgloo-dev iproute2 \
-clang libclang-rt-14-dev"
+clang libclang-rt-14-dev \
+python3-hypothesis \
+assimp-utils"
 missing=""
 for p in $PACKAGES; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

@@ -4,7 +4,12 @@ FBX settings are chosen to survive other tools (Unity, Unreal, Maya, MotionBuild
 * ``add_leaf_bones=False``: no extra "_end" bones that would not match the rig on re-import;
 * ``bake_anim_use_nla_strips=False``, ``bake_anim_use_all_actions=False``: exactly one take, the
   armature's current action over the scene's frame range (the generated variations that are not
-  assigned are not written as extra takes);
+  assigned are not written as extra takes).  The take is named after that action, so game engines
+  list motions by name: Blender's exporter names this one take after the *scene*, so the scene is
+  renamed to the action for the export and back afterwards (:func:`_take_named`).  No option
+  combination does it: ``bake_anim_use_all_actions`` writes one take per action that fits the rig
+  (every variation), named "RIG|ACTION"; ``bake_anim_use_nla_strips`` names takes after NLA strips
+  but moves each to start at time 0 and drops the rig's own action;
 * ``bake_anim_simplify_factor=0``: every frame is keyed, nothing is "simplified" away;
 * axes: ``axis_up='Y'``, ``axis_forward='-Z'`` (the exporter's default).  Blender's (x, y, z) is
   written as (x, z, -y); composed with vMDM -> Blender (x, y, z) -> (x, -z, y), the file holds
@@ -150,9 +155,34 @@ def _discard(tmp):
             pass
 
 
+class _take_named:
+    """Context manager: ``scene`` is named ``name`` while it is open (the FBX exporter names its one
+    take after the scene); a scene that has that name meanwhile gets a temporary one.  Both names
+    come back on exit, whatever happened."""
+
+    def __init__(self, scene, name):
+        self.scene, self.name, self.renamed = scene, name, []
+
+    def __enter__(self):
+        if not self.name or self.scene.name == self.name:
+            return self
+        other = bpy.data.scenes.get(self.name)
+        if other is not None:
+            self.renamed.append((other, other.name))
+            other.name = f"{self.name}.vmdm-tmp-{os.getpid()}"
+        self.renamed.insert(0, (self.scene, self.scene.name))
+        self.scene.name = self.name
+        return self
+
+    def __exit__(self, *exc):
+        for sc, name in self.renamed:  # ours first: it frees the other scene's name
+            sc.name = name
+        return False
+
+
 def export_fbx(path, rig, frame_range=None, mannequin=False, overwrite=True, **overrides):
     """Writes ``rig`` (with its child meshes, its mannequin only with ``mannequin``) and its
-    current action to ``path``, atomically (see the module's notes; ``overwrite=False``: fail
+    current action to ``path`` as one take named after the action, atomically (see the module's notes; ``overwrite=False``: fail
     with FileExistsError rather than replace a file that exists).
 
     frame_range: (first, last); default the assigned action's range.  ``overrides`` change
@@ -179,7 +209,8 @@ def export_fbx(path, rig, frame_range=None, mannequin=False, overwrite=True, **o
             scene.frame_start, scene.frame_end = frame_range
         settings = dict(FBX_SETTINGS, **overrides)
         try:
-            result = bpy.ops.export_scene.fbx(filepath=tmp, **settings)
+            with _take_named(scene, action.name if action is not None else None):
+                result = bpy.ops.export_scene.fbx(filepath=tmp, **settings)
             if "FINISHED" not in result:
                 raise RuntimeError(f"FBX export of '{rig.name}' failed")
             with open(tmp, "rb") as f:  # an exporter that reported success but wrote no whole header

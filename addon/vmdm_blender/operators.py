@@ -81,6 +81,62 @@ class VMDM_OT_add_mannequin(bpy.types.Operator):
 
 # --- Generate ----------------------------------------------------------------------------------
 
+_DATA = ("objects", "collections", "actions", "armatures", "meshes", "curves", "cameras", "lights", "materials")
+
+
+class SceneState:
+    """What writing a sampling result may change, taken before ``_finish``.  ``restore()`` puts it
+    back when ``_finish`` fails halfway (a new rig made and one of several motions baked, say):
+    the data-blocks made since are removed; the objects' actions, the actions' fake users, the
+    active object, the selection, the mode, the frame range, current frame and rate come back."""
+
+    def __init__(self, context):
+        scene = context.scene
+        self.scene_name = scene.name
+        self.ids = {attr: {i.as_pointer() for i in getattr(bpy.data, attr)} for attr in _DATA}
+        self.frames = (scene.frame_start, scene.frame_end, scene.frame_current, scene.render.fps,
+                       scene.render.fps_base)
+        active = context.view_layer.objects.active
+        self.active = active.name if active is not None else None
+        self.mode = active.mode if active is not None else "OBJECT"
+        self.selected = [o.name for o in context.selected_objects]
+        self.actions = {o.name: (o.animation_data.action.name if o.animation_data.action else None)
+                        for o in bpy.data.objects if o.animation_data is not None}
+        self.fake_users = {a.name: a.use_fake_user for a in bpy.data.actions}
+
+    def restore(self, context):
+        if context.view_layer.objects.active is not None and context.view_layer.objects.active.mode != "OBJECT":
+            bpy.ops.object.mode_set(mode="OBJECT")
+        for attr in _DATA:  # objects first: they use the rest
+            collection = getattr(bpy.data, attr)
+            for block in [i for i in collection if i.as_pointer() not in self.ids[attr]]:
+                if attr == "objects":
+                    collection.remove(block, do_unlink=True)
+                else:
+                    collection.remove(block)
+        for obj in bpy.data.objects:
+            if obj.name not in self.actions:
+                if obj.animation_data is not None:
+                    obj.animation_data_clear()
+            elif obj.animation_data is not None:
+                name = self.actions[obj.name]
+                obj.animation_data.action = bpy.data.actions.get(name) if name else None
+        for action in bpy.data.actions:
+            if action.name in self.fake_users:
+                action.use_fake_user = self.fake_users[action.name]
+        scene = bpy.data.scenes.get(self.scene_name) or context.scene
+        scene.frame_start, scene.frame_end = self.frames[0], self.frames[1]
+        scene.frame_current = self.frames[2]
+        scene.render.fps, scene.render.fps_base = self.frames[3], self.frames[4]
+        view_layer = context.view_layer
+        for obj in view_layer.objects:
+            obj.select_set(obj.name in self.selected)
+        view_layer.objects.active = view_layer.objects.get(self.active) if self.active else None
+        active = view_layer.objects.active
+        if active is not None and self.mode != "OBJECT" and active.mode != self.mode:
+            bpy.ops.object.mode_set(mode=self.mode)
+
+
 class SampleJob:
     """Sampling in a Python thread: vmdm releases the GIL inside, so Blender's UI keeps running.
     The thread never touches bpy; the main thread bakes the motions when it is done.
@@ -158,8 +214,9 @@ class SamplingOperator:
     reads the scene and returns an unstarted SampleJob; the job samples, in a worker thread with a
     progress bar when invoked from the UI (Esc or the panel's Cancel stops it), in place under
     ``blender -b`` and from scripts (EXEC_DEFAULT); then ``_finish(context, job)`` writes the
-    result.  Nothing in the scene changes before ``_finish``: a cancelled job leaves it as it was,
-    and with 'UNDO' in bl_options one undo step takes the result away."""
+    result.  Nothing in the scene changes before ``_finish``: a cancelled or failed job leaves it as
+    it was; a ``_finish`` that fails halfway is rolled back (SceneState); and with 'UNDO' in
+    bl_options one undo step takes the result away."""
 
     _what = "Sample"  # the reports' prefix
     _timer = None
@@ -193,9 +250,14 @@ class SamplingOperator:
             return {"CANCELLED"}
         if job.error is not None:
             return report_error(self, job.error, self._what)
+        state = SceneState(context)
         try:
             return self._finish(context, job)
         except Exception as e:
+            try:  # a failed result leaves the scene as it was: nothing half-baked stays behind
+                state.restore(context)
+            except Exception:
+                traceback.print_exc()
             return report_error(self, e, self._what)
 
     def invoke(self, context, event):

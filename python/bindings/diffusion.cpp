@@ -145,10 +145,11 @@ void bind_diffusion(py::module_& m) {
                 c.key_frames = key_frames;
                 if (!key_poses.is_none()) c.key_poses = to_tensor(key_poses, "key_poses").to(at::kDouble);
                 if (!key_trans.is_none()) c.key_trans = to_tensor(key_trans, "key_trans").to(at::kDouble);
-                if (!path.is_none()) c.path = to_tensor(path, "path").to(at::kDouble);
+                if (!path.is_none()) c.path = to_tensor(path, "path", NonFinite::AllowNaN).to(at::kDouble);
                 c.keep_joints = keep_joints;
                 if (!source_poses.is_none()) {
                     auto p = to_tensor(source_poses, "source poses").to(at::kDouble).contiguous();
+                    if (source_trans.is_none()) throw py::value_error("source: trans (F, 3) is required with poses");
                     auto t = to_tensor(source_trans, "source trans").to(at::kDouble).contiguous();
                     if (p.dim() != 3 || p.size(2) != 3 || t.dim() != 2 || t.size(0) != p.size(0) || t.size(1) != 3)
                         throw std::invalid_argument("source: expected poses (F, J, 3) and trans (F, 3)");
@@ -187,7 +188,7 @@ void bind_diffusion(py::module_& m) {
     m.def(
         "ik",
         [](py::object positions, const std::string& skeleton, int refine) {
-            const auto& s = skeleton == "humanml22" ? Skeleton::humanml22() : Skeleton::smpl24();
+            const auto& s = Skeleton::by_name(skeleton);
             auto p = to_tensor(positions, "ik(positions)").to(at::kDouble);
             IKOptions o;
             o.refine_iterations = refine;

@@ -11,11 +11,7 @@
 namespace vmdm::py_bind {
 
 namespace {
-const Skeleton& skeleton_by_name(const std::string& name) {
-    if (name == "smpl24" || name == "smpl") return Skeleton::smpl24();
-    if (name == "humanml22" || name == "humanml3d") return Skeleton::humanml22();
-    throw py::value_error("unknown skeleton '" + name + "'; expected 'smpl24' or 'humanml22'");
-}
+const Skeleton& skeleton_by_name(const std::string& name) { return Skeleton::by_name(name); }
 
 using Unary = at::Tensor (*)(const at::Tensor&);
 void def_conversion(py::module_& m, const char* name, Unary fn, const char* doc) {
@@ -83,29 +79,34 @@ void bind_geometry(py::module_& m) {
     // Forward kinematics.
     m.def("fk",
           [](py::object poses, py::object trans, const std::string& skeleton) {
-              auto r = forward_kinematics_axis_angle(to_tensor(poses, "fk(poses)"), to_tensor(trans, "fk(trans)"),
-                                                     skeleton_by_name(skeleton));
+              auto [p, t] = same_dtype(to_tensor(poses, "fk(poses)"), to_tensor(trans, "fk(trans)"));
+              auto r = forward_kinematics_axis_angle(p, t, skeleton_by_name(skeleton));
               return py::make_tuple(to_numpy(r.positions), to_numpy(r.global_rotations));
           },
           py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
           "poses (..., J, 3) axis-angle, trans (..., 3) -> (positions (..., J, 3), global rotations (..., J, 3, 3)).");
     m.def("fk_matrices",
           [](py::object rot, py::object trans, const std::string& skeleton) {
-              auto r = forward_kinematics(to_tensor(rot, "fk_matrices(rotations)"), to_tensor(trans, "fk_matrices(trans)"),
-                                          skeleton_by_name(skeleton));
+              auto [R, t] = same_dtype(to_tensor(rot, "fk_matrices(rotations)"), to_tensor(trans, "fk_matrices(trans)"));
+              auto r = forward_kinematics(R, t, skeleton_by_name(skeleton));
               return py::make_tuple(to_numpy(r.positions), to_numpy(r.global_rotations));
           },
           py::arg("rotations"), py::arg("trans"), py::arg("skeleton") = "smpl24");
     m.def("canonicalize",
           [](py::object poses, py::object trans, const std::string& skeleton) {
-              auto r = canonicalize(to_tensor(poses, "canonicalize(poses)"), to_tensor(trans, "canonicalize(trans)"),
-                                    skeleton_by_name(skeleton));
+              auto [p, t] = same_dtype(to_tensor(poses, "canonicalize(poses)"), to_tensor(trans, "canonicalize(trans)"));
+              auto r = canonicalize(p, t, skeleton_by_name(skeleton));
               return py::make_tuple(to_numpy(r.poses), to_numpy(r.trans));
           },
           py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
           "Window (..., F, J, 3), (..., F, 3) -> canonical (poses, trans): frame-0 pelvis at x=z=0 facing +Z, floor at y=0.");
     m.def("canonicalize_positions",
-          [](py::object p) { return to_numpy(canonicalize_positions(to_tensor(p, "canonicalize_positions(positions)"))); },
+          [](py::object p) {
+              auto t = to_tensor(p, "canonicalize_positions(positions)");
+              if (t.dim() < 3 || t.size(-3) < 1)
+                  throw py::value_error("canonicalize_positions(positions): expected shape (..., F, J, 3) with F >= 1");
+              return to_numpy(canonicalize_positions(t));
+          },
           py::arg("positions"));
 
     // Representations.
@@ -115,12 +116,15 @@ void bind_geometry(py::module_& m) {
         return names;
     });
     m.def("feature_dim",
-          [](const std::string& rep, int64_t J) { return feature_dim(representation_from_name(rep), J); },
+          [](const std::string& rep, int64_t J) {
+              if (J < 1) throw py::value_error("feature_dim: num_joints must be >= 1, got " + std::to_string(J));
+              return feature_dim(representation_from_name(rep), J);
+          },
           py::arg("rep"), py::arg("num_joints") = 24);
     m.def("encode",
           [](const std::string& rep, py::object poses, py::object trans, const std::string& skeleton) {
-              return to_numpy(encode(representation_from_name(rep), to_tensor(poses, "encode(poses)"),
-                                     to_tensor(trans, "encode(trans)"), skeleton_by_name(skeleton)));
+              auto [p, t] = same_dtype(to_tensor(poses, "encode(poses)"), to_tensor(trans, "encode(trans)"));
+              return to_numpy(encode(representation_from_name(rep), p, t, skeleton_by_name(skeleton)));
           },
           py::arg("rep"), py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
           "poses (..., F, J, 3), trans (..., F, 3) -> features (..., F, D).");
@@ -143,6 +147,10 @@ void bind_geometry(py::module_& m) {
     // Smoothing.
     m.def("gaussian_smooth",
           [](py::object x, double sigma, int64_t dim) {
+              // The kernel has 8 sigma + 1 taps: bound sigma so a typo cannot ask for gigabytes.
+              if (!(sigma <= 1e5))
+                  throw py::value_error("gaussian_smooth: sigma must be a finite number of frames <= 1e5, got " +
+                                        std::to_string(sigma));
               return to_numpy(gaussian_smooth(to_tensor(x, "gaussian_smooth(x)"), sigma, dim));
           },
           py::arg("x"), py::arg("sigma"), py::arg("dim") = -2, "Gaussian filter along frames (dim), sigma in frames.");

@@ -5,6 +5,7 @@
 #include <pybind11/stl.h>
 #include <pybind11/stl/filesystem.h>
 
+#include <cmath>
 #include <filesystem>
 #include <optional>
 
@@ -101,8 +102,26 @@ void bind_io(py::module_& m) {
                 throw py::value_error("write_bvh: trans must have shape (F, 3) with the F of poses");
             std::vector<double> p(poses.data(), poses.data() + poses.size());
             std::vector<double> t(trans.data(), trans.data() + trans.size());
-            py::gil_scoped_release release;
-            write_bvh_smpl(path.string(), p, t, fps, units_per_metre);
+            for (const auto* v : {&p, &t})
+                for (double x : *v)
+                    if (!std::isfinite(x)) throw py::value_error("write_bvh: poses and trans must be finite, got NaN or infinity");
+            std::string write_error;
+            {
+                py::gil_scoped_release release;
+                try {
+                    write_bvh_smpl(path.string(), p, t, fps, units_per_metre);
+                } catch (const std::invalid_argument&) {
+                    throw;
+                } catch (const MotionFileError&) {
+                    throw;
+                } catch (const std::runtime_error& e) {  // the atomic write failed: unwritable path, a directory, disk full
+                    write_error = e.what();
+                }
+            }
+            if (!write_error.empty()) {
+                PyErr_SetString(PyExc_OSError, write_error.c_str());
+                throw py::error_already_set();
+            }
         },
         py::arg("path"), py::arg("poses"), py::arg("trans"), py::arg("fps"), py::arg("units_per_metre") = 100.0,
         "Writes an SMPL-24 motion (poses (F, 24, 3) axis-angle, trans (F, 3) pelvis position in metres) as BVH, "

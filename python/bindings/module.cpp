@@ -1,4 +1,5 @@
 // vmdm._core: one module, one binding file per area.
+#include <c10/util/Exception.h>
 #include <pybind11/pybind11.h>
 
 #include "vmdm/diffusion/gemm.h"
@@ -19,6 +20,18 @@ PYBIND11_MODULE(_core, m) {
     m.doc() = "vMDM core (C++): skeletons, rotations, forward kinematics, representations, smoothing";
     m.attr("__version__") = "0.1.0";
     vmdm::configure_runtime();
+    // A LibTorch error that reaches Python is bad input the bindings did not catch earlier (a shape
+    // or size the core did not anticipate): ValueError without the C++ backtrace; MemoryError when
+    // an input asked for more memory than there is.
+    py::register_local_exception_translator([](std::exception_ptr p) {
+        try {
+            if (p) std::rethrow_exception(p);
+        } catch (const c10::OutOfMemoryError& e) {
+            PyErr_SetString(PyExc_MemoryError, e.what_without_backtrace());
+        } catch (const c10::Error& e) {
+            PyErr_SetString(PyExc_ValueError, (std::string("invalid input: ") + e.what_without_backtrace()).c_str());
+        }
+    });
     m.def("configure_threads", &vmdm::configure_runtime, py::arg("threads") = 0,
           "Sets the LibTorch and OpenBLAS thread pools (0: VMDM_NUM_THREADS or all available CPUs).");
     m.def(

@@ -82,6 +82,9 @@ void bind_npz(py::module_& m) {
         [](const std::string& path, const py::dict& arrays, bool compress, uint64_t zip64_threshold) {
             NpzFile f(path);
             for (auto item : arrays) {
+                if (!py::isinstance<py::str>(item.first))
+                    throw py::type_error("write_npz: entry names must be str, got " +
+                                         std::string(py::str(py::type::handle_of(item.first).attr("__name__"))));
                 std::string name = item.first.cast<std::string>();
                 f.set(name, from_numpy_array(item.second, name));
             }

@@ -80,6 +80,69 @@ TEST(Sampler, OracleDenoiserReturnsTheKnownSample) {
     }
 }
 
+// DDIM always starts from pure noise (t = T-1): with one step it must not evaluate t = 0 on noise.
+TEST(Sampler, DdimStartsAtTheLastTimestepForAnyStepCount) {
+    CosineSchedule s(1000);
+    for (int64_t steps : {1, 2, 7, 50}) {
+        std::vector<int64_t> seen;
+        DenoiseFn record = [&](const at::Tensor& xt, const at::Tensor& t) {
+            seen.push_back(t[0].item<int64_t>());
+            return at::zeros_like(xt);
+        };
+        SampleConfig c;
+        c.sampler = "ddim";
+        c.steps = steps;
+        run_reverse_process(s, Objective::X0, record, {1, 4, 2}, c, at::TensorOptions().dtype(at::kFloat));
+        ASSERT_EQ(static_cast<int64_t>(seen.size()), steps);
+        EXPECT_EQ(seen.front(), 999) << steps << " steps";
+        if (steps > 1) EXPECT_EQ(seen.back(), 0) << steps << " steps";
+        for (size_t i = 1; i < seen.size(); ++i) EXPECT_LT(seen[i], seen[i - 1]);
+    }
+}
+
+// eps with the geometric losses: x0_hat = (x_t - sqrt(1-ab) eps_hat) / sqrt(ab) is ~2e4 x the eps
+// error at t = 999; the geometric terms are weighted by ab so they stay of the order of the eps loss.
+TEST(Trainer, EpsGeometricLossesStayBoundedAtHighNoise) {
+    ModelMeta meta;
+    meta.representation = Representation::JP;
+    meta.objective = Objective::Eps;
+    meta.net = DenoiserConfig::preset("tiny");
+    meta.net.feature_dim = feature_dim(Representation::JP, 24);
+    at::manual_seed(3);
+    MotionModel model(meta, at::zeros({meta.net.feature_dim}), at::ones({meta.net.feature_dim}));
+    const int64_t B = 4, W = 16;
+    auto x0 = at::randn({B, W, meta.net.feature_dim});
+    auto positions = x0.view({B, W, 24, 3});  // jp with mean 0, std 1: features are the positions
+    auto contacts = at::ones({B, W, 4});
+    TrainConfig c;
+    for (int64_t t_value : {10, 500, 999}) {
+        auto t = at::full({B}, t_value, at::kLong);
+        auto terms = diffusion_loss(model, x0, positions, contacts, {}, t, at::randn_like(x0), c);
+        for (const char* k : {"pos", "vel", "foot", "total"}) {
+            const double v = terms[k].item<double>();
+            EXPECT_TRUE(std::isfinite(v)) << k << " at t " << t_value;
+            EXPECT_LT(v, 100.0) << k << " at t " << t_value << " (unweighted it would be ~1e8)";
+        }
+    }
+}
+
+// The std floor is relative: a near-constant feature is scaled like 1% of the typical spread,
+// not divided by its own tiny spread (which would turn numerical noise into unit-variance noise).
+TEST(Trainer, FeatureStdFloorIsRelativeToTheTypicalSpread) {
+    at::manual_seed(0);
+    auto f = at::randn({50, 8, 4});  // dims 0-1: std ~1
+    f.select(2, 2).mul_(1e-5).add_(3.0);  // near-constant
+    f.select(2, 3).zero_();               // constant (padding)
+    auto split = at::zeros({50}, at::kLong);
+    auto [mean, std] = feature_statistics(f, split);
+    const double typical = std.narrow(0, 0, 2).mean().item<double>();
+    EXPECT_NEAR(std[2].item<double>(), 1e-2 * (std[0].item<double>() + std[1].item<double>() + 1e-5) / 4, 1e-6);
+    EXPECT_GT(std[2].item<double>(), 1e-3 * typical);  // not its own 1e-5 spread
+    EXPECT_NEAR(std[3].item<double>(), std[2].item<double>(), 1e-9);
+    auto normalized = (f - mean) / std;
+    EXPECT_LT(normalized.select(2, 2).std().item<double>(), 0.01);  // the noise stays small
+}
+
 TEST(Sampler, InpaintingFeedsTheKnownValuesToTheDenoiser) {
     // A denoiser that predicts x0 = the mean over frames of its input's first frame (a stand-in for
     // a network that reads context): with frame 0 known, the whole result must follow that frame.

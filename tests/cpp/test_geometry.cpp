@@ -119,6 +119,19 @@ TEST(Rotations, QuaternionContinuity) {
     EXPECT_LT((fixed - q).abs().max().item<double>(), 1e-12);  // first sample kept, the rest follow it
 }
 
+// Angles past pi (axis-angle from outside, e.g. a BVH with 270-degree turns) still give w >= 0,
+// and the same rotation as the matrix path.
+TEST(Rotations, AxisAngleBeyondPiGivesNonNegativeW) {
+    auto axis = at::tensor({0.36, -0.48, 0.8}, at::kDouble);
+    for (double angle : {0.0, 1.0, M_PI - 1e-6, M_PI + 1e-3, 1.5 * M_PI, 2 * M_PI - 0.1, 3.5 * M_PI, -1.5 * M_PI}) {
+        auto aa = axis * angle;
+        auto q = axis_angle_to_quaternion(aa);
+        EXPECT_GE(q[0].item<double>(), -1e-12) << "angle " << angle;
+        EXPECT_NEAR(q.norm().item<double>(), 1.0, 1e-12);
+        EXPECT_LT((quaternion_to_matrix(q) - axis_angle_to_matrix(aa)).abs().max().item<double>(), 1e-9) << "angle " << angle;
+    }
+}
+
 namespace {
 // Every conversion (and FK) gets finite gradients at identity and at pi.
 void expect_finite_grad(const at::Tensor& x0, at::Tensor (*fn)(const at::Tensor&), const char* name) {

@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <cstdlib>
+#include <stdexcept>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -10,6 +11,7 @@
 
 namespace fs = std::filesystem;
 using vmdm::test::shared_dir;
+using vmdm::Skeleton;
 
 TEST(Skeleton, Smpl24Structure) {
     const auto& s = vmdm::Skeleton::smpl24();
@@ -25,6 +27,23 @@ TEST(Skeleton, Smpl24Structure) {
     EXPECT_LT(s.rest_joints[s.index("left_foot")][1], s.rest_joints[0][1] - 0.8);
     // The toes point forward (+Z) of the ankles.
     EXPECT_GT(s.rest_joints[10][2], s.rest_joints[7][2] + 0.05);
+}
+
+TEST(Skeleton, LookupByNameOrJointCountRefusesUnknowns) {
+    EXPECT_EQ(&Skeleton::by_name("smpl24"), &Skeleton::smpl24());
+    EXPECT_EQ(&Skeleton::by_name("humanml3d"), &Skeleton::humanml22());
+    EXPECT_EQ(&Skeleton::by_joint_count(22), &Skeleton::humanml22());
+    EXPECT_EQ(Skeleton::name_for_joint_count(24), "smpl24");
+    for (const char* bad : {"", "SMPL", "smpl_24", "mixamo"}) {
+        try {
+            Skeleton::by_name(bad);
+            ADD_FAILURE() << "'" << bad << "' was accepted";
+        } catch (const std::invalid_argument& e) {
+            EXPECT_NE(std::string(e.what()).find("expected 'smpl24' or 'humanml22'"), std::string::npos);
+        }
+    }
+    EXPECT_THROW(Skeleton::by_joint_count(23), std::invalid_argument);
+    EXPECT_THROW(Skeleton::name_for_joint_count(0), std::invalid_argument);
 }
 
 TEST(Skeleton, HumanML22IsPrefix) {

@@ -258,3 +258,61 @@ def test_control_modal_in_ui(blender, tmp_path):
     assert r["invoke"] == ["RUNNING_MODAL"] and r["ui_ran"] and r["ticks_while_sampling"] >= 3
     assert r["new_action"] != r["keyed_action"] and r["frame_range"] == [1.0, 81.0] and r["keys_per_curve"] == [81]
     assert r["esc"] and r["cancelled"] and r["unchanged_after_cancel"]
+
+
+def _assimp_animations(assimp, path):
+    """The animation (take) names `assimp info` lists for ``path``."""
+    proc = subprocess.run([assimp, "info", str(path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    count = next(int(line.split(":")[1]) for line in lines if line.startswith("Animations:"))
+    names = []
+    if "Named Animations:" in lines:
+        for line in lines[lines.index("Named Animations:") + 1:]:
+            if not line.strip():
+                break
+            names.append(line.strip().strip("'"))
+    return count, names
+
+
+def test_addon_reliability(blender, tmp_path):
+    """Issue 13, "Work is never lost", in Blender (bundled model, DDIM 2 steps): enable / disable /
+    re-enable twice; every operator on the wrong object, with a missing, garbage or truncated model
+    reports an error, prints no traceback and changes nothing; a failed, cancelled or half-baked
+    generation leaves the scene as it was; undo after a bake restores it (redo brings it back);
+    the FBX has one take, named after the rig's action (read with assimp, Debian's assimp-utils)."""
+    import shutil
+
+    model = ROOT / "models" / "default.pt"
+    if not model.is_file():
+        pytest.skip(f"SKIPPED: {model} not found")
+    out = tmp_path / "reliability.json"
+    t = time.perf_counter()
+    run_blender(blender, BLENDER_TESTS / "addon_reliability.py", model, tmp_path, out, timeout=300)
+    seconds = time.perf_counter() - t
+    r = json.loads(out.read_text())
+    failed = {k: v for k, v in r.items() if not v["ok"]}
+    assert not failed, json.dumps(failed, indent=1)
+    errors = [k for k, v in r.items() if v.get("status") == "ERROR"]
+    print(f"add-on reliability ({seconds:.1f} s with start-up): {len(r)} checks, {len(errors)} error reports, e.g. "
+          f"{r['generate_motion_truncated_model_rig']['message'].strip()!r}")
+    for op in ("add_mannequin", "inbetween", "regenerate", "follow_path", "retarget", "import_missing_file",
+               "import_corrupt_file"):
+        assert all(f"{op}_{what}" in r for what in ("none", "mesh", "camera", "armature")), op
+    for op in ("generate_motion", "inbetween_keys", "follow_path", "regenerate_upper_body"):
+        assert all(f"{op}_{bad}_model_{what}" in r for bad in ("missing", "garbage", "truncated")
+                   for what in ("rig", "camera")), op
+    for key in ("generate_fails_in_sampling", "generate_cancelled", "generate_fails_while_baking_new_rig",
+                "generate_fails_while_baking_existing_rig", "undo_generate_new_rig", "undo_generate_existing_rig"):
+        assert key in r
+    assert len(r["enable_disable_twice"]["cycle"]) == 5 and r["operator_runs_after_reenable"]["status"] == "FINISHED"
+
+    assimp = shutil.which("assimp")
+    if assimp is None:
+        pytest.skip("SKIPPED (FBX take names only): assimp not installed (apt-get install assimp-utils)")
+    fbx = r["fbx"]
+    for path in fbx["files"]:
+        count, names = _assimp_animations(assimp, path)
+        print(f"{os.path.basename(path)}: {count} take(s) {names}")
+        assert count == 1 and names == [fbx["action"]], (path, count, names)
+    assert fbx["action"] != fbx["other_action"] and fbx["action"].startswith("walk_seed")

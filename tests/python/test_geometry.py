@@ -100,3 +100,12 @@ def test_gaussian_smooth_and_smoothness():
     np.testing.assert_array_equal(vmdm.gaussian_smooth(x, 0.0), x)
     np.testing.assert_allclose(vmdm.gaussian_smooth(np.full((20, 2), 3.0), 4.0), 3.0)
     assert vmdm.smoothness(np.arange(30.0).reshape(10, 3), 1.0) == pytest.approx(1.0)
+
+
+def test_unknown_skeleton_names_are_refused_everywhere():
+    positions = np.zeros((2, 24, 3))
+    for call in (lambda: vmdm._core.ik(positions, skeleton="mixamo"), lambda: vmdm._core.ik(positions, "SMPL")):
+        with pytest.raises(ValueError, match="expected 'smpl24' or 'humanml22'"):
+            call()
+    # The valid names still work, and give the skeleton they name.
+    assert vmdm._core.ik(positions[:, :22], skeleton="humanml22")["poses"].shape[-2] == 22

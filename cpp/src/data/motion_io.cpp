@@ -11,14 +11,16 @@
 namespace vmdm {
 
 const Skeleton& motion_skeleton(int num_joints) {
-    if (num_joints == 24) return Skeleton::smpl24();
-    if (num_joints == 22) return Skeleton::humanml22();
-    throw std::invalid_argument("motion: expected 24 (SMPL) or 22 (HumanML3D) joints, got " + std::to_string(num_joints));
+    try {
+        return Skeleton::by_joint_count(num_joints);
+    } catch (const std::invalid_argument& e) {
+        throw std::invalid_argument(std::string("motion: ") + e.what());
+    }
 }
 
 std::string motion_skeleton_name(int num_joints) {
     motion_skeleton(num_joints);
-    return num_joints == 24 ? "smpl24" : "humanml22";
+    return Skeleton::name_for_joint_count(num_joints);
 }
 
 void check_motion(const Motion& m) {

@@ -249,7 +249,7 @@ ModelMeta ModelMeta::from_json(const nlohmann::json& j) {
 }
 
 const Skeleton& ModelMeta::skeleton_ref() const {
-    return skeleton == "humanml22" ? Skeleton::humanml22() : Skeleton::smpl24();
+    return Skeleton::by_name(skeleton);
 }
 
 int64_t ModelMeta::label_id(const std::string& field, const std::string& value) const {

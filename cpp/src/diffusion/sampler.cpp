@@ -31,7 +31,9 @@ void fill_standard_normal(float* out, int64_t n, at::Generator& generator) {
 }
 
 std::vector<int64_t> ddim_timesteps(int64_t T, int64_t steps) {
-    // `steps` timesteps evenly spread over [0, T-1], largest first.
+    // `steps` timesteps evenly spread over [0, T-1], largest first; always starting at T-1 (pure
+    // noise), so one step denoises from the top instead of evaluating t = 0 on noise.
+    if (steps == 1) return {T - 1};
     std::vector<int64_t> ts;
     for (int64_t i = 0; i < steps; ++i) {
         const int64_t t = static_cast<int64_t>(std::llround(static_cast<double>(T - 1) * (steps - 1 - i) / std::max<int64_t>(1, steps - 1)));

@@ -37,8 +37,8 @@ nlohmann::json TrainConfig::to_json() const {
 EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& fields_in) {
     EncodedData out;
     const int64_t N = data.num_windows, W = data.window, J = data.num_joints;
-    out.skeleton = J == 22 ? "humanml22" : "smpl24";
-    const auto& skel = J == 22 ? Skeleton::humanml22() : Skeleton::smpl24();
+    out.skeleton = Skeleton::name_for_joint_count(static_cast<int>(J));
+    const auto& skel = Skeleton::by_name(out.skeleton);
     auto fl = at::TensorOptions().dtype(at::kFloat);
     out.positions = at::from_blob(const_cast<float*>(data.positions.data()), {N, W, J, 3}, fl).clone();
     if (rep == Representation::JP) {
@@ -105,7 +105,12 @@ std::pair<at::Tensor, at::Tensor> feature_statistics(const at::Tensor& features,
     auto flat = train.flatten(0, 1).to(at::kDouble);
     auto mean = flat.mean(0);
     auto std = flat.std(0, /*unbiased=*/false);
-    std = at::where(std < 1e-4, at::ones_like(std), std);
+    // A relative floor: a near-constant feature (numerical noise around a fixed value) is scaled
+    // like a feature of 1% of the mean spread, not blown up to unit variance; an all-constant data
+    // set falls back to 1. (The mean, not the median: many constant dims must not pull it to 0.)
+    const double typical = std.mean().item<double>();
+    const double floor = typical > 0 ? 1e-2 * typical : 1.0;
+    std = at::where(std < floor, at::full_like(std, floor), std);
     return {mean.to(at::kFloat), std.to(at::kFloat)};
 }
 
@@ -134,13 +139,21 @@ std::map<std::string, at::Tensor> diffusion_loss(MotionModel& model, const at::T
         auto x0_hat = model.denormalize(s.predict_x0(objective, out, x_t, t));
         auto p_hat = positions_from_features(model.meta.representation, x0_hat, model.meta.skeleton_ref());
         const int64_t W = p_hat.size(1);
-        terms["pos"] = (p_hat - positions).square().sum(-1).mean();
+        // With eps, x0_hat = (x_t - sqrt(1 - ab) eps_hat) / sqrt(ab): near t = T its error is the eps
+        // error times ~2e4 and the geometric terms explode. Weighting each sample's terms by ab
+        // bounds them by (1 - ab) times the eps error. v and x0 predict x0 stably: unweighted.
+        at::Tensor geo_weight;
+        if (objective == Objective::Eps) geo_weight = s.alpha_bar_at(t, per_sample).to(per_sample.dtype());
+        auto geo_mean = [&](const at::Tensor& e) {  // (B, ...) -> scalar
+            return geo_weight.defined() ? (geo_weight * e.flatten(1).mean(1)).mean() : e.mean();
+        };
+        terms["pos"] = geo_mean((p_hat - positions).square().sum(-1));
         auto v_hat = p_hat.narrow(1, 1, W - 1) - p_hat.narrow(1, 0, W - 1);
         auto v = positions.narrow(1, 1, W - 1) - positions.narrow(1, 0, W - 1);
-        terms["vel"] = (v_hat - v).square().sum(-1).mean();
+        terms["vel"] = geo_mean((v_hat - v).square().sum(-1));
         auto feet = at::tensor({7, 8, 10, 11}, at::kLong).to(p_hat.device());
         auto foot_v = v_hat.index_select(2, feet) * contacts.narrow(1, 0, W - 1).unsqueeze(-1);
-        terms["foot"] = foot_v.square().sum(-1).mean();
+        terms["foot"] = geo_mean(foot_v.square().sum(-1));
         total = total + config.lambda_pos * terms["pos"] + config.lambda_vel * terms["vel"] + config.lambda_foot * terms["foot"];
     }
     terms["total"] = total;

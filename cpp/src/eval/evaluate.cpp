@@ -77,7 +77,7 @@ at::Tensor representation_features(const TrainingData& data, const at::Tensor& w
     const int64_t N = data.num_windows, W = data.window, J = data.num_joints;
     auto poses = at::from_blob(const_cast<float*>(data.poses.data()), {N, W, J, 3}, at::kFloat).index_select(0, windows);
     auto trans = at::from_blob(const_cast<float*>(data.trans.data()), {N, W, 3}, at::kFloat).index_select(0, windows);
-    return encode(rep, poses, trans, J == 22 ? Skeleton::humanml22() : Skeleton::smpl24());
+    return encode(rep, poses, trans, Skeleton::by_joint_count(static_cast<int>(J)));
 }
 }  // namespace
 

@@ -360,7 +360,7 @@ EvaluatorTrainResult train_evaluator(const TrainingData& data, const EvaluatorTr
     result.evaluator = std::make_unique<Evaluator>(net, mean, std);
     auto& ev = *result.evaluator;
     ev.heads = heads;
-    ev.skeleton = data.num_joints == 22 ? "humanml22" : "smpl24";
+    ev.skeleton = Skeleton::name_for_joint_count(static_cast<int>(data.num_joints));
     ev.num_joints = data.num_joints;
     ev.window = data.window;
     ev.fps = data.fps;

@@ -108,7 +108,8 @@ at::Tensor axis_angle_to_quaternion(const at::Tensor& aa) {
     auto th = at::sqrt(at::where(small, at::ones_like(th2), th2));
     auto w = at::where(small, 1.0 - th2 / 8.0 + th2 * th2 / 384.0, at::cos(th / 2.0));
     auto xyz = aa * (0.5 * sinc_from_squared(th2 / 4.0));
-    return at::cat({w, xyz}, -1);
+    auto q = at::cat({w, xyz}, -1);
+    return at::where(w < 0, -q, q);  // |angle| > pi gives cos(angle/2) < 0: the same rotation with w >= 0
 }
 
 at::Tensor quaternion_normalize(const at::Tensor& q) {

@@ -72,4 +72,20 @@ const Skeleton& Skeleton::humanml22() {
     return s;
 }
 
+const Skeleton& Skeleton::by_name(const std::string& name) {
+    if (name == "smpl24" || name == "smpl") return smpl24();
+    if (name == "humanml22" || name == "humanml3d") return humanml22();
+    throw std::invalid_argument("unknown skeleton '" + name + "'; expected 'smpl24' or 'humanml22'");
+}
+
+const Skeleton& Skeleton::by_joint_count(int num_joints) {
+    return by_name(name_for_joint_count(num_joints));
+}
+
+std::string Skeleton::name_for_joint_count(int num_joints) {
+    if (num_joints == 24) return "smpl24";
+    if (num_joints == 22) return "humanml22";
+    throw std::invalid_argument("expected 24 (SMPL-24) or 22 (HumanML3D-22) joints, got " + std::to_string(num_joints));
+}
+
 }  // namespace vmdm

@@ -100,8 +100,9 @@ struct EncodedData {
     std::string skeleton;
 };
 EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& label_fields);
-// Per-dimension mean and std over the training split; std below 1e-4 (constant dims such as the
-// zero padding of the root slot) is set to 1.
+// Per-dimension mean and std over the training split. The std has a relative floor, 1% of the
+// mean std over the dimensions, so near-constant dims (the zero padding of the root slot, joints
+// that barely move) are not blown up to unit-variance noise.
 std::pair<at::Tensor, at::Tensor> feature_statistics(const at::Tensor& features, const at::Tensor& split);
 
 }  // namespace vmdm

@@ -28,6 +28,12 @@ struct Skeleton {
     static const Skeleton& smpl24();
     // The 22-joint HumanML3D skeleton: SMPL-24 without the two hand joints.
     static const Skeleton& humanml22();
+    // The one lookup of the built-in skeletons: by name ("smpl24" or "smpl", "humanml22" or
+    // "humanml3d") or by joint count (24, 22). Anything else throws std::invalid_argument naming
+    // what is valid; nothing falls back to SMPL-24 silently.
+    static const Skeleton& by_name(const std::string& name);
+    static const Skeleton& by_joint_count(int num_joints);
+    static std::string name_for_joint_count(int num_joints);  // "smpl24" or "humanml22"
 };
 
 // Foot joints used for contact labels and the floor: left_ankle, right_ankle, left_foot, right_foot.

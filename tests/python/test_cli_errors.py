@@ -1,0 +1,311 @@
+"""Issue 13, CLI: every command, given missing or invalid arguments, exits non-zero with a message a
+person can act on (it names the option or file and what was expected), and never crashes.
+
+CASES is the table (docs/cli_errors.md is generated from it by `python3 tests/python/test_cli_errors.py
+--markdown`). Each row: id, the arguments (placeholders in braces are files made by the `files`
+fixture), the words the message must contain (case-insensitive), and what the row needs beyond the
+fixture files ("model": a tiny trained checkpoint, "data": prepared training data; both come from
+../shared and skip without it).
+"""
+import os
+import pathlib
+import re
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from conftest import run_vmdm  # noqa: E402
+
+# (id, args, words the message must contain, needs)
+CASES = [
+    # top level
+    ("no-command", [], ["subcommand"], ()),
+    ("unknown-command", ["frobnicate"], ["frobnicate"], ()),
+    # prepare
+    ("prepare-missing-required", ["prepare"], ["--source", "required"], ()),
+    ("prepare-bad-source", ["prepare", "--source", "nope", "--input", "{dir}", "--out", "{out_npz}"], ["--source", "nope"], ()),
+    ("prepare-missing-input", ["prepare", "--source", "bvh", "--input", "{missing}", "--out", "{out_npz}"],
+     ["{missing}"], ()),
+    ("prepare-empty-folder", ["prepare", "--source", "bvh", "--input", "{dir}", "--out", "{out_npz}", "--no-progress"],
+     ["{dir}"], ()),
+    ("prepare-fps-zero", ["prepare", "--source", "bvh", "--input", "{dir}", "--out", "{out_npz}", "--fps", "0"],
+     ["--fps"], ()),
+    ("prepare-fps-nan", ["prepare", "--source", "bvh", "--input", "{dir}", "--out", "{out_npz}", "--fps", "nan"],
+     ["--fps"], ()),
+    ("prepare-window-1", ["prepare", "--source", "bvh", "--input", "{dir}", "--out", "{out_npz}", "--window", "1"],
+     ["--window"], ()),
+    ("prepare-stride-text", ["prepare", "--source", "bvh", "--input", "{dir}", "--out", "{out_npz}", "--stride", "abc"],
+     ["--stride", "abc"], ()),
+    ("prepare-test-fraction-2", ["prepare", "--source", "bvh", "--input", "{dir}", "--out", "{out_npz}",
+                                 "--test-fraction", "2"], ["--test-fraction"], ()),
+    ("prepare-bad-preset", ["prepare", "--source", "bvh", "--input", "{bvh_dir}", "--out", "{out_npz}",
+                            "--preset", "nopreset", "--no-progress"], ["nopreset"], ()),
+    ("prepare-bad-labels-json", ["prepare", "--source", "bvh", "--input", "{bvh_dir}", "--out", "{out_npz}",
+                                 "--labels", "{text}", "--no-progress"], ["--labels"], ()),
+    ("prepare-unwritable-out", ["prepare", "--source", "bvh", "--input", "{bvh_dir}", "--out", "{unwritable}",
+                                "--no-progress"], ["{unwritable}"], ()),
+    # merge
+    ("merge-no-inputs", ["merge", "--out", "{out_npz}"], ["inputs", "required"], ()),
+    ("merge-missing-file", ["merge", "{missing}", "--out", "{out_npz}"], ["{missing}"], ()),
+    ("merge-text-file", ["merge", "{text}", "{text}", "--out", "{out_npz}"], ["{text}"], ()),
+    ("merge-wrong-npz", ["merge", "{other_npz}", "{other_npz}", "--out", "{out_npz}"], ["{other_npz}"], ()),
+    ("merge-directory", ["merge", "{dir}", "--out", "{out_npz}"], ["{dir}"], ()),
+    # info
+    ("info-missing-arg", ["info"], ["FILE", "required"], ()),
+    ("info-missing-file", ["info", "{missing}"], ["{missing}"], ()),
+    ("info-directory", ["info", "{dir}"], ["{dir}"], ()),
+    ("info-text-file", ["info", "{text}"], ["{text}"], ()),
+    ("info-truncated-npz", ["info", "{truncated_npz}"], ["{truncated_npz}"], ()),
+    ("info-fake-pt", ["info", "{fake_pt}"], ["{fake_pt}"], ()),
+    ("info-fake-bvh", ["info", "{fake_bvh}"], ["{fake_bvh}"], ()),
+    # train
+    ("train-missing-required", ["train"], ["--data", "required"], ()),
+    ("train-missing-data", ["train", "--data", "{missing}", "--out", "{out_dir}"], ["--data", "{missing}"], ()),
+    ("train-data-directory", ["train", "--data", "{dir}", "--out", "{out_dir}"], ["--data", "{dir}"], ()),
+    ("train-data-text", ["train", "--data", "{text}", "--out", "{out_dir}", "--no-progress"], ["{text}"], ()),
+    ("train-data-wrong-npz", ["train", "--data", "{other_npz}", "--out", "{out_dir}", "--no-progress"],
+     ["{other_npz}"], ()),
+    ("train-steps-negative", ["train", "--data", "{data}", "--out", "{out_dir}", "--steps", "-1"], ["--steps"], ("data",)),
+    ("train-steps-zero", ["train", "--data", "{data}", "--out", "{out_dir}", "--steps", "0"], ["--steps"], ("data",)),
+    ("train-batch-zero", ["train", "--data", "{data}", "--out", "{out_dir}", "--batch", "0"], ["--batch"], ("data",)),
+    ("train-lr-nan", ["train", "--data", "{data}", "--out", "{out_dir}", "--lr", "nan"], ["--lr"], ("data",)),
+    ("train-lr-negative", ["train", "--data", "{data}", "--out", "{out_dir}", "--lr", "-0.1"], ["--lr"], ("data",)),
+    ("train-cond-dropout-2", ["train", "--data", "{data}", "--out", "{out_dir}", "--cond-dropout", "2"],
+     ["--cond-dropout"], ("data",)),
+    ("train-bad-rep", ["train", "--data", "{data}", "--out", "{out_dir}", "--rep", "xyz", "--no-progress"],
+     ["xyz"], ("data",)),
+    ("train-bad-objective", ["train", "--data", "{data}", "--out", "{out_dir}", "--objective", "foo", "--no-progress"],
+     ["foo"], ("data",)),
+    ("train-bad-preset", ["train", "--data", "{data}", "--out", "{out_dir}", "--preset", "huge", "--no-progress"],
+     ["huge"], ("data",)),
+    ("train-unknown-label-field", ["train", "--data", "{data}", "--out", "{out_dir}", "--labels", "mood",
+                                   "--no-progress"], ["mood"], ("data",)),
+    ("train-bad-precision", ["train", "--data", "{data}", "--out", "{out_dir}", "--precision", "fp8"],
+     ["--precision", "fp8"], ("data",)),
+    ("train-bad-device", ["train", "--data", "{data}", "--out", "{out_dir}", "--device", "tpu", "--no-progress"],
+     ["tpu"], ("data",)),
+    ("train-out-is-file", ["train", "--data", "{data}", "--out", "{text}", "--steps", "1", "--no-progress"],
+     ["{text}"], ("data",)),
+    ("train-resume-nothing", ["train", "--data", "{data}", "--out", "{out_dir}", "--resume", "--no-progress"],
+     ["--resume"], ("data",)),
+    # sample
+    ("sample-missing-required", ["sample"], ["--model", "required"], ()),
+    ("sample-missing-model", ["sample", "--model", "{missing}", "--out", "{out_npz}"], ["--model", "{missing}"], ()),
+    ("sample-model-directory", ["sample", "--model", "{dir}", "--out", "{out_npz}"], ["--model", "{dir}"], ()),
+    ("sample-fake-model", ["sample", "--model", "{fake_pt}", "--out", "{out_npz}", "--no-progress"], ["{fake_pt}"], ()),
+    ("sample-npz-as-model", ["sample", "--model", "{other_npz}", "--out", "{out_npz}", "--no-progress"],
+     ["{other_npz}"], ()),
+    ("sample-num-zero", ["sample", "--model", "{model}", "--out", "{out_npz}", "--num", "0"], ["--num"], ("model",)),
+    ("sample-num-negative", ["sample", "--model", "{model}", "--out", "{out_npz}", "--num", "-3"], ["--num"], ("model",)),
+    ("sample-steps-negative", ["sample", "--model", "{model}", "--out", "{out_npz}", "--steps", "-1"],
+     ["--steps"], ("model",)),
+    ("sample-steps-zero", ["sample", "--model", "{model}", "--out", "{out_npz}", "--steps", "0"], ["--steps"], ("model",)),
+    ("sample-steps-text", ["sample", "--model", "{model}", "--out", "{out_npz}", "--steps", "many"],
+     ["--steps", "many"], ("model",)),
+    ("sample-guidance-nan", ["sample", "--model", "{model}", "--out", "{out_npz}", "--guidance", "nan"],
+     ["--guidance"], ("model",)),
+    ("sample-guidance-inf", ["sample", "--model", "{model}", "--out", "{out_npz}", "--guidance", "inf"],
+     ["--guidance"], ("model",)),
+    ("sample-eta-nan", ["sample", "--model", "{model}", "--out", "{out_npz}", "--eta", "nan"], ["--eta"], ("model",)),
+    ("sample-smooth-negative", ["sample", "--model", "{model}", "--out", "{out_npz}", "--smooth", "-1"],
+     ["--smooth"], ("model",)),
+    ("sample-frames-zero", ["sample", "--model", "{model}", "--out", "{out_npz}", "--frames", "0"],
+     ["--frames"], ("model",)),
+    ("sample-overlap-negative", ["sample", "--model", "{model}", "--out", "{out_npz}", "--overlap", "-2",
+                                 "--frames", "200", "--no-progress"], ["--overlap"], ("model",)),
+    ("sample-resample-zero", ["sample", "--model", "{model}", "--out", "{out_npz}", "--resample", "0"],
+     ["--resample"], ("model",)),
+    ("sample-bad-sampler", ["sample", "--model", "{model}", "--out", "{out_npz}", "--sampler", "euler", "--no-progress"],
+     ["euler"], ("model",)),
+    ("sample-unknown-label-value", ["sample", "--model", "{model}", "--out", "{out_npz}", "--label", "content=moonwalk",
+                                    "--no-progress"], ["moonwalk"], ("model",)),
+    ("sample-unknown-label-field", ["sample", "--model", "{model}", "--out", "{out_npz}", "--label", "mood=happy",
+                                    "--no-progress"], ["mood"], ("model",)),
+    ("sample-label-no-equals", ["sample", "--model", "{model}", "--out", "{out_npz}", "--label", "walk",
+                                "--no-progress"], ["walk"], ("model",)),
+    ("sample-bad-schedule", ["sample", "--model", "{model}", "--out", "{out_npz}", "--schedule", "x:content=walk",
+                             "--no-progress"], ["x:content=walk"], ("model",)),
+    ("sample-bad-key-frames", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keyframes", "{text}",
+                               "--key-frames", "a,b", "--no-progress"], ["--key-frames"], ("model",)),
+    ("sample-keyframes-missing", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keyframes", "{missing}",
+                                  "--no-progress"], ["{missing}"], ("model",)),
+    ("sample-path-missing", ["sample", "--model", "{model}", "--out", "{out_npz}", "--path", "{missing}",
+                             "--no-progress"], ["--path", "{missing}"], ("model",)),
+    ("sample-path-not-numbers", ["sample", "--model", "{model}", "--out", "{out_npz}", "--path", "{text}",
+                                 "--no-progress"], ["--path"], ("model",)),
+    ("sample-keep-joints-bad", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keep-joints", "nose",
+                                "--source", "{bvh}", "--no-progress"], ["nose"], ("model",)),
+    ("sample-keep-joints-no-source", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keep-joints", "legs",
+                                      "--no-progress"], ["--source"], ("model",)),
+    ("sample-bad-out-extension", ["sample", "--model", "{model}", "--out", "{out_txt}", "--no-progress"],
+     ["--out"], ("model",)),
+    ("sample-unwritable-out", ["sample", "--model", "{model}", "--out", "{unwritable}", "--steps", "2",
+                               "--no-progress"], ["{unwritable}"], ("model",)),
+    ("sample-out-directory", ["sample", "--model", "{model}", "--out", "{dir}", "--steps", "2", "--no-progress"],
+     ["{dir}"], ("model",)),
+    ("sample-bad-device", ["sample", "--model", "{model}", "--out", "{out_npz}", "--device", "tpu", "--no-progress"],
+     ["tpu"], ("model",)),
+    # train-evaluator
+    ("train-evaluator-missing-required", ["train-evaluator"], ["--data", "required"], ()),
+    ("train-evaluator-missing-data", ["train-evaluator", "--data", "{missing}", "--out", "{out_pt}"],
+     ["--data", "{missing}"], ()),
+    ("train-evaluator-wrong-npz", ["train-evaluator", "--data", "{other_npz}", "--out", "{out_pt}", "--quiet"],
+     ["{other_npz}"], ()),
+    ("train-evaluator-steps-zero", ["train-evaluator", "--data", "{data}", "--out", "{out_pt}", "--steps", "0"],
+     ["--steps"], ("data",)),
+    ("train-evaluator-batch-negative", ["train-evaluator", "--data", "{data}", "--out", "{out_pt}", "--batch", "-4"],
+     ["--batch"], ("data",)),
+    ("train-evaluator-dropout-2", ["train-evaluator", "--data", "{data}", "--out", "{out_pt}", "--dropout", "2"],
+     ["--dropout"], ("data",)),
+    ("train-evaluator-unknown-head", ["train-evaluator", "--data", "{data}", "--out", "{out_pt}", "--heads", "mood",
+                                      "--quiet"], ["mood"], ("data",)),
+    # eval
+    ("eval-missing-required", ["eval"], ["--model", "required"], ()),
+    ("eval-missing-evaluator", ["eval", "--model", "{model}", "--evaluator", "{missing}", "--data", "{data}"],
+     ["--evaluator", "{missing}"], ("model", "data")),
+    ("eval-fake-evaluator", ["eval", "--model", "{model}", "--evaluator", "{fake_pt}", "--data", "{data}",
+                             "--no-progress"], ["{fake_pt}"], ("model", "data")),
+    ("eval-model-as-evaluator", ["eval", "--model", "{model}", "--evaluator", "{model}", "--data", "{data}",
+                                 "--no-progress"], ["{model}"], ("model", "data")),
+    ("eval-num-zero", ["eval", "--model", "{model}", "--evaluator", "{fake_pt}", "--data", "{data}", "--num", "0"],
+     ["--num"], ("model", "data")),
+    ("eval-k-zero", ["eval", "--model", "{model}", "--evaluator", "{fake_pt}", "--data", "{data}", "--k", "0"],
+     ["--k"], ("model", "data")),
+    ("eval-guidance-nan", ["eval", "--model", "{model}", "--evaluator", "{fake_pt}", "--data", "{data}",
+                           "--guidance", "nan"], ["--guidance"], ("model", "data")),
+    # retarget
+    ("retarget-missing-required", ["retarget"], ["--input", "required"], ()),
+    ("retarget-missing-input", ["retarget", "--input", "{missing}", "--preset", "generic", "--out", "{out_npz}"],
+     ["--input", "{missing}"], ()),
+    ("retarget-fake-bvh", ["retarget", "--input", "{fake_bvh}", "--preset", "generic", "--out", "{out_npz}"],
+     ["{fake_bvh}"], ()),
+    ("retarget-text-input", ["retarget", "--input", "{text}", "--preset", "generic", "--out", "{out_npz}"],
+     ["{text}"], ()),
+    ("retarget-bad-preset", ["retarget", "--input", "{bvh}", "--preset", "nopreset", "--out", "{out_npz}"],
+     ["nopreset"], ()),
+    ("retarget-preset-not-json", ["retarget", "--input", "{bvh}", "--preset", "{text_json}", "--out", "{out_npz}"],
+     ["{text_json}"], ()),
+    ("retarget-length-scale-zero", ["retarget", "--input", "{bvh}", "--preset", "generic", "--out", "{out_npz}",
+                                    "--length-scale", "0"], ["length"], ()),
+    ("retarget-length-scale-nan", ["retarget", "--input", "{bvh}", "--preset", "generic", "--out", "{out_npz}",
+                                   "--length-scale", "nan"], ["length"], ()),
+    ("retarget-bad-out-extension", ["retarget", "--input", "{bvh}", "--preset", "generic", "--out", "{out_txt}"],
+     ["--out"], ()),
+    ("retarget-unwritable-out", ["retarget", "--input", "{bvh}", "--preset", "generic", "--out", "{unwritable}"],
+     ["{unwritable}"], ()),
+    ("retarget-out-directory", ["retarget", "--input", "{bvh}", "--preset", "generic", "--out", "{dir}"],
+     ["{dir}"], ()),
+    # bench
+    ("bench-no-subcommand", ["bench"], ["subcommand"], ()),
+    ("bench-unknown-subcommand", ["bench", "gpu"], ["gpu"], ()),
+    # export
+    ("export-missing-required", ["export"], ["--model", "required"], ()),
+    ("export-missing-model", ["export", "--model", "{missing}", "--out", "{out_pt}"], ["--model", "{missing}"], ()),
+    ("export-fake-model", ["export", "--model", "{fake_pt}", "--out", "{out_pt}"], ["{fake_pt}"], ()),
+    ("export-unwritable-out", ["export", "--model", "{model}", "--out", "{unwritable}"], ["{unwritable}"], ("model",)),
+    ("export-out-directory", ["export", "--model", "{model}", "--out", "{dir}"], ["{dir}"], ("model",)),
+]
+
+# Signs of a crash rather than an error message.
+CRASH_SIGNS = ["terminate called", "Aborted", "Segmentation fault", "core dumped", "Traceback (most recent call last)",
+               "what():", "Exception raised from", "frame #0"]
+
+
+@pytest.fixture(scope="session")
+def files(tmp_path_factory):
+    return make_files(tmp_path_factory.mktemp("cli_errors"))
+
+
+def make_files(d):
+    """Files of the wrong kind, missing paths and unwritable outputs for the CASES placeholders, in folder d."""
+    d = pathlib.Path(d)
+    (d / "empty_dir").mkdir()
+    text = d / "notes.txt"
+    text.write_text("this is not a motion file\n1 2 three\n")
+    (d / "preset.json").write_text("{not json")
+    (d / "fake.pt").write_bytes(b"PK\x03\x04 definitely not a checkpoint" * 4)
+    (d / "fake.bvh").write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
+    np.savez(d / "other.npz", weights=np.arange(12.0).reshape(3, 4))
+    good = (d / "other.npz").read_bytes()
+    (d / "truncated.npz").write_bytes(good[: len(good) // 2])
+    bvh_dir = d / "bvh"
+    bvh_dir.mkdir()
+    from vmdm import _core
+    F = 40
+    poses = np.zeros((F, 24, 3))
+    poses[:, 1, 0] = np.linspace(-0.5, 0.5, F)
+    trans = np.zeros((F, 3))
+    trans[:, 1] = 0.9
+    trans[:, 2] = np.linspace(0, 1, F)
+    _core.write_bvh(str(bvh_dir / "walk.bvh"), poses, trans, 30.0)
+    # Root may write anywhere, so "unwritable" is a path below a regular file.
+    return {
+        "dir": str(d / "empty_dir"), "text": str(text), "text_json": str(d / "preset.json"),
+        "fake_pt": str(d / "fake.pt"), "fake_bvh": str(d / "fake.bvh"), "other_npz": str(d / "other.npz"),
+        "truncated_npz": str(d / "truncated.npz"), "bvh": str(bvh_dir / "walk.bvh"), "bvh_dir": str(bvh_dir),
+        "missing": str(d / "does_not_exist.npz"), "unwritable": str(text) + "/out.npz",
+        "out_npz": str(d / "out" / "result.npz"), "out_txt": str(d / "result.txt"), "out_pt": str(d / "out.pt"),
+        "out_dir": str(d / "run"),
+    }
+
+
+def fill(args, values):
+    return [re.sub(r"\{(\w+)\}", lambda m: values[m.group(1)], a) for a in args]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_cli_error(case, files, request):
+    name, args, words, needs = case
+    values = dict(files)
+    if "model" in needs:
+        values["model"] = str(request.getfixturevalue("tiny_model"))
+    if "data" in needs:
+        values["data"] = str(request.getfixturevalue("bandai_data"))
+    p = run_vmdm(*fill(args, values), check=False, timeout=300)
+    out = p.stdout + p.stderr
+    assert p.returncode > 0, f"{name}: exit code {p.returncode} (expected an error exit, not success or a signal):\n{out}"
+    for sign in CRASH_SIGNS:
+        assert sign not in out, f"{name}: looks like a crash ({sign!r}):\n{out}"
+    for w in fill(words, values):
+        assert w.lower() in out.lower(), f"{name}: the message does not name {w!r}:\n{out}"
+    # Nothing was written where the command failed.
+    assert not os.path.exists(values["out_npz"]) and not os.path.exists(values["out_pt"])
+
+
+def markdown(rows):
+    """The table for docs/cli_errors.md: rows of (id, command line, exit code, message)."""
+    lines = ["| case | command | exit | message |", "|---|---|---|---|"]
+    for name, cmd, rc, msg in rows:
+        msg = msg.replace("|", "\\|").replace("\n", " ")
+        lines.append(f"| {name} | `{cmd}` | {rc} | {msg} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__" and "--markdown" in sys.argv:
+    # Runs every case whose inputs exist (model/data: --model PATH --data PATH) and prints the table.
+    import tempfile
+
+    argv = sys.argv
+    extra = {}
+    for key in ("model", "data"):
+        if f"--{key}" in argv:
+            extra[key] = argv[argv.index(f"--{key}") + 1]
+
+    with tempfile.TemporaryDirectory() as tmp:
+        values = make_files(tmp)
+        values.update(extra)
+        rows = []
+        for name, args, words, needs in CASES:
+            if any(n not in values for n in needs):
+                continue
+            a = fill(args, values)
+            p = run_vmdm(*a, check=False, timeout=300)
+            msg = (p.stderr.strip() or p.stdout.strip()).splitlines()
+            msg = " / ".join(line for line in msg if line.strip())[:300].replace(tmp, "$TMP")
+            cmd = " ".join(["vmdm", *a]).replace(tmp, "$TMP")
+            for k, v in extra.items():
+                cmd, msg = cmd.replace(v, k.upper()), msg.replace(v, k.upper())
+            rows.append((name, cmd, p.returncode, msg))
+        sys.stdout.write(markdown(rows))
