@@ -3,6 +3,8 @@
 #pragma once
 #include <CLI/CLI.hpp>
 
+#include <cmath>
+#include <limits>
 #include <string>
 
 namespace vmdm::cli {
@@ -17,6 +19,29 @@ void add_train_evaluator_command(CLI::App& app);
 void add_eval_command(CLI::App& app);
 void add_export_command(CLI::App& app);
 void add_merge_command(CLI::App& app);
+
+// A number option that must be finite and within [lo, hi] (CLI11's own range checks let NaN
+// through): `--steps -1` and `--guidance nan` fail at parse time with
+// "--steps: expected a finite number >= 1, got -1".
+inline CLI::Validator number_in(double lo, double hi = std::numeric_limits<double>::infinity(), bool lo_open = false) {
+    std::string want = "a finite number";
+    if (std::isfinite(lo) && std::isfinite(hi)) want += " in " + std::string(lo_open ? "(" : "[") + CLI::detail::to_string(lo) + ", " + CLI::detail::to_string(hi) + "]";
+    else if (std::isfinite(lo)) want += (lo_open ? " > " : " >= ") + CLI::detail::to_string(lo);
+    return CLI::Validator(
+        [=](std::string& text) -> std::string {
+            double v = 0;
+            try {
+                size_t used = 0;
+                v = std::stod(text, &used);
+                if (used != text.size()) return "expected " + want + ", got '" + text + "'";
+            } catch (const std::exception&) {
+                return "expected " + want + ", got '" + text + "'";
+            }
+            if (!std::isfinite(v) || v < lo || v > hi || (lo_open && v == lo)) return "expected " + want + ", got " + text;
+            return {};
+        },
+        want);
+}
 
 // The command line as typed (for the files' metadata).
 const std::string& command_line();

@@ -32,20 +32,20 @@ void add_eval_command(CLI::App& app) {
     cmd->add_option("--model", a->model, "model checkpoint (.pt)")->required()->check(CLI::ExistingFile);
     cmd->add_option("--evaluator", a->evaluator, "evaluator from `vmdm train-evaluator`")->required()->check(CLI::ExistingFile);
     cmd->add_option("--data", a->data, "training-data .npz (its test split is the reference)")->required()->check(CLI::ExistingFile);
-    cmd->add_option("--num", a->config.num, "generated motions")->capture_default_str();
+    cmd->add_option("--num", a->config.num, "generated motions")->capture_default_str()->check(number_in(1));
     cmd->add_option("--sampler", a->config.sample.sampler, "ddpm (1000 steps) or ddim")->capture_default_str();
-    cmd->add_option("--steps", a->config.sample.steps, "DDIM steps")->capture_default_str();
-    cmd->add_option("--eta", a->config.sample.eta, "DDIM eta")->capture_default_str();
-    cmd->add_option("--guidance", a->config.sample.guidance, "classifier-free guidance scale")->capture_default_str();
-    cmd->add_option("--smooth", a->config.sample.smooth_sigma, "Gaussian filter sigma in frames (0 = off)")->capture_default_str();
+    cmd->add_option("--steps", a->config.sample.steps, "DDIM steps")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--eta", a->config.sample.eta, "DDIM eta")->capture_default_str()->check(number_in(0));
+    cmd->add_option("--guidance", a->config.sample.guidance, "classifier-free guidance scale")->capture_default_str()->check(number_in(-1e6, 1e6));
+    cmd->add_option("--smooth", a->config.sample.smooth_sigma, "Gaussian filter sigma in frames (0 = off)")->capture_default_str()->check(number_in(0, 1e4));
     cmd->add_option("--seed", a->config.sample.seed, "sampling seed (chunk c uses seed + c)")->capture_default_str();
     cmd->add_option("--metric-seed", a->config.seed, "seed of the label draws and of the metrics' random subsets")->capture_default_str();
-    cmd->add_option("--batch", a->config.batch, "motions per sampler call")->capture_default_str();
-    cmd->add_option("--kid-subsets", a->config.kid_subsets, "KID: number of subset pairs averaged (1 with --kid-subset-size 0: full sets)")->capture_default_str();
+    cmd->add_option("--batch", a->config.batch, "motions per sampler call")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--kid-subsets", a->config.kid_subsets, "KID: number of subset pairs averaged (1 with --kid-subset-size 0: full sets)")->capture_default_str()->check(number_in(1));
     cmd->add_option("--kid-subset-size", a->config.kid_subset_size, "KID: rows per subset (capped at the smaller set)")->capture_default_str();
-    cmd->add_option("--k", a->config.k, "precision/recall: k of the k-NN radii")->capture_default_str();
-    cmd->add_option("--diversity-size", a->config.diversity_size, "diversity: subset size S_d")->capture_default_str();
-    cmd->add_option("--alpha", a->config.smoothness_alpha, "smoothness sensitivity alpha (eq. 16)")->capture_default_str();
+    cmd->add_option("--k", a->config.k, "precision/recall: k of the k-NN radii")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--diversity-size", a->config.diversity_size, "diversity: subset size S_d")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--alpha", a->config.smoothness_alpha, "smoothness sensitivity alpha (eq. 16)")->capture_default_str()->check(number_in(0, 1e30, true));
     cmd->add_option("--contact-height", a->config.contact.max_height, "foot skating: a toe in contact is lower than this above the floor, m")
         ->capture_default_str();
     cmd->add_option("--contact-vertical-speed", a->config.contact.max_vertical_speed,

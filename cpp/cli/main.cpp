@@ -1,6 +1,8 @@
 // vmdm: the command-line front end of the vMDM library (SPEC §7).
 #include <unistd.h>
 
+#include <c10/util/Exception.h>
+
 #include <climits>
 #include <iostream>
 
@@ -50,10 +52,34 @@ int main(int argc, char** argv) {
     vmdm::cli::add_retarget_command(app);
     vmdm::cli::add_bench_command(app);
     vmdm::cli::add_export_command(app);
+    // A word where a (sub)command is expected that names none: say so, and list the commands
+    // (CLI11 alone answers "A subcommand is required").
+    {
+        CLI::App* level = &app;
+        for (int i = 1; i < argc && level && !level->get_subcommands({}).empty(); ++i) {
+            std::string word = argv[i];
+            if (word.empty() || word[0] == '-') break;
+            CLI::App* sub = nullptr;
+            try {
+                sub = level->get_subcommand(word);
+            } catch (const CLI::OptionNotFound&) {
+                std::string names;
+                for (auto* c : level->get_subcommands({})) names += (names.empty() ? "" : ", ") + c->get_name();
+                std::string where = level == &app ? "vmdm" : "vmdm " + level->get_name();
+                std::cerr << where << ": error: unknown command '" << word << "'; expected one of: " << names << "\n";
+                return 2;
+            }
+            level = sub;
+        }
+    }
     try {
         app.parse(argc, argv);  // subcommand callbacks run here
     } catch (const CLI::ParseError& e) {
         return app.exit(e);
+    } catch (const c10::Error& e) {  // LibTorch: its message without the C++ backtrace
+        std::string cmd = app.get_subcommands().empty() ? "vmdm" : "vmdm " + app.get_subcommands()[0]->get_name();
+        std::cerr << cmd << ": error: " << e.what_without_backtrace() << "\n";
+        return 1;
     } catch (const std::exception& e) {
         std::string cmd = app.get_subcommands().empty() ? "vmdm" : "vmdm " + app.get_subcommands()[0]->get_name();
         std::cerr << cmd << ": error: " << e.what() << "\n";

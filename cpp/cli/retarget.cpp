@@ -31,7 +31,7 @@ void add_retarget_command(CLI::App& app) {
     cmd->add_option("--asf", a->asf, "skeleton .asf for an .amc input")->check(CLI::ExistingFile);
     cmd->add_option("--preset", a->preset, "joint-map preset name or .json")->required();
     cmd->add_option("--out", a->out, "output .npz (motion file) or .bvh (SMPL skeleton)")->required();
-    cmd->add_option("--length-scale", a->length_scale, "BVH: metres per file unit (default: detect cm/m/mm)");
+    cmd->add_option("--length-scale", a->length_scale, "BVH: metres per file unit (default: detect cm/m/mm)")->check(number_in(0, 1e6, true));
     cmd->callback([a] {
         configure_runtime();
         const auto ext = fs::path(a->out).extension().string();

@@ -160,20 +160,20 @@ void add_sample_command(CLI::App& app) {
         "Example: vmdm sample --model runs/jp_v/checkpoint.pt --out walk.bvh --label content=walk --label style=tired");
     cmd->add_option("--model", a->model, "checkpoint (.pt)")->required()->check(CLI::ExistingFile);
     cmd->add_option("--out", a->out, "output .npz or .bvh")->required();
-    cmd->add_option("--num", a->config.num, "number of motions")->capture_default_str();
+    cmd->add_option("--num", a->config.num, "number of motions")->capture_default_str()->check(number_in(1));
     cmd->add_option("--sampler", a->config.sampler, "ddpm (1000 steps) or ddim")->capture_default_str();
-    cmd->add_option("--steps", a->config.steps, "DDIM steps")->capture_default_str();
-    cmd->add_option("--eta", a->config.eta, "DDIM eta (0 deterministic, 1 = DDPM-like)")->capture_default_str();
+    cmd->add_option("--steps", a->config.steps, "DDIM steps")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--eta", a->config.eta, "DDIM eta (0 deterministic, 1 = DDPM-like)")->capture_default_str()->check(number_in(0));
     cmd->add_option("--label", a->labels, "label as field=value (repeatable), e.g. --label content=walk");
-    cmd->add_option("--guidance", a->config.guidance, "classifier-free guidance scale (1 = conditional only)")->capture_default_str();
+    cmd->add_option("--guidance", a->config.guidance, "classifier-free guidance scale (1 = conditional only)")->capture_default_str()->check(number_in(-1e6, 1e6));
     cmd->add_option("--seed", a->config.seed, "random seed (same seed, same motions)")->capture_default_str();
-    cmd->add_option("--smooth", a->config.smooth_sigma, "Gaussian filter sigma in frames (0 = off)")->capture_default_str();
+    cmd->add_option("--smooth", a->config.smooth_sigma, "Gaussian filter sigma in frames (0 = off)")->capture_default_str()->check(number_in(0, 1e4));
     cmd->add_option("--frames", a->config.frames,
-                    "frames per motion (default: the model's window; longer motions are made window by window)");
+                    "frames per motion (default: the model's window; longer motions are made window by window)")->check(number_in(1));
     cmd->add_option("--schedule", a->schedule, "labels along the motion: FRAME:field=value[;field=value],... (see below)");
-    cmd->add_option("--overlap", a->overlap, "frames each window continues from the previous one")->capture_default_str();
+    cmd->add_option("--overlap", a->overlap, "frames each window continues from the previous one")->capture_default_str()->check(number_in(0));
     cmd->add_option("--resample", a->resample, "with control: each sampler step taken this many times (RePaint), so known values reach the rest")
-        ->capture_default_str();
+        ->capture_default_str()->check(number_in(1));
     cmd->add_option("--keyframes", a->keyframes, "motion whose poses at --key-frames are kept (.npz motion or samples, .bvh)");
     cmd->add_option("--key-frames", a->key_frames, "frames of --keyframes that are keys, e.g. 0,45,90 (default: its first and last)");
     cmd->add_option("--path", a->path, "root path on the floor: .npy (F, 2) x,z per frame, or text lines 'frame x z'");

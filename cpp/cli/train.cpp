@@ -1,5 +1,6 @@
 // vmdm train: fit vMDM (v) or MDM (x0) on prepared training data. See vmdm/diffusion/trainer.h.
 #include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <iostream>
 #include <memory>
@@ -36,27 +37,27 @@ void add_train_command(CLI::App& app) {
     cmd->add_option("--objective", c->objective, "v (vMDM), x0 (MDM) or eps")->capture_default_str();
     cmd->add_option("--weighting", c->weighting, "loss weight per timestep: paper (alpha_bar for v), none, min-snr")->capture_default_str();
     cmd->add_flag("--no-geo-loss", *no_geo, "train without the position, velocity and foot-contact losses (paper's w/o L_g)");
-    cmd->add_option("--lambda-pos", c->lambda_pos, "weight of the position loss")->capture_default_str();
-    cmd->add_option("--lambda-vel", c->lambda_vel, "weight of the velocity loss")->capture_default_str();
-    cmd->add_option("--lambda-foot", c->lambda_foot, "weight of the foot-contact loss")->capture_default_str();
+    cmd->add_option("--lambda-pos", c->lambda_pos, "weight of the position loss")->capture_default_str()->check(number_in(0));
+    cmd->add_option("--lambda-vel", c->lambda_vel, "weight of the velocity loss")->capture_default_str()->check(number_in(0));
+    cmd->add_option("--lambda-foot", c->lambda_foot, "weight of the foot-contact loss")->capture_default_str()->check(number_in(0));
     cmd->add_option("--preset", c->preset, "network size: paper (512/8/1024/4), cpu (256/4/512/4), tiny")->capture_default_str();
     cmd->add_option("--latent", c->latent, "override the latent size");
     cmd->add_option("--layers", c->layers, "override the number of Transformer layers");
     cmd->add_option("--ffn", c->ffn, "override the feed-forward size");
     cmd->add_option("--heads", c->heads, "override the number of attention heads");
-    cmd->add_option("--dropout", c->dropout, "override the dropout (default 0.1)");
-    cmd->add_option("--steps", c->steps, "total optimizer steps")->capture_default_str();
-    cmd->add_option("--batch", c->batch, "windows per batch")->capture_default_str();
-    cmd->add_option("--lr", c->lr, "Adam learning rate")->capture_default_str();
+    cmd->add_option("--dropout", c->dropout, "override the dropout (default 0.1)")->check(number_in(0, 1));
+    cmd->add_option("--steps", c->steps, "total optimizer steps")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--batch", c->batch, "windows per batch")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--lr", c->lr, "Adam learning rate")->capture_default_str()->check(number_in(0, 1e30, true));
     cmd->add_option("--lr-final", c->lr_final, "decay the learning rate linearly to this value (default: constant, as the paper)");
     cmd->add_option("--seed", c->seed, "seed of initial weights, batches and noise")->capture_default_str();
-    cmd->add_option("--cond-dropout", c->cond_dropout, "probability of dropping all labels together (classifier-free guidance)")->capture_default_str();
+    cmd->add_option("--cond-dropout", c->cond_dropout, "probability of dropping all labels together (classifier-free guidance)")->capture_default_str()->check(number_in(0, 1));
     cmd->add_option("--field-dropout", c->field_dropout,
                     "probability of dropping each label field on its own (partial labels such as style without content)")
-        ->capture_default_str();
+        ->capture_default_str()->check(number_in(0, 1));
     cmd->add_option("--labels", *labels, "comma-separated label fields to condition on (default: all in the data; 'none': unconditional)");
     cmd->add_option("--max-windows", c->max_windows, "use only the first N training windows");
-    cmd->add_option("--checkpoint-every", c->checkpoint_every, "steps between checkpoints (0: only at the end)")->capture_default_str();
+    cmd->add_option("--checkpoint-every", c->checkpoint_every, "steps between checkpoints (0: only at the end)")->capture_default_str()->check(number_in(0));
     cmd->add_option("--precision", c->precision,
                     "fp32, or bf16: matrix products in bfloat16 with fp32 master weights and accumulation (autocast)")
         ->check(CLI::IsMember({"fp32", "bf16"}))
@@ -91,6 +92,9 @@ void add_train_command(CLI::App& app) {
             c->label_fields.push_back(rest.substr(0, comma));
             rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
         }
+        if (c->resume && !std::filesystem::is_regular_file(std::filesystem::path(c->out_dir) / "checkpoint.pt"))
+            throw std::invalid_argument("--resume: no checkpoint to continue in --out " + c->out_dir +
+                                        " (expected " + c->out_dir + "/checkpoint.pt; leave out --resume to start a new run)");
         auto r = train(*c);
         if (!stats_json->empty()) {
             nlohmann::json j = {{"steps_done", r.steps_done}, {"steps_per_second", r.steps_per_second}, {"distributed", r.distributed}};

@@ -34,13 +34,13 @@ void add_train_evaluator_command(CLI::App& app) {
     cmd->add_option("--out", a->out, "evaluator file to write (.pt)")->required();
     cmd->add_option("--heads,--field", a->fields,
                     "comma-separated heads, each a label field or fields joined by '/' (joint classes); default: one per field in the data");
-    cmd->add_option("--steps", a->config.steps, "optimizer steps")->capture_default_str();
-    cmd->add_option("--batch", a->config.batch, "windows per batch")->capture_default_str();
-    cmd->add_option("--lr", a->config.lr, "Adam learning rate")->capture_default_str();
+    cmd->add_option("--steps", a->config.steps, "optimizer steps")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--batch", a->config.batch, "windows per batch")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--lr", a->config.lr, "Adam learning rate")->capture_default_str()->check(number_in(0, 1e30, true));
     cmd->add_option("--seed", a->config.seed, "seed of weights, batches and dropout")->capture_default_str();
-    cmd->add_option("--hidden", a->config.net.hidden, "convolution channels")->capture_default_str();
-    cmd->add_option("--feature-dim", a->config.net.feature_dim, "size of the feature vector")->capture_default_str();
-    cmd->add_option("--dropout", a->config.net.dropout, "dropout before the feature layer")->capture_default_str();
+    cmd->add_option("--hidden", a->config.net.hidden, "convolution channels")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--feature-dim", a->config.net.feature_dim, "size of the feature vector")->capture_default_str()->check(number_in(1));
+    cmd->add_option("--dropout", a->config.net.dropout, "dropout before the feature layer")->capture_default_str()->check(number_in(0, 1));
     cmd->add_option("--eval-every", a->config.eval_every, "steps between progress lines with the test accuracy")->capture_default_str();
     cmd->add_option("--device", a->config.device, "cpu or cuda (where LibTorch has CUDA)")->capture_default_str();
     cmd->add_flag("--quiet", a->quiet, "no progress lines");

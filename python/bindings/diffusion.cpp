@@ -189,7 +189,7 @@ void bind_diffusion(py::module_& m) {
         "ik",
         [](py::object positions, const std::string& skeleton, int refine) {
             const auto& s = Skeleton::by_name(skeleton);
-            auto p = to_tensor(positions, "ik(positions)").to(at::kDouble);
+            auto p = nonempty(to_tensor(positions, "ik(positions)"), "ik(positions)", "(..., J, 3)").to(at::kDouble);
             IKOptions o;
             o.refine_iterations = refine;
             IKResult r;

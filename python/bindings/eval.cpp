@@ -2,6 +2,8 @@
 // (feature matrices (N, d); joint positions (N, F, J, 3)). Results are plain floats / tuples / dicts.
 #include <pybind11/stl.h>
 
+#include <cmath>
+
 #include "numpy_tensor.h"
 #include "vmdm/eval/metrics.h"
 
@@ -40,7 +42,8 @@ void bind_eval(py::module_& m) {
     m.def(
         "foot_skating",
         [](py::object positions, double fps, double max_height, double max_vertical_speed, double skate_speed) {
-            auto r = foot_skating(to_tensor(positions, "foot_skating(positions)"), fps, {max_height, max_vertical_speed, skate_speed});
+            if (!std::isfinite(fps)) throw py::value_error("foot_skating: fps must be a finite number > 0");
+            auto r = foot_skating(nonempty(to_tensor(positions, "foot_skating(positions)"), "foot_skating(positions)", "(N, F, J, 3)"), fps, {max_height, max_vertical_speed, skate_speed});
             py::dict d;
             d["speed"] = r.speed;
             d["ratio"] = r.ratio;
@@ -55,7 +58,8 @@ void bind_eval(py::module_& m) {
     m.def(
         "low_foot_speed",
         [](py::object positions, double fps, double contact_height) {
-            auto r = low_foot_speed(to_tensor(positions, "low_foot_speed(positions)"), fps, contact_height);
+            if (!std::isfinite(fps)) throw py::value_error("low_foot_speed: fps must be a finite number > 0");
+            auto r = low_foot_speed(nonempty(to_tensor(positions, "low_foot_speed(positions)"), "low_foot_speed(positions)", "(N, F, J, 3)"), fps, contact_height);
             py::dict d;
             d["speed"] = r.speed;
             d["low_fraction"] = r.low_fraction;

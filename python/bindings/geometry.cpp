@@ -155,7 +155,7 @@ void bind_geometry(py::module_& m) {
           },
           py::arg("x"), py::arg("sigma"), py::arg("dim") = -2, "Gaussian filter along frames (dim), sigma in frames.");
     m.def("smoothness",
-          [](py::object x, double alpha) { return smoothness(to_tensor(x, "smoothness(x)"), alpha); }, py::arg("x"),
+          [](py::object x, double alpha) { return smoothness(nonempty(to_tensor(x, "smoothness(x)"), "smoothness(x)", "(N, T, M) or (T, M)"), alpha); }, py::arg("x"),
           py::arg("alpha") = 1.0, "Paper eq. 16 on (N, T, M) or (T, M) features.");
 }
 

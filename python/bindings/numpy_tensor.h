@@ -56,6 +56,12 @@ inline at::Tensor to_tensor(const py::handle& obj, const std::string& name, NonF
     return t;
 }
 
+// Refuses an empty array where a statistic of it would be NaN: `form` says the expected shape.
+inline const at::Tensor& nonempty(const at::Tensor& t, const std::string& name, const std::string& form) {
+    if (t.numel() == 0) throw py::value_error(name + ": expected a non-empty array of shape " + form);
+    return t;
+}
+
 // Two arrays that the core combines (poses and trans, ...) in one dtype: float64 where they differ.
 inline std::pair<at::Tensor, at::Tensor> same_dtype(at::Tensor a, at::Tensor b) {
     if (a.scalar_type() != b.scalar_type()) {

@@ -132,6 +132,17 @@ TEST(Rotations, AxisAngleBeyondPiGivesNonNegativeW) {
     }
 }
 
+// Degenerate quaternions (all zero, or entries that overflow or underflow a naive norm) give a
+// finite axis-angle: the identity for zero, the right rotation for the others.
+TEST(Rotations, QuaternionToAxisAngleIsFiniteOnDegenerateInput) {
+    auto q = at::tensor({0., 0., 0., 0., 0., 1e-300, 0., 0., 1e200, 1e200, 0., 0.}, at::kDouble).view({3, 4});
+    auto aa = quaternion_to_axis_angle(q);
+    EXPECT_TRUE(at::isfinite(aa).all().item<bool>()) << aa;
+    EXPECT_LT(aa[0].abs().max().item<double>(), 1e-12);                 // identity
+    EXPECT_NEAR(aa[1][0].item<double>(), M_PI, 1e-9);                   // 180 degrees about x
+    EXPECT_NEAR(aa[2][0].item<double>(), M_PI / 2, 1e-9);               // 90 degrees about x
+}
+
 namespace {
 // Every conversion (and FK) gets finite gradients at identity and at pi.
 void expect_finite_grad(const at::Tensor& x0, at::Tensor (*fn)(const at::Tensor&), const char* name) {

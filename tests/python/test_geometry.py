@@ -45,7 +45,7 @@ def test_wrong_shapes_and_dtypes_raise_value_error_with_expected_shape():
         vmdm.axis_angle_to_matrix(np.zeros((5, 4)))
     with pytest.raises(ValueError, match="float32 or float64"):
         vmdm.quaternion_to_matrix(np.zeros((2, 4), dtype=np.complex64))
-    with pytest.raises(ValueError, match="float32 or float64"):
+    with pytest.raises(TypeError, match="float32 or float64"):  # strings are the wrong type, not a bad value
         vmdm.matrix_to_quaternion(np.array([["a"] * 3] * 3))
     with pytest.raises(ValueError, match=r"\(\.\.\., J, 3\)|24, 3"):
         vmdm.fk(np.zeros((10, 22, 3)), np.zeros((10, 3)))

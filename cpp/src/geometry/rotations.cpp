@@ -119,7 +119,14 @@ at::Tensor quaternion_normalize(const at::Tensor& q) {
 
 at::Tensor quaternion_to_axis_angle(const at::Tensor& quaternion) {
     check_rotation_input(quaternion, {4}, "quaternion_to_axis_angle");
-    auto q = normalize(quaternion);
+    // Scaled by its largest entry first, so entries near 1e300 or 1e-300 neither overflow nor
+    // underflow in the norm; the zero quaternion (no rotation) maps to the identity, not NaN.
+    auto scale = quaternion.abs().amax(-1, true);
+    auto none = scale == 0;
+    auto q = normalize(quaternion / at::where(none, at::ones_like(scale), scale));
+    auto identity = at::zeros_like(q);
+    identity.select(-1, 0).fill_(1.0);
+    q = at::where(none, identity, q);
     q = at::where(q.narrow(-1, 0, 1) < 0, -q, q);  // w >= 0: angle in [0, pi]
     auto w = q.narrow(-1, 0, 1);
     auto v = q.narrow(-1, 1, 3);
