@@ -92,9 +92,7 @@ void add_train_command(CLI::App& app) {
             c->label_fields.push_back(rest.substr(0, comma));
             rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
         }
-        if (c->resume && !std::filesystem::is_regular_file(std::filesystem::path(c->out_dir) / "checkpoint.pt"))
-            throw std::invalid_argument("--resume: no checkpoint to continue in --out " + c->out_dir +
-                                        " (expected " + c->out_dir + "/checkpoint.pt; leave out --resume to start a new run)");
+        // --resume without a checkpoint in --out starts the run (scripts and kill-restart loops rely on it).
         auto r = train(*c);
         if (!stats_json->empty()) {
             nlohmann::json j = {{"steps_done", r.steps_done}, {"steps_per_second", r.steps_per_second}, {"distributed", r.distributed}};

@@ -90,8 +90,6 @@ CASES = [
      ["tpu"], ("data",)),
     ("train-out-is-file", ["train", "--data", "{data}", "--out", "{text}", "--steps", "1", "--no-progress"],
      ["{text}"], ("data",)),
-    ("train-resume-nothing", ["train", "--data", "{data}", "--out", "{out_dir}", "--resume", "--no-progress"],
-     ["--resume"], ("data",)),
     # sample
     ("sample-missing-required", ["sample"], ["--model", "required"], ()),
     ("sample-missing-model", ["sample", "--model", "{missing}", "--out", "{out_npz}"], ["--model", "{missing}"], ()),
