@@ -8,8 +8,10 @@
   velocity jump |p[t+1] - 2 p[t] + p[t-1]| and acceleration jump |p[t+2] - 3 p[t+1] + 3 p[t] - p[t-1]|
   (metres per frame^2 and ^3), averaged over the 24 joints; the frame t is the first generated
   frame of a window.
-* long motion: a 60 s sample (label schedule walk -> run -> walk ...); its mean root height over every
-  2 s block against the first 2 s.
+* long motion: 60 s samples with constant labels (walk, style normal); the mean root height of every
+  2 s block against the first 2 s (drift). The same for a label schedule walk -> run -> walk ...
+  every 8 s, where the height changes with the gait by design (reported, not a drift). Seams are
+  measured over both.
 * keyframes: real clips keyed every 30 frames (their poses); the error at the keys and the smoothness
   (eq. 16, alpha 100) of the frames between, against the real clip's.
 * path: real clips' pelvis floor paths followed; root error on the floor, and foot skating
@@ -79,26 +81,32 @@ def main():
 
     # --- long motion and seams ---
     content = model.labels.get("content", [])
+    styles = model.labels.get("style", [])
     walk = "walk" if "walk" in content else content[0]
     run = "run" if "run" in content else content[-1]
+    steady = {"content": walk, **({"style": "normal"} if "normal" in styles else {})}
     frames = int(60 * fps)
-    schedule = [(f, {"content": walk if (f // int(8 * fps)) % 2 == 0 else run}) for f in range(0, frames, int(8 * fps))]
-    t0 = time.time()
-    long = model.generate_long(frames, schedule=schedule, num=args.num, steps=args.steps, seed=0)
-    long_s = time.time() - t0
-    overlap = 16
-    W = model.meta["window"]
-    seams = list(range(W, frames, W - overlap))
-    seams = [s for s in seams if s < frames - 3]
-    seam_v, seam_a, drift = [], [], []
-    block = int(2 * fps)
-    for m in long:
-        v, a = jumps(m.positions)
-        seam_v += [v[s] for s in seams]
-        seam_a += [a[s] for s in seams]
-        h = m.trans[:, 1]
-        first = h[:block].mean()
-        drift.append(max(abs(h[b:b + block].mean() - first) for b in range(0, frames - block + 1, block)))
+    schedules = {"steady": [(0, steady)],
+                 "walk_run": [(f, {"content": walk if (f // int(8 * fps)) % 2 == 0 else run}) for f in range(0, frames, int(8 * fps))]}
+    W, overlap = model.meta["window"], 16
+    seam_v, seam_a, block = [], [], int(2 * fps)
+    for name, schedule in schedules.items():
+        t0 = time.time()
+        long = model.generate_long(frames, schedule=schedule, num=args.num, steps=args.steps, seed=0, overlap=overlap)
+        # the first generated frame of each window after the first (sample_controlled's seam_frames)
+        seams = [s for s in range(W, frames, W - overlap) if s < frames - 3]
+        drift = []
+        for m in long:
+            v, a = jumps(m.positions)
+            seam_v += [v[s] for s in seams]
+            seam_a += [a[s] for s in seams]
+            h = m.trans[:, 1]
+            first = h[:block].mean()
+            drift.append(max(abs(h[b:b + block].mean() - first) for b in range(0, frames - block + 1, block)))
+        out["long_motion" if name == "steady" else "long_motion_label_changes"] = {
+            "seconds": 60, "samples": args.num, "wall_s": time.time() - t0,
+            "max_block_height_drift_m": float(max(drift)), "mean_block_height_drift_m": float(np.mean(drift)),
+            "labels": steady if name == "steady" else f"{walk}/{run} alternating every 8 s"}
     seam_v, seam_a = np.array(seam_v), np.array(seam_a)
     out["seams"] = {
         "real_p95_velocity_jump_m": p95_v, "real_p95_acceleration_jump_m": p95_a,
@@ -109,9 +117,6 @@ def main():
         "share_acceleration_under_p95": float(np.mean(seam_a <= p95_a)),
         "real_clips": len(clips),
     }
-    out["long_motion"] = {"seconds": 60, "samples": args.num, "wall_s": long_s,
-                          "max_block_height_drift_m": float(max(drift)), "mean_block_height_drift_m": float(np.mean(drift)),
-                          "schedule": f"{walk}/{run} alternating every 8 s"}
 
     # --- keyframes ---
     key_err, smooth_gen, smooth_real = [], [], []

@@ -45,10 +45,31 @@ def test_windows_of_the_default_model_join_without_jumps(root_dir):
     inside = np.delete(jump, seams)
     print("speed change at seams", jump[seams], "inside p95", np.percentile(inside, 95))
     assert np.median(jump[seams]) < 2 * np.percentile(inside, 95)
+    # Second and third differences of the joint positions (the bench's velocity and acceleration jumps)
+    # at the first generated frame of every window stay within the motion's own 95th percentile.
+    p = m.positions
+    vel = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=-1).mean(-1)                    # frame t = index + 1
+    acc = np.linalg.norm(p[3:] - 3 * p[2:-1] + 3 * p[1:-2] - p[:-3], axis=-1).mean(-1)      # frame t = index + 1
+    first = [s + 1 for s in seams]
+    for name, j in (("velocity", vel), ("acceleration", acc)):
+        at_seams, rest = j[[t - 1 for t in first]], np.delete(j, [t - 1 for t in first])
+        print(name, "jumps at seams", at_seams, "inside p95", np.percentile(rest, 95))
+        assert at_seams.max() <= np.percentile(rest, 95)
     h = m.trans[:, 1]
     print("pelvis height: first 2 s", h[:60].mean(), "walk 3-5 s", h[90:150].mean(), "run, last 2 s", h[-60:].mean())
     assert abs(h[90:150].mean() - h[:60].mean()) < 0.05  # no sinking or floating away while walking
     assert abs(h[-60:].mean() - h[:60].mean()) < 0.2     # running carries the pelvis differently, not away
+
+
+def test_long_motion_with_steady_labels_keeps_its_height(root_dir):
+    """Each window continues from the last frames of the one before; a height mismatch there fades out
+    instead of being carried on, so 20 s of one gait stay at the height they started at."""
+    model = vmdm.load_model(root_dir / "models" / "default.pt")
+    for m in model.generate_long(600, labels={"content": "walk", "style": "normal"}, steps=20, seed=4, num=2):
+        h = m.trans[:, 1]
+        blocks = h[: 600 // 60 * 60].reshape(-1, 60).mean(1)
+        print("2 s block heights", np.round(blocks, 3))
+        assert np.abs(blocks - blocks[0]).max() < 0.03
 
 
 def test_schedule_and_control_arguments_give_clear_errors(tiny_model, tmp_path):
@@ -81,6 +102,19 @@ def test_inbetweening_passes_through_the_keys(model, source):
     assert err.max() < 1e-3, err.max()  # the keyed poses are known values: kept (float32 features)
     # and the frames between are generated, not copied
     assert np.linalg.norm(out.positions[25] - source.positions[25], axis=-1).mean() > 1e-3
+
+
+def test_keyframes_from_a_bvh_vmdm_wrote(tiny_model, source, tmp_path):
+    """`vmdm sample --keyframes FILE.bvh` on a BVH that vmdm wrote: the smpl preset is found by itself."""
+    bvh, out = tmp_path / "keys.bvh", tmp_path / "keyed.npz"
+    source.save_bvh(bvh)
+    frames = [0, 50, 110]
+    run_vmdm("sample", "--model", tiny_model, "--out", out, "--keyframes", bvh, "--key-frames", ",".join(map(str, frames)),
+             "--steps", 4, "--seed", 3, "--no-progress")
+    positions = np.load(out)["positions"][0]
+    assert positions.shape[0] == 111
+    err = np.linalg.norm(positions[frames] - source.positions[frames], axis=-1)
+    assert err.max() < 2e-3, err.max()
 
 
 def test_path_following_puts_the_pelvis_on_the_path(model, tmp_path, tiny_model):

@@ -11,6 +11,7 @@
 #include "vmdm/geometry/kinematics.h"
 #include "vmdm/geometry/representations.h"
 #include "vmdm/geometry/rotations.h"
+#include "vmdm/geometry/smoothing.h"
 
 namespace vmdm {
 
@@ -124,6 +125,42 @@ at::Tensor spread_offsets(const at::Tensor& offsets, const at::Tensor& anchors, 
 
 // Frames over which a pose correction at the last known frame fades into the generated motion.
 constexpr int64_t kPoseFade = 8;
+// ... and a root-height correction: the model places the pelvis above its own floor, so holding a
+// height offset after the known frames would carry it into every later window (a drift in long motion).
+constexpr int64_t kHeightFade = 16;
+// Seams: frames either side of a window boundary that the seam filter reaches, and its sigma.
+constexpr int64_t kSeamRadius = 6;
+constexpr double kSeamSigma = 2.0;
+
+// Each window is smoothed by the sampler, but not across the frame where it takes over from the
+// previous one. A Gaussian filter of the rotations (6D, continuous) and root positions, blended in
+// with a raised-cosine weight over kSeamRadius frames either side of each seam, removes the kink
+// that remains there. Frames in `frozen` (keys), joints in `keep` and a kept root stay as given;
+// `root_xz_frozen` frames (path) keep their floor position.
+void smooth_seams(at::Tensor& poses, at::Tensor& trans, const std::vector<int64_t>& seams, const at::Tensor& frozen,
+                  const at::Tensor& root_xz_frozen, const std::vector<int64_t>& keep, bool keep_root) {
+    const int64_t F = poses.size(1), J = poses.size(2);
+    if (seams.empty() || F < 3) return;
+    auto weight = at::zeros({F}, at::kDouble);
+    auto wa = weight.accessor<double, 1>();
+    for (int64_t seam : seams)
+        for (int64_t t = std::max<int64_t>(0, seam - kSeamRadius); t < std::min(F, seam + kSeamRadius); ++t) {
+            const double d = std::abs(static_cast<double>(t) - (static_cast<double>(seam) - 0.5)) / kSeamRadius;
+            wa[t] = std::max(wa[t], d < 1 ? 0.5 * (1 + std::cos(M_PI * d)) : 0.0);
+        }
+    weight.masked_fill_(frozen, 0.0);
+    auto joint_w = weight.view({1, F, 1, 1}).expand({1, F, J, 1}).clone();
+    for (int64_t j : keep) joint_w.select(2, j).zero_();
+    auto r6 = axis_angle_to_rotation_6d(poses);                                  // (N, F, J, 6)
+    auto r6s = gaussian_smooth(r6.flatten(2), kSeamSigma, 1).view_as(r6);
+    poses = rotation_6d_to_axis_angle(r6 + joint_w * (r6s - r6));
+    if (keep_root) return;
+    auto root_w = weight.view({1, F, 1}).repeat({1, 1, 3});
+    auto xz_w = root_w.narrow(2, 0, 1);
+    xz_w.masked_fill_(root_xz_frozen.view({1, F, 1}), 0.0);
+    root_w.narrow(2, 2, 1).copy_(xz_w);
+    trans = trans + root_w * (gaussian_smooth(trans, kSeamSigma, 1) - trans);
+}
 
 }  // namespace
 
@@ -256,6 +293,12 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
 
     // --- output buffers (world) ---
     auto out_poses = at::zeros({N, F, J, 3}, f64), out_trans = at::zeros({N, F, 3}, f64);
+    auto key_frame_mask = at::zeros({F}, at::kBool), path_frame_mask = at::zeros({F}, at::kBool);
+    for (int64_t f : config.key_frames) key_frame_mask[f] = true;
+    if (path.defined()) {
+        const int64_t n = std::min(F, path.size(0));
+        path_frame_mask.narrow(0, 0, n).copy_(at::logical_not(at::isnan(path.narrow(0, 0, n)).any(1)));
+    }
     const int64_t D = meta.net.feature_dim;
     for (size_t w = 0; w < result.window_starts.size(); ++w) {
         if (cancel && cancel->load()) throw SamplingCancelled();
@@ -380,7 +423,7 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
             auto anchors = full_known.clone();
             auto root_off = ct - gt;
             auto xz_anchors = at::logical_or(anchors, path_known);
-            auto off_y = spread_offsets(root_off.narrow(2, 1, 1), anchors, 0);
+            auto off_y = spread_offsets(root_off.narrow(2, 1, 1), anchors, kHeightFade);
             auto off_xz = spread_offsets(at::stack({root_off.select(2, 0), root_off.select(2, 2)}, 2), xz_anchors, 0);
             gt = gt + at::stack({off_xz.select(2, 0), off_y.select(2, 0), off_xz.select(2, 1)}, 2);
             if (anchors.any().item<bool>()) {
@@ -399,6 +442,7 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
         out_trans.narrow(1, fresh_from, n_new).copy_(wt.narrow(1, fresh_from - s, n_new));
     }
 
+    smooth_seams(out_poses, out_trans, result.seam_frames, key_frame_mask, path_frame_mask, config.keep_joints, keep_root);
     auto positions = forward_kinematics_axis_angle(out_poses, out_trans, skel).positions.contiguous();
     out_poses = out_poses.contiguous();
     out_trans = out_trans.contiguous();
