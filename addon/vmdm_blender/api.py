@@ -129,8 +129,9 @@ def bake(motion, rig=None, name=None, frame_start=1):
 
 
 def import_bvh_retargeted(path, preset, rig=None, asf=None):
-    """Reads a BVH (or an AMC with ``asf``), retargets it onto SMPL with a vmdm preset
-    (bandai-namco, 100style, cmu, mixamo, generic or a .json file) and bakes it.  Returns the Action."""
+    """Reads a BVH (or an AMC with ``asf``), retargets it onto SMPL with a vmdm preset (bandai-namco,
+    100style, cmu, mixamo, generic, smpl for a BVH vMDM wrote, or a .json file) and bakes it.
+    Returns the Action."""
     vmdm = runtime.get_vmdm()
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no such file: {path}")

@@ -462,7 +462,7 @@ class VMDM_OT_cancel_generation(bpy.types.Operator):
 
 
 class VMDM_OT_reload_model(bpy.types.Operator):
-    """Read the model file again (after training wrote a new checkpoint), and retry importing vmdm"""
+    """Read the model file again, whole (after training wrote a new checkpoint), and retry importing vmdm"""
     bl_idname = "vmdm.reload_model"
     bl_label = "Reload Model"
 
@@ -472,6 +472,14 @@ class VMDM_OT_reload_model(bpy.types.Operator):
         if not ok:
             self.report({"ERROR"}, msg)
             return {"CANCELLED"}
+        path = bpy.path.abspath(context.scene.vmdm.model_path)
+        try:
+            # every weight, not just the meta data the panel reads: a checkpoint corrupt past its
+            # header fails its checksum here rather than at the next Generate
+            runtime.load_model(path)
+        except Exception as e:
+            return report_error(self, e, "Reload model")
+        self.report({"INFO"}, f"Loaded '{path}'")
         return {"FINISHED"}
 
 
@@ -482,6 +490,7 @@ RETARGET_PRESETS = [
     ("100style", "100STYLE", "100STYLE BVH"),
     ("cmu", "CMU", "CMU mocap (BVH conversions, or ASF/AMC with the .asf file)"),
     ("mixamo", "Mixamo", "Mixamo-named BVH"),
+    ("smpl", "vMDM (SMPL)", "A BVH that vMDM wrote (SMPL-24 joint names: pelvis, left_hip, ...)"),
     ("generic", "Generic", "Common joint names (Hips, LeftUpLeg, ...)"),
     ("FILE", "Preset File", "A retarget preset .json (see presets/retarget)"),
 ]
@@ -564,51 +573,59 @@ class VMDM_OT_retarget_to_rig(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class VMDM_OT_export_fbx(bpy.types.Operator, ExportHelper):
+class ExportOperator(ExportHelper):
+    """What the export operators share: write to self.filepath, report the file or the error."""
+    _what = "Export"  # the error reports' prefix
+
+    def _write(self, context, path):
+        raise NotImplementedError
+
+    def execute(self, context):
+        try:
+            self._write(context, bpy.path.abspath(self.filepath))
+        except Exception as e:
+            return report_error(self, e, self._what)
+        self.report({"INFO"}, f"Wrote {self.filepath}")
+        return {"FINISHED"}
+
+
+class VMDM_OT_export_fbx(ExportOperator, bpy.types.Operator):
     """Export the active armature and its action as FBX (settings that other tools read back)"""
     bl_idname = "vmdm.export_fbx"
     bl_label = "Export FBX"
+    _what = "Export FBX"
 
     filename_ext = ".fbx"
     filter_glob: StringProperty(default="*.fbx", options={"HIDDEN"})
     include_mannequin: BoolProperty(name="Include Mannequin", default=False,
                                     description="Also write the rig's mannequin, as a mesh skinned to the armature")
 
-    def execute(self, context):
+    def _write(self, context, path):
         from . import export
 
-        try:
-            target = _armature_target(context)
-            if target is None:
-                raise ValueError("select the armature to export")
-            _ensure_object_mode(context)
-            export.export_fbx(bpy.path.abspath(self.filepath), target, mannequin=self.include_mannequin)
-        except Exception as e:
-            return report_error(self, e, "Export FBX")
-        self.report({"INFO"}, f"Wrote {self.filepath}")
-        return {"FINISHED"}
+        target = _armature_target(context)
+        if target is None:
+            raise ValueError("select the armature to export")
+        _ensure_object_mode(context)
+        export.export_fbx(path, target, mannequin=self.include_mannequin)
 
 
-class VMDM_OT_export_blend(bpy.types.Operator, ExportHelper):
+class VMDM_OT_export_blend(ExportOperator, bpy.types.Operator):
     """Save a copy of this file (the open file keeps its name)"""
     bl_idname = "vmdm.export_blend"
     bl_label = "Save .blend Copy"
+    _what = "Save .blend"
 
     filename_ext = ".blend"
     filter_glob: StringProperty(default="*.blend", options={"HIDDEN"})
     include_mannequin: BoolProperty(name="Include Mannequins", default=True,
                                     description="Keep the rigs' mannequins in the copy (off: the rigs alone)")
 
-    def execute(self, context):
+    def _write(self, context, path):
         from . import export
 
-        try:
-            _ensure_object_mode(context)
-            export.save_blend(bpy.path.abspath(self.filepath), mannequin=self.include_mannequin)
-        except Exception as e:
-            return report_error(self, e, "Save .blend")
-        self.report({"INFO"}, f"Wrote {self.filepath}")
-        return {"FINISHED"}
+        _ensure_object_mode(context)
+        export.save_blend(path, mannequin=self.include_mannequin)
 
 
 classes = (

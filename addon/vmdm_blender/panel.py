@@ -19,10 +19,19 @@ def _wrap(layout, text, icon="ERROR", width=48):
         layout.label(text=line, icon=icon if first else "BLANK1")
 
 
-class VMDM_PT_generate(bpy.types.Panel):
+class SidebarPanel:
+    """Where the vMDM panels live: the 3D view's sidebar, tab "vMDM"."""
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "vMDM"
+
+
+class SubPanel(SidebarPanel):
+    """A sub-panel of Generate Motion."""
+    bl_parent_id = "VMDM_PT_generate"
+
+
+class VMDM_PT_generate(SidebarPanel, bpy.types.Panel):
     bl_label = "Generate Motion"
 
     def draw(self, context):
@@ -90,12 +99,8 @@ class VMDM_PT_generate(bpy.types.Panel):
         row.operator("vmdm.add_mannequin", text="", icon="ADD")
 
 
-class VMDM_PT_control(bpy.types.Panel):
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "vMDM"
+class VMDM_PT_control(SubPanel, bpy.types.Panel):
     bl_label = "Control"
-    bl_parent_id = "VMDM_PT_generate"
 
     def draw(self, context):
         from .operators import SampleJob
@@ -111,12 +116,8 @@ class VMDM_PT_control(bpy.types.Panel):
                       "the motion lasts Length. Regenerate: keeps the legs of the rig's action.", icon="INFO")
 
 
-class VMDM_PT_import_retarget(bpy.types.Panel):
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "vMDM"
+class VMDM_PT_import_retarget(SubPanel, bpy.types.Panel):
     bl_label = "Import & Retarget"
-    bl_parent_id = "VMDM_PT_generate"
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
@@ -131,12 +132,8 @@ class VMDM_PT_import_retarget(bpy.types.Panel):
         box.operator("vmdm.retarget_to_rig", icon="CON_ARMATURE")
 
 
-class VMDM_PT_export(bpy.types.Panel):
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "vMDM"
+class VMDM_PT_export(SubPanel, bpy.types.Panel):
     bl_label = "Export"
-    bl_parent_id = "VMDM_PT_generate"
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):

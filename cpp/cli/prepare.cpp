@@ -70,12 +70,12 @@ void add_prepare_command(CLI::App& app) {
             "SOURCE"));
     cmd->add_option("--input", args->source.input, "Dataset file or folder")->required();
     cmd->add_option("--out", args->out, "Training-data .npz to write")->required();
-    cmd->add_option("--fps", args->prepare.fps, "Target frame rate")->capture_default_str()->check(CLI::PositiveNumber)->check(number_in(0, 1e4, true));
-    cmd->add_option("--window", args->prepare.window, "Frames per window")->capture_default_str()->check(CLI::Range(2, 100000));
-    cmd->add_option("--stride", args->prepare.stride, "Frames between window starts")->capture_default_str()->check(CLI::Range(1, 100000));
+    cmd->add_option("--fps", args->prepare.fps, "Target frame rate")->capture_default_str()->check(number_in(0, 1e4, true));
+    cmd->add_option("--window", args->prepare.window, "Frames per window")->capture_default_str()->check(number_in(2, 100000));
+    cmd->add_option("--stride", args->prepare.stride, "Frames between window starts")->capture_default_str()->check(number_in(1, 100000));
     cmd->add_option("--test-fraction", args->prepare.test_fraction, "Share of clips in the test split")
         ->capture_default_str()
-        ->check(CLI::Range(0.0, 1.0));
+        ->check(number_in(0, 1));
     cmd->add_option("--seed", args->prepare.seed, "Seed of the train/test split")->capture_default_str();
     cmd->add_option("--preset", args->source.preset,
                     "Retargeting preset (name in presets/retarget or a .json joint map); default: the source's own");
@@ -86,7 +86,7 @@ void add_prepare_command(CLI::App& app) {
         ->check(CLI::IsMember({"auto", "y", "z"}));
     cmd->add_option("--input-fps", args->input_fps, "Frame rate of inputs that do not record one (humanml3d, humanact12)")
         ->capture_default_str()
-        ->check(CLI::PositiveNumber)->check(number_in(0, 1e4, true));
+        ->check(number_in(0, 1e4, true));
     cmd->add_option("--contact-speed", args->prepare.contact.max_speed, "Foot contact: max joint speed, m/s")->capture_default_str();
     cmd->add_option("--contact-ankle-height", args->prepare.contact.max_ankle_height,
                     "Foot contact: max ankle height above the window floor, m")

@@ -35,14 +35,18 @@ struct SampleArgs {
     // control (vmdm/diffusion/control.h)
     std::string schedule, keyframes, key_frames, path, keep_joints, source;
     int64_t overlap = 16;
+    bool no_foot_lock = false;
     int64_t resample = 1;
 };
 
 // A motion for keyframes or partial edits: a vMDM motion file, the first motion of a `vmdm sample`
-// .npz, or a .bvh (retargeted to SMPL with the generic preset).
+// .npz, or a .bvh (retargeted to SMPL with the preset that fits its joint names: detect_preset).
 Motion load_control_motion(const std::string& path, const char* what) {
     try {
-        if (fs::path(path).extension() == ".bvh") return retarget_to_smpl(read_bvh(path), "generic");
+        if (fs::path(path).extension() == ".bvh") {
+            SourceMotion src = read_bvh(path);
+            return retarget_to_smpl(src, detect_preset(src.skeleton.names, path));
+        }
         NpzFile f = read_npz(path);
         if (f.contains("format") && f.at("format").string_value() == "vmdm.samples") {
             const NpyArray& p = f.at("poses");
@@ -172,6 +176,7 @@ void add_sample_command(CLI::App& app) {
                     "frames per motion (default: the model's window; longer motions are made window by window)")->check(number_in(1));
     cmd->add_option("--schedule", a->schedule, "labels along the motion: FRAME:field=value[;field=value],... (see below)");
     cmd->add_option("--overlap", a->overlap, "frames each window continues from the previous one")->capture_default_str()->check(number_in(0));
+    cmd->add_flag("--no-foot-lock", a->no_foot_lock, "long motions and --path: leave sliding feet as sampled (default: pinned by foot-contact IK)");
     cmd->add_option("--resample", a->resample, "with control: each sampler step taken this many times (RePaint), so known values reach the rest")
         ->capture_default_str()->check(number_in(1));
     cmd->add_option("--keyframes", a->keyframes, "motion whose poses at --key-frames are kept (.npz motion or samples, .bvh)");
@@ -233,6 +238,7 @@ void add_sample_command(CLI::App& app) {
             cc.sample = a->config;
             cc.frames = a->config.frames;
             cc.overlap = a->overlap;
+            cc.foot_lock = !a->no_foot_lock;
             cc.sample.inpaint_resample = a->resample;
             if (!a->schedule.empty()) cc.schedule = parse_label_schedule(a->schedule);
             if (!a->keyframes.empty()) {
@@ -275,7 +281,7 @@ void add_sample_command(CLI::App& app) {
                                    {"objective", objective_name(model->meta.objective)}, {"ik_residual_m", result.ik_residual},
                                    {"schedule", a->schedule}, {"keyframes", a->keyframes}, {"key_frames", a->key_frames},
                                    {"path", a->path}, {"keep_joints", a->keep_joints}, {"source", a->source},
-                                   {"overlap", a->overlap}, {"window_starts", window_starts},
+                                   {"overlap", a->overlap}, {"foot_lock", !a->no_foot_lock}, {"window_starts", window_starts},
                                    {"command", command_line()}};
         std::vector<std::string> written;
         if (ext == ".npz") {

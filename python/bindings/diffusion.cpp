@@ -126,7 +126,7 @@ void bind_diffusion(py::module_& m) {
                int64_t steps, double eta, double guidance, uint64_t seed, double smooth, const std::string& precision,
                int64_t frames, int64_t overlap, const std::string& schedule, const std::vector<int64_t>& key_frames,
                py::object key_poses, py::object key_trans, py::object path, const std::vector<int64_t>& keep_joints,
-               py::object source_poses, py::object source_trans, double source_fps, int64_t resample,
+               py::object source_poses, py::object source_trans, double source_fps, int64_t resample, bool foot_lock,
                const std::function<void(int64_t, int64_t)>& progress, std::shared_ptr<CancelToken> cancel) {
                 ControlConfig c;
                 c.sample.num = num;
@@ -141,6 +141,7 @@ void bind_diffusion(py::module_& m) {
                 c.sample.inpaint_resample = resample;
                 c.frames = frames;
                 c.overlap = overlap;
+                c.foot_lock = foot_lock;
                 if (!schedule.empty()) c.schedule = parse_label_schedule(schedule);
                 c.key_frames = key_frames;
                 if (!key_poses.is_none()) c.key_poses = to_tensor(key_poses, "key_poses").to(at::kDouble);
@@ -179,7 +180,7 @@ void bind_diffusion(py::module_& m) {
             py::arg("num"), py::arg("labels"), py::arg("sampler"), py::arg("steps"), py::arg("eta"), py::arg("guidance"),
             py::arg("seed"), py::arg("smooth"), py::arg("precision"), py::arg("frames"), py::arg("overlap"), py::arg("schedule"),
             py::arg("key_frames"), py::arg("key_poses"), py::arg("key_trans"), py::arg("path"), py::arg("keep_joints"),
-            py::arg("source_poses"), py::arg("source_trans"), py::arg("source_fps") = 0.0, py::arg("resample") = 1, py::arg("progress") = nullptr,
+            py::arg("source_poses"), py::arg("source_trans"), py::arg("source_fps") = 0.0, py::arg("resample") = 1, py::arg("foot_lock") = true, py::arg("progress") = nullptr,
             py::arg("cancel") = nullptr);
     m.def("joints_from_names", &joints_from_names, py::arg("names"),
           "SMPL-24 joint names or groups (legs, upper_body, arms, spine, head), comma-separated -> joint indices.");

@@ -2,6 +2,7 @@
 #include <pybind11/stl.h>
 
 #include "numpy_tensor.h"
+#include "vmdm/geometry/foot_lock.h"
 #include "vmdm/geometry/kinematics.h"
 #include "vmdm/geometry/representations.h"
 #include "vmdm/geometry/rotations.h"
@@ -157,6 +158,35 @@ void bind_geometry(py::module_& m) {
     m.def("smoothness",
           [](py::object x, double alpha) { return smoothness(nonempty(to_tensor(x, "smoothness(x)"), "smoothness(x)", "(N, T, M) or (T, M)"), alpha); }, py::arg("x"),
           py::arg("alpha") = 1.0, "Paper eq. 16 on (N, T, M) or (T, M) features.");
+
+    // Foot locking (foot contact IK).
+    m.def("foot_lock",
+          [](py::object poses, py::object trans, double fps, const std::string& skeleton, double max_height, double max_speed,
+             int min_frames, int blend_frames) {
+              auto [p, t] = same_dtype(to_tensor(poses, "foot_lock(poses)"), to_tensor(trans, "foot_lock(trans)"));
+              FootLockOptions o;
+              o.max_height = max_height, o.max_speed = max_speed, o.min_frames = min_frames, o.blend_frames = blend_frames;
+              const auto& s = skeleton_by_name(skeleton);
+              FootLockResult r;
+              {
+                  py::gil_scoped_release release;
+                  r = foot_lock(p, t, s, fps, o);
+              }
+              py::dict d;
+              d["poses"] = to_numpy(r.poses);
+              d["trans"] = to_numpy(r.trans);
+              d["positions"] = to_numpy(r.positions);
+              d["contact"] = to_numpy(r.contact);
+              d["contacts"] = r.contacts;
+              d["clamped_frames"] = r.clamped_frames;
+              d["slide_before"] = r.mean_toe_slide_before;
+              d["slide_after"] = r.mean_toe_slide_after;
+              return d;
+          },
+          py::arg("poses"), py::arg("trans"), py::arg("fps"), py::arg("skeleton") = "smpl24", py::arg("max_height") = 0.05,
+          py::arg("max_speed") = 0.5, py::arg("min_frames") = 3, py::arg("blend_frames") = 4,
+          "poses (N, F, J, 3) or (F, J, 3), trans (N, F, 3) or (F, 3) -> dict(poses, trans, positions, contact (..., F, 2) bool, "
+          "contacts, clamped_frames, slide_before, slide_after (m/s over locked frames)).");
 }
 
 }  // namespace vmdm::py_bind

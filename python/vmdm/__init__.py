@@ -78,6 +78,17 @@ def ik(positions, skeleton="smpl24", refine=0):
     return _core.ik(positions, skeleton, refine)
 
 
+def foot_lock(poses, trans, fps, skeleton="smpl24", max_height=0.05, max_speed=0.5, min_frames=3, blend_frames=4):
+    """Pins sliding feet (foot contact IK; see foot_lock.h).
+
+    poses (N, F, J, 3) or (F, J, 3) axis-angle, trans (N, F, 3) or (F, 3). A toe lower than
+    ``max_height`` above the clip's floor and slower than ``max_speed`` (m/s, horizontal) for at
+    least ``min_frames`` frames is held at one place, faded in and out over ``blend_frames``; a
+    two-bone IK moves hip, knee and ankle, nothing else changes. Returns dict(poses, trans,
+    positions, contact (..., F, 2) bool, contacts, clamped_frames, slide_before, slide_after)."""
+    return _core.foot_lock(poses, trans, fps, skeleton, max_height, max_speed, min_frames, blend_frames)
+
+
 def read_asf_amc(asf, amc, fps=120.0, length_scale=None):
     """Reads a CMU ASF/AMC pair into a dict on its own skeleton (metres, Y up)."""
     return _core.read_asf_amc(str(asf), str(amc), fps, length_scale)

@@ -41,7 +41,8 @@ class Model:
 
     def _controlled(self, num=1, labels=None, frames=0, overlap=16, schedule=None, key_frames=(), key_poses=None,
                     key_trans=None, path=None, keep_joints=(), source=None, sampler="ddim", steps=50, eta=0.0,
-                    guidance=1.0, seed=0, smooth=1.0, precision="fp32", resample=1, progress=None, cancel=None):
+                    guidance=1.0, seed=0, smooth=1.0, precision="fp32", resample=1, foot_lock=True, progress=None,
+                    cancel=None):
         if schedule is not None and not isinstance(schedule, str):  # [(frame, {field: value}), ...]
             schedule = ",".join(f"{int(f)}:" + ";".join(f"{k}={v}" for k, v in dict(lab).items()) for f, lab in schedule)
         if isinstance(keep_joints, str):
@@ -52,14 +53,17 @@ class Model:
             src_poses, src_trans, src_fps = source.poses, source.trans, float(source.fps)
         r = self._core.sample_controlled(num, dict(labels or {}), sampler, steps, eta, guidance, seed, smooth, precision,
                                          frames, overlap, schedule or "", list(key_frames), key_poses, key_trans, path,
-                                         list(keep_joints), src_poses, src_trans, src_fps, resample, progress, cancel)
+                                         list(keep_joints), src_poses, src_trans, src_fps, resample, bool(foot_lock),
+                                         progress, cancel)
         return [Motion.from_dict(d) for d in r["motions"]]
 
     def generate_long(self, frames, schedule=None, labels=None, overlap=16, **kw):
         """A motion of ``frames`` frames (any length) made in overlapping windows, each continuing from
         the last ``overlap`` frames of the one before. ``schedule`` changes labels along the way:
         ``[(0, {"content": "walk"}), (120, {"content": "run"})]`` or "0:content=walk,120:content=run".
-        Other keywords as ``sample`` (num, steps, guidance, seed, smooth, precision, progress, cancel)."""
+        Other keywords as ``sample`` (num, steps, guidance, seed, smooth, precision, progress, cancel);
+        ``foot_lock=False`` leaves sliding feet as sampled (long motions and paths pin them by default;
+        see ``vmdm.foot_lock``)."""
         return self._controlled(frames=frames, schedule=schedule, labels=labels, overlap=overlap, **kw)
 
     def inbetween(self, key_poses, key_trans, key_frames, frames=0, labels=None, **kw):

@@ -9,13 +9,17 @@ Usage: blender -b --python addon_control.py -- MODEL OUT.json
 """
 import json
 import math
+import os
 import sys
 
 import bpy
 import numpy as np
 
-import vmdm_blender
-from vmdm_blender import api, bake, operators, rig as rigmod
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
+import vmdm_blender  # noqa: E402
+from _support import (call, cancelling, draw_panels, expect_error, results, select, undo_step,  # noqa: E402
+                      write_results)
+from vmdm_blender import api, bake, operators, rig as rigmod  # noqa: E402
 
 model, out_path = sys.argv[sys.argv.index("--") + 1:][:2]
 bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -27,34 +31,10 @@ from vmdm import axes  # noqa: E402
 NAMES = rigmod.smpl_skeleton()[0]
 LEGS = vmdm._core.joints_from_names("legs")
 ARMS = vmdm._core.joints_from_names("arms")
-results = {}
 
 
 def settings():
     return bpy.context.scene.vmdm  # fetched again after an undo (which rebuilds the data)
-
-
-def call(name, *args, **kw):
-    """bpy.ops.vmdm.<name>: ('FINISHED'|'CANCELLED', None) or ('ERROR', message)."""
-    try:
-        return sorted(getattr(bpy.ops.vmdm, name)(*args, **kw))[0], None
-    except RuntimeError as e:
-        return "ERROR", str(e)
-
-
-def expect_error(key, name, fragment):
-    status, msg = call(name)
-    results[key] = dict(ok=status == "ERROR" and fragment.lower() in msg.lower() and "Traceback" not in msg,
-                        status=status, message=msg)
-
-
-def select(active, *others):
-    for o in bpy.context.selected_objects:
-        o.select_set(False)
-    for o in (active,) + others:
-        if o is not None:
-            o.select_set(True)
-    bpy.context.view_layer.objects.active = active
 
 
 def heads(rig, frame):
@@ -81,20 +61,9 @@ def snapshot(rig_name):
 def cancel_after_first_window(key, name, rig_name):
     """The operator with its job cancelled at its first progress report (after the first of its
     windows), as Esc cancels the modal run: CANCELLED, and nothing in the scene changed."""
-    report = operators.SampleJob._progress
-    seen = []
-
-    def cancelling(job, done, total):
-        report(job, done, total)
-        seen.append((done, total))
-        job.token.cancel()
-
     before = snapshot(rig_name)
-    operators.SampleJob._progress = cancelling
-    try:
+    with cancelling() as seen:
         status, msg = call(name)
-    finally:
-        operators.SampleJob._progress = report
     results[key] = dict(ok=status == "CANCELLED" and seen and seen[0][1] >= 2 and snapshot(rig_name) == before,
                         status=status, progress=seen, message=msg)
 
@@ -102,12 +71,7 @@ def cancel_after_first_window(key, name, rig_name):
 def undo_restores(key, name, rig_name):
     """One undo step after the operator (run as a button click runs it: with undo) gives the rig
     its previous action back and removes the new one."""
-    before = snapshot(rig_name)
-    bpy.ops.ed.undo_push(message=f"before {name}")
-    status, msg = call(name, "EXEC_DEFAULT", True)
-    made = snapshot(rig_name)
-    bpy.ops.ed.undo()
-    after = snapshot(rig_name)
+    status, msg, before, made, after = undo_step(name, lambda: snapshot(rig_name))
     new_actions = sorted(set(made["actions"]) - set(before["actions"]))
     results[key] = dict(ok=status == "FINISHED" and len(new_actions) == 1 and made["rig_action"] == new_actions[0]
                         and after["actions"] == before["actions"] and after["rig_action"] == before["rig_action"],
@@ -308,42 +272,10 @@ select(None)
 expect_error("regenerate_nothing_selected", "regenerate_upper_body", "select the SMPL rig")
 
 # --- the panel's draw code names existing properties and operators -------------------------------
-from vmdm_blender import panel  # noqa: E402
-
-log = []
-
-
-ICONS = set(bpy.types.UILayout.bl_rna.functions["label"].parameters["icon"].enum_items.keys())
-
-
-class Layout:
-    enabled, scale_y = True, 1.0
-
-    def row(self, **kw):
-        return Layout()
-
-    column = box = row
-
-    def label(self, text="", icon="NONE"):
-        assert icon in ICONS, icon
-        log.append(("label", text))
-
-    def prop(self, data, name, icon="NONE", **kw):
-        assert name in data.bl_rna.properties and icon in ICONS, (name, icon)
-        log.append(("prop", name))
-
-    def operator(self, idname, icon="NONE", **kw):
-        assert hasattr(bpy.ops.vmdm, idname.split(".")[1]) and icon in ICONS, (idname, icon)
-        log.append(("operator", idname))
-
-
 settings().length = 5.0
-for cls in panel.classes:
-    cls.draw(type("Panel", (), {"layout": Layout()})(), bpy.context)
+log = draw_panels(bpy.context)
 results["panel"] = dict(ok=all(x in log for x in [("prop", "length"), ("prop", "schedule"), ("label", "150 frames, 3 windows"),
                                                    ("operator", "vmdm.inbetween_keys"), ("operator", "vmdm.follow_path"),
                                                    ("operator", "vmdm.regenerate_upper_body")]), log=log)
 
-json.dump(results, open(out_path, "w"), indent=1)
-for k, r in results.items():
-    print(f"{'ok  ' if r['ok'] else 'FAIL'} {k}: {r.get('message') or ''}")
+write_results(out_path)

@@ -5,49 +5,23 @@ the scene as it was.  The modal machinery is the one Generate uses (operators.Sa
 
 Usage: blender --factory-startup --enable-event-simulate --python addon_control_modal.py -- MODEL OUT.json
 """
-import json
+import os
 import sys
-import threading
-import time
-import traceback
 
 import bpy
 
-import vmdm_blender
-from vmdm_blender import api, operators, rig as rigmod
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
+import vmdm_blender  # noqa: E402
+from _support import ModalHarness, press_esc, view3d_override  # noqa: E402
+from vmdm_blender import api, operators, rig as rigmod  # noqa: E402
 
 model, out_path = sys.argv[sys.argv.index("--") + 1:][:2]
 vmdm_blender.register()
-state = {"phase": "start", "ticks": 0, "max_fraction": 0.0, "t0": time.time()}
-result = {}
-
 # The worker waits at its first progress report (after its first window) until the main thread has
-# ticked meanwhile (first run) or until Esc has reached the operator (second run): otherwise 10-step
-# windows could end before the UI's first tick.
-ui_ran = threading.Event()
-_report = operators.SampleJob._progress
-
-
-def gated_progress(job, done, total):
-    _report(job, done, total)
-    if getattr(job, "gated", False):
-        return
-    job.gated = True
-    if state["phase"] == "running":
-        job.gate_ok = ui_ran.wait(60)
-    else:
-        deadline = time.time() + 60
-        while not job.token.cancelled and time.time() < deadline:
-            time.sleep(0.01)
-
-
-operators.SampleJob._progress = gated_progress
-
-
-def view3d_override():
-    win = bpy.context.window_manager.windows[0]
-    area = next(a for a in win.screen.areas if a.type == "VIEW_3D")
-    return dict(window=win, screen=win.screen, area=area, region=next(r for r in area.regions if r.type == "WINDOW"))
+# ticked meanwhile (first run, phase "running") or until Esc has reached the operator (second run):
+# otherwise 10-step windows could end before the UI's first tick.
+harness = ModalHarness(out_path, gated_phase="running", timeout_s=150, ticks=0, max_fraction=0.0)
+state, result, ui_ran, finish = harness.state, harness.result, harness.ui_ran, harness.finish
 
 
 def snapshot():
@@ -71,25 +45,8 @@ def key_poses():
     return keyed
 
 
-def finish(**kw):
-    result.update(kw)
-    json.dump(result, open(out_path, "w"), indent=1)
-    bpy.ops.wm.quit_blender()
-
-
-def tick():
-    try:
-        return step()
-    except Exception:
-        finish(ok=False, error=traceback.format_exc())
-        return None
-
-
 def step():
     s, scene = state, bpy.context.scene
-    if time.time() - s["t0"] > 150:
-        finish(ok=False, error=f"timeout in phase {s['phase']}")
-        return None
     job = operators.SampleJob.current
     if s["phase"] == "start":
         scene.vmdm.model_path, scene.vmdm.steps = model, 10
@@ -119,9 +76,7 @@ def step():
         return 0.1
     if s["phase"] == "cancel":
         if job is not None and job.done > 0 and not s.get("esc"):
-            window = bpy.context.window_manager.windows[0]
-            window.event_simulate(type="ESC", value="PRESS")
-            window.event_simulate(type="ESC", value="RELEASE")
+            press_esc()
             s["esc"], s["esc_job"] = True, job
             return 0.05
         if job is not None:
@@ -132,4 +87,4 @@ def step():
     return None
 
 
-bpy.app.timers.register(tick, first_interval=1.0)
+harness.run(step)

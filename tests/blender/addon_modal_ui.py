@@ -5,72 +5,31 @@ keeps handling events, shows progress, and bakes when done; a second run is canc
 Usage: blender --factory-startup --enable-event-simulate --python addon_modal_ui.py -- MODEL OUT.json
 (--enable-event-simulate lets the script press Esc; Blender then ignores real input.)
 """
-import json
+import os
 import sys
-import threading
 import time
-import traceback
 
 import bpy
 
-import vmdm_blender
-from vmdm_blender import operators, rig as rigmod
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
+import vmdm_blender  # noqa: E402
+from _support import ModalHarness, press_esc, view3d_override  # noqa: E402
+from vmdm_blender import operators, rig as rigmod  # noqa: E402
 
 model, out_path = sys.argv[sys.argv.index("--") + 1:][:2]
 vmdm_blender.register()
-state = {"phase": "start", "ticks_while_sampling": 0, "max_fraction": 0.0, "t0": time.time()}
-result = {}
-
-# The worker waits at its first progress report until the main thread has shown that it runs
-# meanwhile (first job) or until Esc reached the operator (second job): the test then holds on a
-# fast machine too, where 300 tiny-model steps end before the UI's first tick.  A UI blocked by the
-# worker would leave the gate shut: the wait times out and the test fails.
-ui_ran = threading.Event()
-_report_progress = operators.SampleJob._progress
-
-
-def gated_progress(job, done, total):
-    _report_progress(job, done, total)
-    if done > 0 and not getattr(job, "gate_passed", False):
-        job.gate_passed = True
-        if state["phase"] == "sampling":
-            job.gate_ok = ui_ran.wait(60)
-        else:
-            deadline = time.time() + 60
-            while not job.token.cancelled and time.time() < deadline:
-                time.sleep(0.01)
-
-
-operators.SampleJob._progress = gated_progress
-
-
-def view3d_override():
-    win = bpy.context.window_manager.windows[0]
-    area = next(a for a in win.screen.areas if a.type == "VIEW_3D")
-    return dict(window=win, screen=win.screen, area=area, region=next(r for r in area.regions if r.type == "WINDOW"))
-
-
-def finish(**kw):
-    result.update(kw)
-    json.dump(result, open(out_path, "w"), indent=1)
-    bpy.ops.wm.quit_blender()
-
-
-def tick():
-    try:
-        return step()
-    except Exception:
-        finish(ok=False, error=traceback.format_exc())
-        return None
+# The worker waits at its first progress report with done > 0 until the main thread has shown that
+# it runs meanwhile (first job, phase "sampling") or until Esc reached the operator (second job):
+# the test then holds on a fast machine too, where 300 tiny-model steps end before the UI's first tick.
+harness = ModalHarness(out_path, gated_phase="sampling", timeout_s=120, gate_from=1, ticks_while_sampling=0,
+                       max_fraction=0.0)
+state, result, ui_ran, finish = harness.state, harness.result, harness.ui_ran, harness.finish
 
 
 def step():
     """Run by a timer on Blender's main thread between events, as the UI runs."""
     s = state
     scene = bpy.context.scene
-    if time.time() - s["t0"] > 120:
-        finish(ok=False, error=f"timeout in phase {s['phase']}")
-        return None
     if s["phase"] == "start":
         scene.vmdm.model_path = model
         scene.vmdm.num, scene.vmdm.steps = 2, 300  # long enough to watch the UI run meanwhile
@@ -98,10 +57,7 @@ def step():
         return 0.2
     if s["phase"] == "cancel":
         if job is not None and job.done > 0 and not s.get("esc"):
-            # Esc as the user presses it: an event through the window manager, read by modal().
-            window = bpy.context.window_manager.windows[0]
-            window.event_simulate(type="ESC", value="PRESS")
-            window.event_simulate(type="ESC", value="RELEASE")
+            press_esc()
             s["esc"], s["fraction_at_esc"] = True, job.fraction
             return 0.05
         if job is not None:
@@ -112,4 +68,4 @@ def step():
     return None
 
 
-bpy.app.timers.register(tick, first_interval=1.0)
+harness.run(step)

@@ -4,7 +4,6 @@ report (bpy.ops raises RuntimeError("Error: <message>") for an ERROR report), ne
 
 Usage: blender -b --python addon_operators.py -- MODEL CLIP.bvh TMPDIR OUT.json
 """
-import json
 import os
 import sys
 import time
@@ -12,8 +11,10 @@ import time
 import addon_utils
 import bpy
 
-import vmdm_blender
-from vmdm_blender import operators, props, rig as rigmod
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
+import vmdm_blender  # noqa: E402
+from _support import call, draw_panels, expect_error, expect_ok, results, select, write_results  # noqa: E402
+from vmdm_blender import operators, props, rig as rigmod  # noqa: E402
 
 model, clip, tmp, out_path = sys.argv[sys.argv.index("--") + 1:][:4]
 bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -21,37 +22,6 @@ vmdm_blender.register()
 addon_utils.enable("rigify", default_set=True)
 scene = bpy.context.scene
 settings = scene.vmdm
-results = {}
-
-
-def call(name, *args, **kw):
-    """Runs bpy.ops.vmdm.<name>; returns ('FINISHED'|'CANCELLED'|..., None) or ('ERROR', message)."""
-    op = getattr(bpy.ops.vmdm, name)
-    try:
-        r = op(*args, **kw)
-        return sorted(r)[0], None
-    except RuntimeError as e:
-        return "ERROR", str(e)
-
-
-def expect_error(key, name, fragment, *args, **kw):
-    status, msg = call(name, *args, **kw)
-    ok = status == "ERROR" and fragment.lower() in msg.lower() and "Traceback" not in msg
-    results[key] = dict(ok=ok, status=status, message=msg)
-
-
-def expect_ok(key, name, *args, **kw):
-    status, msg = call(name, *args, **kw)
-    results[key] = dict(ok=status == "FINISHED", status=status, message=msg)
-
-
-def select(active, *others):
-    for o in bpy.context.selected_objects:
-        o.select_set(False)
-    for o in (active,) + others:
-        if o is not None:
-            o.select_set(True)
-    bpy.context.view_layer.objects.active = active
 
 
 # A missing model: the panel's default path before the bundled model exists.
@@ -166,47 +136,6 @@ results["thread_run"] = dict(ok=job.error is None and len(job.motions) == 2 and 
 
 # The panels' draw code, run against a layout stand-in that checks every property, operator and
 # icon it is given (headless Blender cannot draw a real panel).
-ICONS = set(bpy.types.UILayout.bl_rna.functions["label"].parameters["icon"].enum_items.keys())
-
-
-class CheckingLayout:
-    def __init__(self, log):
-        self.log = log
-        self.enabled, self.scale_y = True, 1.0
-
-    def _icon(self, kw):
-        assert kw.get("icon", "NONE") in ICONS, kw["icon"]
-
-    def row(self, **kw):
-        return CheckingLayout(self.log)
-
-    column = box = row
-
-    def label(self, text="", **kw):
-        self._icon(kw)
-        self.log.append(("label", text))
-
-    def prop(self, data, name, **kw):
-        assert name in data.bl_rna.properties, name
-        self._icon(kw)
-        self.log.append(("prop", name))
-
-    def operator(self, idname, **kw):
-        module, name = idname.split(".")
-        assert hasattr(getattr(bpy.ops, module), name), idname
-        self._icon(kw)
-        self.log.append(("operator", idname))
-
-
-def draw_panels(context):
-    from vmdm_blender import panel
-
-    log = []
-    for cls in panel.classes:
-        cls.draw(type("Panel", (), {"layout": CheckingLayout(log)})(), context)  # draw() only needs .layout
-    return log
-
-
 try:
     settings.model_path = model
     log_ok = draw_panels(bpy.context)
@@ -228,6 +157,4 @@ except AssertionError as e:
 vmdm_blender.unregister()
 vmdm_blender.register()  # registers again cleanly
 results["reregister"] = dict(ok=hasattr(bpy.types.Scene, "vmdm") and hasattr(bpy.ops.vmdm, "generate_motion"))
-json.dump(results, open(out_path, "w"), indent=1)
-for k, r in results.items():
-    print(f"{'ok  ' if r['ok'] else 'FAIL'} {k}: {r.get('message') or ''}")
+write_results(out_path)

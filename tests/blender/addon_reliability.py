@@ -2,24 +2,26 @@
 add-on enabled, disabled and re-enabled twice, its operators still running; every vmdm.* operator
 called on the wrong object (none, a mesh, a camera, a non-SMPL armature), with a missing model
 and with a corrupt one (garbage bytes, a truncated copy of the bundled model) reports an error
-and changes nothing, without a traceback; a failed or cancelled generation leaves the scene as it
+and changes nothing, without a traceback; Reload Model with a corrupt model (also a copy with
+bytes flipped in its weights, which only a whole read finds) reports an error naming the file,
+and a good model then reloads and generates; a failed or cancelled generation leaves the scene as it
 was (objects, actions, active object, selection, frame range); one undo after a bake restores it;
 the FBX take is named after the action (written here, read back with assimp by the pytest side).
 
 Usage: blender -b --python addon_reliability.py -- MODEL TMPDIR OUT.json
 """
-import contextlib
-import io
-import json
 import os
 import sys
 
 import addon_utils
 import bpy
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
+import _support  # noqa: E402
+from _support import call_traced, cancelling, diff, results, select, undo_step, write_results  # noqa: E402
+
 model, tmp, out_path = sys.argv[sys.argv.index("--") + 1:][:3]
 bpy.ops.wm.read_factory_settings(use_empty=True)
-results = {}
 ADDON = "vmdm_blender"
 OPERATORS = ("VMDM_OT_create_smpl_rig", "VMDM_OT_generate_motion", "VMDM_OT_export_fbx", "VMDM_OT_inbetween_keys")
 
@@ -56,19 +58,6 @@ def settings():
     return bpy.context.scene.vmdm  # fetched again after an undo (which rebuilds the data)
 
 
-def call(name, *args, **kw):
-    """bpy.ops.vmdm.<name>: (status, message, traceback printed?).  status: 'FINISHED' |
-    'CANCELLED' | 'ERROR' (an ERROR report: bpy.ops raises RuntimeError('Error: ...'))."""
-    err = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(err):
-            status, msg = sorted(getattr(bpy.ops.vmdm, name)(*args, **kw))[0], ""
-    except RuntimeError as e:
-        status, msg = "ERROR", str(e)
-    sys.stderr.write(err.getvalue())
-    return status, msg, "Traceback" in err.getvalue() or "Traceback" in msg
-
-
 def snapshot():
     """What an operator may change: objects, actions (with their key counts and fake users), each
     object's action, the active object, the selection, the scene's range, frame and rate."""
@@ -85,26 +74,9 @@ def snapshot():
         scene=[scene.frame_start, scene.frame_end, scene.frame_current, scene.render.fps, scene.render.fps_base])
 
 
-def diff(a, b):
-    return {k: [a[k], b[k]] for k in a if a[k] != b[k]}
-
-
-def select(active, *others):
-    for o in bpy.context.selected_objects:
-        o.select_set(False)
-    for o in (active,) + others:
-        if o is not None:
-            o.select_set(True)
-    bpy.context.view_layer.objects.active = active
-
-
 def expect_error(key, name, fragment, **kw):
     """The operator reports an ERROR naming ``fragment``, prints no traceback, changes nothing."""
-    before = snapshot()
-    status, msg, tb = call(name, **kw)
-    changed = diff(before, snapshot())
-    results[key] = dict(ok=status == "ERROR" and fragment.lower() in msg.lower() and not tb and not changed,
-                        status=status, message=msg, traceback=tb, changed=changed)
+    _support.expect_error(key, name, fragment, snapshot=snapshot, **kw)
 
 
 # --- a scene with the wrong objects -------------------------------------------------------------
@@ -139,6 +111,10 @@ with open(model, "rb") as f:
     data = f.read()
 with open(truncated, "wb") as f:
     f.write(data[:len(data) // 2])
+flipped = os.path.join(tmp, "flipped.pt")  # 16 bytes of the weights inverted: the meta data reads, the checksum fails
+with open(flipped, "wb") as f:
+    at = 2 * len(data) // 3
+    f.write(data[:at] + bytes(b ^ 0xFF for b in data[at:at + 16]) + data[at + 16:])
 blocked = os.path.join(tmp, "a_file")  # a file where a folder should be: nothing can be written under it
 open(blocked, "w").close()
 bad_bvh = os.path.join(tmp, "garbage.bvh")
@@ -176,8 +152,25 @@ for label, path, fragment in [("missing", os.path.join(tmp, "no_such_model.pt"),
         for name in SAMPLERS:
             expect_error(f"{name}_{label}_model_{what}", name, fragment)
     expect_error(f"reload_then_generate_{label}_model", "generate_motion", os.path.basename(path))
-    results[f"reload_model_{label}"] = dict(ok=call("reload_model")[0] == "FINISHED")  # the vmdm import is fine
+    # Reload Model reads the file whole: an error that names it, no traceback, nothing changed
+    expect_error(f"reload_model_{label}", "reload_model", os.path.basename(path))
+settings().model_path = flipped  # only a whole read finds this one: the panel's meta data reads fine
+expect_error("reload_model_flipped", "reload_model", os.path.basename(flipped))
+results["reload_model_flipped"]["ok"] &= "checksum" in results["reload_model_flipped"]["message"]
+
+# --- after a corrupt model the add-on is still usable: a good one reloads and generates ------------
 settings().model_path = model
+status, msg, tb = call_traced("reload_model")
+results["reload_good_model_after_corrupt"] = dict(ok=status == "FINISHED" and not tb, status=status, message=msg)
+select(bpy.data.objects[RIG])
+CAMERA = camera.name
+status, msg, before, made, after = undo_step("generate_motion", snapshot)  # and undone: the scene as it was
+new_actions = sorted(set(made["actions"]) - set(before["actions"]))
+results["generate_after_corrupt_reload"] = dict(ok=status == "FINISHED" and len(new_actions) == 1
+                                                and made["object_actions"][RIG] == new_actions[0] and not diff(before, after),
+                                                status=status, message=msg, new_actions=new_actions,
+                                                changed_after_undo=diff(before, after))
+camera = bpy.data.objects[CAMERA]  # the undo rebuilt the data: fetch again
 
 # --- a failed or cancelled generation leaves the scene as it was ---------------------------------
 rig = bpy.data.objects[RIG]
@@ -194,28 +187,16 @@ from vmdm_blender import api  # noqa: E402
 real_generate = api.generate
 api.generate = failing_generate
 try:
-    status, msg, tb = call("generate_motion")
+    status, msg, tb = call_traced("generate_motion")
 finally:
     api.generate = real_generate
 results["generate_fails_in_sampling"] = dict(
     ok=status == "ERROR" and "simulated sampling failure" in msg and not tb and not diff(before, snapshot()),
     status=status, message=msg, changed=diff(before, snapshot()))
 
-report = operators.SampleJob._progress
-seen = []
-
-
-def cancelling(job, done, total):
-    report(job, done, total)
-    seen.append(done)
-    job.token.cancel()  # as Esc does
-
-
-operators.SampleJob._progress = cancelling
-try:
-    status, msg, tb = call("generate_motion")
-finally:
-    operators.SampleJob._progress = report
+with cancelling() as reports:
+    status, msg, tb = call_traced("generate_motion")
+seen = [done for done, _ in reports]
 results["generate_cancelled"] = dict(ok=status == "CANCELLED" and bool(seen) and not tb and not diff(before, snapshot()),
                                      status=status, progress=seen, changed=diff(before, snapshot()))
 
@@ -243,7 +224,7 @@ for what, active in [("new_rig", camera), ("existing_rig", rig)]:
     calls.clear()
     bake.bake = bake_then_fail
     try:
-        status, msg, tb = call("generate_motion")
+        status, msg, tb = call_traced("generate_motion")
     finally:
         bake.bake = real_bake
         settings().num = 1
@@ -255,12 +236,7 @@ for what, active in [("new_rig", camera), ("existing_rig", rig)]:
 # --- undo after a bake restores the scene ------------------------------------------------------------
 for what, active in [("new_rig", "Camera"), ("existing_rig", RIG)]:
     select(bpy.data.objects[active])
-    before = snapshot()
-    bpy.ops.ed.undo_push(message=f"before generate ({what})")
-    status, msg, tb = call("generate_motion", "EXEC_DEFAULT", True)
-    made = snapshot()
-    bpy.ops.ed.undo()
-    after = snapshot()
+    status, msg, before, made, after = undo_step("generate_motion", snapshot)
     bpy.ops.ed.redo()  # the bake was its own undo step: redo brings it back, exactly
     redone = snapshot()
     bpy.ops.ed.undo()
@@ -278,23 +254,21 @@ results["undo_in_bl_options"] = dict(ok=all("UNDO" in getattr(operators, c).bl_o
 # --- the FBX take is named after the action ------------------------------------------------------
 rig = bpy.data.objects[RIG]
 select(rig)
-status, msg, tb = call("generate_motion")
+status, msg, tb = call_traced("generate_motion")
 baked = rig.animation_data.action.name
 settings().seed = 5
-status2, _, _ = call("generate_motion")  # a second variation: it must not become a second take
+status2, _, _ = call_traced("generate_motion")  # a second variation: it must not become a second take
 assigned = rig.animation_data.action.name
 fbx = os.path.join(tmp, "take.fbx")
-status3, _, _ = call("export_fbx", filepath=fbx)
+status3, _, _ = call_traced("export_fbx", filepath=fbx)
 results["fbx_written"] = dict(ok=status == status2 == status3 == "FINISHED" and baked != assigned and os.path.isfile(fbx)
                               and bpy.context.scene.name == "Scene", scene_after=bpy.context.scene.name)
 taken = bpy.data.scenes.new(assigned)  # another scene has the action's name: both names come back
 fbx2 = os.path.join(tmp, "take_other_scene.fbx")
-status4, _, _ = call("export_fbx", filepath=fbx2)
+status4, _, _ = call_traced("export_fbx", filepath=fbx2)
 results["fbx_scene_names_restored"] = dict(ok=status4 == "FINISHED" and taken.name == assigned
                                            and bpy.context.scene.name == "Scene" and os.path.isfile(fbx2),
                                            names=sorted(bpy.data.scenes.keys()))
 results["fbx"] = dict(ok=True, files=[fbx, fbx2], action=assigned, other_action=baked)
 
-json.dump(results, open(out_path, "w"), indent=1)
-for k, r in results.items():
-    print(f"{'ok  ' if r['ok'] else 'FAIL'} {k}: {r.get('message') or ''}")
+write_results(out_path)

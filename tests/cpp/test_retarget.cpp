@@ -5,8 +5,14 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <random>
+#include <unistd.h>
+
+#include <ATen/ATen.h>
 
 #include "vmdm/data/retarget.h"
+#include "vmdm/geometry/kinematics.h"
+#include "vmdm/geometry/skeleton.h"
 #include "vmdm/io/asf_amc.h"
 #include "vmdm/io/bvh.h"
 #include "test_support.h"
@@ -38,7 +44,7 @@ void expect_quality(const RetargetReport& r) {
 }  // namespace
 
 TEST(Retarget, PresetsLoadAndRejectMistakes) {
-    for (const auto& name : {"bandai-namco", "100style", "cmu", "mixamo", "generic"}) EXPECT_NO_THROW(RetargetPreset::load(name)) << name;
+    for (const auto& name : {"bandai-namco", "100style", "cmu", "mixamo", "generic", "smpl"}) EXPECT_NO_THROW(RetargetPreset::load(name)) << name;
     try {
         RetargetPreset::load("no-such-rig");
         FAIL();
@@ -94,6 +100,64 @@ TEST(Retarget, Cmu02) {
         auto r = evaluate_retarget(src, m, preset);
         print(take, r);
         expect_quality(r);
+    }
+}
+
+// ---- the smpl preset: BVH files vMDM wrote come back (issue 13) ----
+
+TEST(Retarget, SmplPresetReadsBackABvhVmdmWrote) {
+    // A smooth 90-frame motion with large joint angles, written to disk by vMDM's BVH writer (cm),
+    // read back by the BVH reader (units detected) and retargeted with the detected preset.
+    const int F = 90;
+    std::mt19937 rng(7);
+    std::normal_distribution<double> n(0.0, 1.0);
+    std::vector<double> amp(24 * 3), phase(24 * 3), poses(F * 24 * 3), trans(F * 3);
+    for (int k = 0; k < 24 * 3; ++k) amp[k] = 0.5 * n(rng), phase[k] = 3 * n(rng);
+    for (int f = 0; f < F; ++f) {
+        for (int k = 0; k < 24 * 3; ++k) poses[f * 72 + k] = amp[k] * std::sin(0.07 * f + phase[k]);
+        trans[f * 3 + 0] = 0.2 * std::sin(0.05 * f);
+        trans[f * 3 + 1] = 0.9 + 0.05 * std::cos(0.2 * f);
+        trans[f * 3 + 2] = 0.02 * f;
+    }
+    const auto path = fs::temp_directory_path() / ("vmdm_smpl_round_trip_" + std::to_string(::getpid()) + ".bvh");
+    write_bvh_smpl(path.string(), poses, trans, 30.0);
+    const auto src = read_bvh(path.string());
+    fs::remove(path);
+    const auto preset = detect_preset(src.skeleton.names, path.string());
+    EXPECT_EQ(preset.name, "smpl");
+    EXPECT_EQ(preset.mapped_count(), 24);
+    const auto m = retarget_to_smpl(src, preset);
+    ASSERT_EQ(m.num_frames, F);
+    EXPECT_DOUBLE_EQ(m.fps, 30.0);
+    const auto expected = forward_kinematics_axis_angle(at::tensor(poses, at::kDouble).view({F, 24, 3}),
+                                                        at::tensor(trans, at::kDouble).view({F, 3}), Skeleton::smpl24())
+                              .positions;
+    const auto got = at::tensor(m.positions, at::kDouble).view({F, 24, 3});
+    const double err = (got - expected).norm(2, -1).max().item<double>();
+    std::cout << "smpl preset round trip: largest joint position error " << err * 1000 << " mm\n";
+    EXPECT_LT(err, 1e-3);
+    const auto r = evaluate_retarget(src, m, preset);
+    EXPECT_NEAR(r.scale, 1.0, 1e-6);
+    EXPECT_LT(r.mean_angle_deg, 1e-3);
+}
+
+TEST(Retarget, DetectPresetPicksTheBestFitOrNamesWhatIsMissing) {
+    // Mixamo names without the prefix fit both generic and mixamo: mixamo maps more SMPL joints.
+    std::vector<std::string> mixamo = {"Hips", "LeftUpLeg", "RightUpLeg", "Spine", "LeftLeg", "RightLeg", "Spine1",
+                                       "LeftFoot", "RightFoot", "Spine2", "LeftToeBase", "RightToeBase", "Neck",
+                                       "LeftShoulder", "RightShoulder", "Head", "LeftArm", "RightArm", "LeftForeArm",
+                                       "RightForeArm", "LeftHand", "RightHand", "LeftHandMiddle1", "RightHandMiddle1"};
+    EXPECT_EQ(detect_preset(mixamo, "a.bvh").name, "mixamo");
+    for (auto& name : mixamo) name = "mixamorig:" + name;
+    EXPECT_EQ(detect_preset(mixamo, "b.bvh").name, "mixamo");
+    EXPECT_EQ(detect_preset(Skeleton::smpl24().names, "c.bvh").name, "smpl");
+    try {
+        detect_preset({"Root", "Tail"}, "odd.bvh");
+        FAIL() << "a skeleton no preset fits was accepted";
+    } catch (const std::invalid_argument& e) {
+        const std::string what = e.what();
+        for (const char* part : {"odd.bvh", "no retarget preset fits", "Root, Tail", "lacks", "generic.json"})
+            EXPECT_NE(what.find(part), std::string::npos) << what << " lacks " << part;
     }
 }
 

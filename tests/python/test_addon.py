@@ -278,7 +278,9 @@ def _assimp_animations(assimp, path):
 def test_addon_reliability(blender, tmp_path):
     """Issue 13, "Work is never lost", in Blender (bundled model, DDIM 2 steps): enable / disable /
     re-enable twice; every operator on the wrong object, with a missing, garbage or truncated model
-    reports an error, prints no traceback and changes nothing; a failed, cancelled or half-baked
+    reports an error, prints no traceback and changes nothing; so does Reload Model, naming the
+    file (also one with flipped bytes in its weights), and a good model then reloads and
+    generates; a failed, cancelled or half-baked
     generation leaves the scene as it was; undo after a bake restores it (redo brings it back);
     the FBX has one take, named after the rig's action (read with assimp, Debian's assimp-utils)."""
     import shutil
@@ -302,7 +304,9 @@ def test_addon_reliability(blender, tmp_path):
     for op in ("generate_motion", "inbetween_keys", "follow_path", "regenerate_upper_body"):
         assert all(f"{op}_{bad}_model_{what}" in r for bad in ("missing", "garbage", "truncated")
                    for what in ("rig", "camera")), op
-    for key in ("generate_fails_in_sampling", "generate_cancelled", "generate_fails_while_baking_new_rig",
+    for key in ("reload_model_missing", "reload_model_garbage", "reload_model_truncated", "reload_model_flipped",
+                "reload_good_model_after_corrupt", "generate_after_corrupt_reload",
+                "generate_fails_in_sampling", "generate_cancelled", "generate_fails_while_baking_new_rig",
                 "generate_fails_while_baking_existing_rig", "undo_generate_new_rig", "undo_generate_existing_rig"):
         assert key in r
     assert len(r["enable_disable_twice"]["cycle"]) == 5 and r["operator_runs_after_reenable"]["status"] == "FINISHED"

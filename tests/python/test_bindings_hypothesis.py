@@ -109,7 +109,7 @@ NON_ARRAY = {"CancelToken", "CheckpointError", "CoreModel", "FOOT_JOINTS", "Moti
 ARRAY_BINDINGS = set(CONVERSIONS) | {
     "quaternion_normalize", "matrix_project_to_rotation", "convert_rotation", "quaternion_continuity", "fk",
     "fk_matrices", "canonicalize", "canonicalize_positions", "encode", "decode", "gaussian_smooth", "smoothness",
-    "ik", "fid", "kid", "precision_recall", "diversity", "foot_skating", "low_foot_speed", "write_bvh"}
+    "ik", "fid", "kid", "precision_recall", "diversity", "foot_skating", "low_foot_speed", "write_bvh", "foot_lock"}
 
 
 def test_every_binding_is_driven():
@@ -152,6 +152,8 @@ def fuzz_arrays(data, tmp):
     fps = data.draw(st.sampled_from([20.0, 30.0, 0.0, -1.0, float("nan"), float("inf")]))
     call("foot_skating", _core.foot_skating, data.draw(arrays(POSITIONS)), fps)
     call("low_foot_speed", _core.low_foot_speed, data.draw(arrays(POSITIONS)), fps)
+    call("foot_lock", _core.foot_lock, data.draw(arrays((6, 24, 3))), data.draw(arrays((6, 3))), fps,
+         min_frames=data.draw(st.integers(-1, 3)), blend_frames=data.draw(st.integers(-1, 3)))
     call("write_bvh", _core.write_bvh, str(tmp / "out.bvh"), data.draw(arrays((4, 24, 3))),
          data.draw(arrays(TRANS)), data.draw(st.sampled_from([30.0, 0.0, float("nan")])), allowed=ALLOWED + (OSError,))
 

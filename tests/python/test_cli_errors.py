@@ -2,7 +2,7 @@
 person can act on (it names the option or file and what was expected), and never crashes.
 
 CASES is the table (docs/cli_errors.md is generated from it by `python3 tests/python/test_cli_errors.py
---markdown`). Each row: id, the arguments (placeholders in braces are files made by the `files`
+--markdown --model CKPT --data DATA.npz`: see --help). Each row: id, the arguments (placeholders in braces are files made by the `files`
 fixture), the words the message must contain (case-insensitive), and what the row needs beyond the
 fixture files ("model": a tiny trained checkpoint, "data": prepared training data; both come from
 ../shared and skip without it).
@@ -19,9 +19,8 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from conftest import run_vmdm  # noqa: E402
 
 # (id, args, words the message must contain, needs)
-# (Unwritable --out for prepare/retarget and a bad --key-frames list with a BVH are not in the table:
-# the fixture BVH, written by vmdm with SMPL joint names, matches no retarget preset, so those runs
-# stop earlier, at the preset, with a clear message of their own.)
+# The fixture BVH is written by vmdm (SMPL joint names): the "smpl" preset reads it, and `sample
+# --keyframes` finds that preset itself, so the cases below that need it read fail where they mean to.
 CASES = [
     # top level
     ("no-command", [], ["subcommand"], ()),
@@ -31,8 +30,8 @@ CASES = [
     ("prepare-bad-source", ["prepare", "--source", "nope", "--input", "{dir}", "--out", "{out_npz}"], ["--source", "nope"], ()),
     ("prepare-missing-input", ["prepare", "--source", "bvh", "--input", "{missing}", "--out", "{out_npz}"],
      ["{missing}"], ()),
-    ("prepare-empty-folder", ["prepare", "--source", "bvh", "--input", "{dir}", "--out", "{out_npz}", "--no-progress"],
-     ["{dir}"], ()),
+    ("prepare-empty-folder", ["prepare", "--source", "bvh", "--input", "{dir}", "--out", "{out_npz}", "--preset", "smpl",
+                              "--no-progress"], ["no .bvh files under {dir}"], ()),
     ("prepare-fps-zero", ["prepare", "--source", "bvh", "--input", "{dir}", "--out", "{out_npz}", "--fps", "0"],
      ["--fps"], ()),
     ("prepare-fps-nan", ["prepare", "--source", "bvh", "--input", "{bvh_dir}", "--out", "{out_npz}", "--fps", "nan",
@@ -48,6 +47,8 @@ CASES = [
                             "--preset", "nopreset", "--no-progress"], ["nopreset"], ()),
     ("prepare-bad-labels-json", ["prepare", "--source", "bvh", "--input", "{bvh_dir}", "--out", "{out_npz}",
                                  "--labels", "{text}", "--no-progress"], ["--labels"], ()),
+    ("prepare-unwritable-out", ["prepare", "--source", "bvh", "--input", "{bvh_dir}", "--out", "{unwritable}",
+                                "--preset", "smpl", "--no-progress"], ["{unwritable}"], ()),
     # merge
     ("merge-no-inputs", ["merge", "--out", "{out_npz}"], ["inputs", "required"], ()),
     ("merge-missing-file", ["merge", "{missing}", "--out", "{out_npz}"], ["{missing}"], ()),
@@ -127,6 +128,8 @@ CASES = [
                                 "--no-progress"], ["walk"], ("model",)),
     ("sample-bad-schedule", ["sample", "--model", "{model}", "--out", "{out_npz}", "--schedule", "x:content=walk",
                              "--no-progress"], ["x:content=walk"], ("model",)),
+    ("sample-bad-key-frames", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keyframes", "{bvh}",
+                               "--key-frames", "a,b", "--no-progress"], ["--key-frames", "a,b"], ("model",)),
     ("sample-keyframes-missing", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keyframes", "{missing}",
                                   "--no-progress"], ["{missing}"], ("model",)),
     ("sample-path-missing", ["sample", "--model", "{model}", "--out", "{out_npz}", "--path", "{missing}",
@@ -191,6 +194,8 @@ CASES = [
                                    "--length-scale", "nan"], ["length"], ()),
     ("retarget-bad-out-extension", ["retarget", "--input", "{bvh}", "--preset", "generic", "--out", "{out_txt}"],
      ["--out"], ()),
+    ("retarget-unwritable-out", ["retarget", "--input", "{bvh}", "--preset", "smpl", "--out", "{unwritable}"],
+     ["{unwritable}"], ()),
     ("retarget-out-directory", ["retarget", "--input", "{bvh}", "--preset", "generic", "--out", "{dir}"],
      ["{dir}"], ()),
     # bench
@@ -229,7 +234,7 @@ def make_files(d):
     bvh_dir = d / "bvh"
     bvh_dir.mkdir()
     from vmdm import _core
-    F = 40
+    F = 80  # more than one 64-frame training window, so `prepare` gets as far as writing
     poses = np.zeros((F, 24, 3))
     poses[:, 1, 0] = np.linspace(-0.5, 0.5, F)
     trans = np.zeros((F, 3))
@@ -270,38 +275,80 @@ def test_cli_error(case, files, request):
     assert not os.path.exists(values["out_npz"]) and not os.path.exists(values["out_pt"])
 
 
-def markdown(rows):
-    """The table for docs/cli_errors.md: rows of (id, command line, exit code, message)."""
-    lines = ["| case | command | exit | message |", "|---|---|---|---|"]
-    for name, cmd, rc, msg in rows:
-        msg = msg.replace("|", "\\|").replace("\n", " ")
-        lines.append(f"| {name} | `{cmd}` | {rc} | {msg} |")
-    return "\n".join(lines) + "\n"
+KNOWN_COMMANDS = ("prepare", "merge", "info", "train", "sample", "train-evaluator", "eval", "retarget", "bench", "export")
+EXIT_CODES = {
+    1: "the command ran and stopped at the error",
+    2: "unknown command",
+    105: "an option's value failed its check (CLI11 ValidationError)",
+    106: "a required option or argument is missing (CLI11 RequiredError)",
+}
 
 
-if __name__ == "__main__" and "--markdown" in sys.argv:
-    # Runs every case whose inputs exist (model/data: --model PATH --data PATH) and prints the table.
+def markdown(rows, command_line, skipped=()):
+    """docs/cli_errors.md: one section per command, each case as the command typed and what vmdm
+    printed. rows: (id, command ("vmdm" for the top level), command line, exit code, message lines, words
+    the test checks)."""
+    out = ["# What `vmdm` says when it is given wrong arguments", "",
+           "Every case of `tests/python/test_cli_errors.py` (the test checks each exits with an error status, "
+           "prints no crash or backtrace, names the words listed and writes no output file), as `vmdm` answers it. "
+           "Generated by", "", f"    {command_line}", "",
+           "`$TMP` is the folder of fixture files (a text file `notes.txt`, a corrupt `fake.pt`, a BVH written by "
+           "vmdm in `bvh/walk.bvh`, ...), `MODEL` a tiny trained checkpoint, `DATA` prepared training data, "
+           "`$REPO` the source tree. Exit status: "
+           + "; ".join(f"{code}: {what}" for code, what in EXIT_CODES.items()) + ".", ""]
+    if skipped:
+        out += [f"Not run here (no --model/--data given): {', '.join(skipped)}.", ""]
+    commands = list(dict.fromkeys(row[1] for row in rows))
+    out += ["Commands: " + ", ".join(f"[{c}](#{c})" for c in commands) + ".", ""]
+    for command in commands:
+        out += [f"## {command}", ""]
+        for name, _, cmd, rc, msg, words in (row for row in rows if row[1] == command):
+            checks = ", ".join(f"`{w}`" for w in words)
+            out += [f"**{name}** (exit {rc}; names {checks})", "", "```console", f"$ {cmd}", *msg, "```", ""]
+    return "\n".join(out)
+
+
+def main(argv=None):
+    import argparse
+    import shlex
     import tempfile
 
-    argv = sys.argv
-    extra = {}
-    for key in ("model", "data"):
-        if f"--{key}" in argv:
-            extra[key] = argv[argv.index(f"--{key}") + 1]
+    ap = argparse.ArgumentParser(description="Runs every case of CASES and prints docs/cli_errors.md (markdown) to stdout.")
+    ap.add_argument("--markdown", action="store_true", required=True, help="print the markdown (the only mode)")
+    ap.add_argument("--model", help="a trained checkpoint for the cases that need one (any vmdm train output, e.g. "
+                                    "`vmdm train --preset tiny --steps 20`); without it those cases are left out")
+    ap.add_argument("--data", help="training data from `vmdm prepare` for the cases that need it; without it those "
+                                   "cases are left out")
+    a = ap.parse_args(argv)
+    extra = {k: str(pathlib.Path(v).resolve()) for k, v in (("model", a.model), ("data", a.data)) if v}
+    for k, v in extra.items():
+        if not os.path.isfile(v):
+            ap.error(f"--{k} {v}: no such file")
+    root = str(pathlib.Path(__file__).resolve().parents[2])
+    command_line = "python3 tests/python/test_cli_errors.py --markdown" + "".join(f" --{k} {k.upper()}" for k in extra)
 
     with tempfile.TemporaryDirectory() as tmp:
         values = make_files(tmp)
         values.update(extra)
-        rows = []
+
+        def shown(text):
+            for k, v in extra.items():
+                text = text.replace(v, k.upper())
+            return text.replace(tmp, "$TMP").replace(root, "$REPO")
+
+        rows, skipped = [], []
         for name, args, words, needs in CASES:
             if any(n not in values for n in needs):
+                skipped.append(name)
                 continue
-            a = fill(args, values)
-            p = run_vmdm(*a, check=False, timeout=300)
-            msg = (p.stderr.strip() or p.stdout.strip()).splitlines()
-            msg = " / ".join(line for line in msg if line.strip())[:300].replace(tmp, "$TMP")
-            cmd = " ".join(["vmdm", *a]).replace(tmp, "$TMP")
-            for k, v in extra.items():
-                cmd, msg = cmd.replace(v, k.upper()), msg.replace(v, k.upper())
-            rows.append((name, cmd, p.returncode, msg))
-        sys.stdout.write(markdown(rows))
+            filled = fill(args, values)
+            p = run_vmdm(*filled, check=False, timeout=300)
+            text = p.stderr if p.stderr.strip() else p.stdout
+            msg = [shown(line.rstrip()) for line in text.splitlines() if line.strip()]
+            command = args[0] if args and args[0] in KNOWN_COMMANDS else "vmdm"
+            rows.append((name, command, shown(shlex.join(["vmdm", *filled])), p.returncode, msg, [shown(w) for w in fill(words, values)]))
+    sys.stdout.write(markdown(rows, command_line, skipped))
+
+
+if __name__ == "__main__":
+    main()

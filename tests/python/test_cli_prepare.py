@@ -242,6 +242,42 @@ def test_prepare_100style_layout(tmp_path):
     assert (d["positions"][:, :, 15, 1] - d["positions"][:, :, 10, 1]).min() > 1.0
 
 
+# ---------------- BVH files vMDM wrote (the smpl preset) ----------------
+
+def _distances(positions):
+    """(..., J, 3) -> (..., J, J) distances between joints: the same under any rigid motion."""
+    return np.linalg.norm(positions[..., :, None, :] - positions[..., None, :, :], axis=-1)
+
+
+def test_bvh_written_by_vmdm_comes_back_through_the_smpl_preset(tmp_path):
+    F, t = 150, np.arange(150)[:, None]
+    rng = np.random.default_rng(3)
+    poses = (0.5 * rng.normal(size=72) * np.sin(0.07 * t + 3 * rng.normal(size=72))).reshape(F, 24, 3)
+    trans = np.stack([0.2 * np.sin(0.05 * t[:, 0]), 0.9 + 0.05 * np.cos(0.2 * t[:, 0]), 0.02 * t[:, 0]], -1)
+    motion = vmdm.Motion(poses=poses, trans=trans, fps=30.0)
+    (tmp_path / "clips").mkdir()
+    bvh = tmp_path / "clips" / "mine.bvh"
+    motion.save_bvh(bvh)
+    # vmdm.retarget and `vmdm retarget`: the same joint positions (within 1 mm)
+    back = vmdm.retarget(bvh, "smpl")
+    assert back.num_frames == F and back.fps == 30.0
+    assert np.linalg.norm(back.positions - motion.positions, axis=-1).max() < 1e-3
+    run("retarget", "--input", bvh, "--preset", "smpl", "--out", tmp_path / "mine.npz")
+    cli = load(tmp_path / "mine.npz")
+    assert np.linalg.norm(cli["positions"] - motion.positions, axis=-1).max() < 1e-3
+    # `vmdm prepare --source bvh --preset smpl`: windows are canonicalised (turned and moved), so
+    # compare what a rigid motion keeps, the distances between all joints, frame by frame
+    out = tmp_path / "data.npz"
+    run("prepare", "--source", "bvh", "--input", tmp_path / "clips", "--preset", "smpl", "--out", out, "--no-progress")
+    d = load(out)
+    N, W = d["positions"].shape[:2]
+    assert N == windows(F, 30)
+    for i in range(N):
+        s = int(d["start"][i])
+        err = np.abs(_distances(d["positions"][i]) - _distances(motion.positions[s:s + W])).max()
+        assert err < 1e-3, (i, s, err)
+
+
 # ---------------- real data from ../shared (skipped without it) ----------------
 
 def test_prepare_bandai_namco_sample(tmp_path, shared_dir):

@@ -135,6 +135,28 @@ def test_path_following_puts_the_pelvis_on_the_path(model, tmp_path, tiny_model)
     np.testing.assert_allclose(cli[given][:, [0, 2]], path[given], atol=1e-3)
 
 
+def test_path_following_plants_the_feet(root_dir, tmp_path):
+    """The root is given, so the legs must keep up; feet that stay low but slide are pinned by foot
+    locking (on by default, --no-foot-lock / foot_lock=False leaves them as sampled)."""
+    model = vmdm.load_model(root_dir / "models" / "default.pt")
+    t = np.arange(150) / 30.0
+    path = np.stack([1.1 * t, 0.4 * np.sin(0.8 * t)], 1)
+    kw = dict(labels={"content": "walk"}, steps=20, seed=6, num=2)
+    locked, free = model.follow_path(path, **kw), model.follow_path(path, foot_lock=False, **kw)
+    skate = [np.mean([_core.foot_skating(m.positions[None], 30.0)["speed"] for m in ms]) for ms in (locked, free)]
+    print("foot skating locked / free", skate)
+    assert skate[0] < 0.9 * skate[1]  # the metric also counts fast swings skimming the floor, left alone
+    for a, b in zip(locked, free):  # the root and the upper body are untouched
+        np.testing.assert_array_equal(a.trans, b.trans)
+        np.testing.assert_allclose(a.positions[:, 12:], b.positions[:, 12:], atol=1e-9)
+    np.save(tmp_path / "path.npy", path)
+    for flag, expect in (([], True), (["--no-foot-lock"], False)):
+        out = tmp_path / f"p{len(flag)}.npz"
+        run_vmdm("sample", "--model", root_dir / "models" / "default.pt", "--out", out, "--path", tmp_path / "path.npy",
+                 "--steps", 4, "--no-progress", *flag)
+        assert json.loads(str(np.load(out)["settings"]))["foot_lock"] is expect
+
+
 def test_partial_body_edit_keeps_the_chosen_joints(model, source):
     legs = _core.joints_from_names("legs")
     out = model.edit(source, "legs", labels={"content": "bow"}, steps=4, seed=5)[0]

@@ -43,16 +43,7 @@ double rest_distance(int a, int b) {
 Plan make_plan(const SourceMotion& src, const RetargetPreset& preset) {
     const auto& smpl = Skeleton::smpl24();
     auto find = [&](const std::string& name, int smpl_joint) {
-        int i = src.skeleton.find(name);
-        if (i < 0 && !preset.strip_prefix.empty()) i = src.skeleton.find(preset.strip_prefix + name);
-        if (i < 0 && !preset.strip_prefix.empty()) {
-            for (int k = 0; k < src.skeleton.num_joints(); ++k) {
-                const auto& n = src.skeleton.names[k];
-                if (n.size() > preset.strip_prefix.size() && n.compare(0, preset.strip_prefix.size(), preset.strip_prefix) == 0 &&
-                    n.substr(preset.strip_prefix.size()) == name)
-                    i = k;
-            }
-        }
+        const int i = preset.find_joint(src.skeleton.names, name);
         if (i < 0) {
             std::string have;
             for (const auto& n : src.skeleton.names) have += (have.empty() ? "" : ", ") + n;

@@ -6,6 +6,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <stdexcept>
@@ -118,6 +119,65 @@ RetargetPreset RetargetPreset::parse(const std::string& json_text, const std::st
     if (p.joints[0].kind == Source::Kind::None)
         throw std::invalid_argument(path + ": joints.pelvis must be mapped");
     return p;
+}
+
+int RetargetPreset::find_joint(const std::vector<std::string>& joint_names, const std::string& name) const {
+    auto at = [&](const std::string& n) {
+        const auto it = std::find(joint_names.begin(), joint_names.end(), n);
+        return it == joint_names.end() ? -1 : static_cast<int>(it - joint_names.begin());
+    };
+    int i = at(name);
+    if (i < 0 && !strip_prefix.empty()) i = at(strip_prefix + name);
+    return i;
+}
+
+std::vector<std::string> RetargetPreset::missing_joints(const std::vector<std::string>& joint_names) const {
+    std::vector<std::string> missing;
+    auto need = [&](const std::string& n) {
+        if (find_joint(joint_names, n) < 0 && std::find(missing.begin(), missing.end(), n) == missing.end())
+            missing.push_back(n);
+    };
+    for (const auto& s : joints) {
+        if (s.kind == Source::Kind::None) continue;
+        need(s.a);
+        if (s.kind == Source::Kind::Between) need(s.b);
+    }
+    return missing;
+}
+
+int RetargetPreset::mapped_count() const {
+    return static_cast<int>(std::count_if(joints.begin(), joints.end(), [](const Source& s) { return s.kind != Source::Kind::None; }));
+}
+
+RetargetPreset detect_preset(const std::vector<std::string>& joint_names, const std::string& source) {
+    std::optional<RetargetPreset> best, closest;
+    size_t closest_missing = 0;
+    std::string closest_lacks, unreadable;
+    for (const auto& name : preset_names()) {
+        RetargetPreset p;
+        try {
+            p = RetargetPreset::load(name);
+        } catch (const std::exception& e) {
+            unreadable += "; preset '" + name + "' is unreadable: " + e.what();
+            continue;
+        }
+        const auto missing = p.missing_joints(joint_names);
+        if (missing.empty()) {
+            if (!best || p.mapped_count() > best->mapped_count()) best = p;
+        } else if (!closest || missing.size() < closest_missing) {
+            closest_missing = missing.size();
+            closest_lacks.clear();
+            for (const auto& m : missing) closest_lacks += (closest_lacks.empty() ? "" : ", ") + m;
+            closest = p;
+        }
+    }
+    if (best) return *best;
+    std::string have;
+    for (const auto& n : joint_names) have += (have.empty() ? "" : ", ") + n;
+    throw std::invalid_argument(source + ": no retarget preset fits its joints (" + have + ")" +
+                                (closest ? "; the closest, '" + closest->name + "', lacks " + closest_lacks : std::string()) +
+                                unreadable + "; retarget it with a preset of your own first (vmdm retarget --preset FILE.json, "
+                                "see presets/retarget/generic.json)");
 }
 
 }  // namespace vmdm

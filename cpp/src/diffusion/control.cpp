@@ -129,8 +129,8 @@ constexpr int64_t kPoseFade = 8;
 // height offset after the known frames would carry it into every later window (a drift in long motion).
 constexpr int64_t kHeightFade = 16;
 // Seams: frames either side of a window boundary that the seam filter reaches, and its sigma.
-constexpr int64_t kSeamRadius = 6;
-constexpr double kSeamSigma = 2.0;
+constexpr int64_t kSeamRadius = 8;
+constexpr double kSeamSigma = 2.5;
 
 // Each window is smoothed by the sampler, but not across the frame where it takes over from the
 // previous one. A Gaussian filter of the rotations (6D, continuous) and root positions, blended in
@@ -442,6 +442,9 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
         out_trans.narrow(1, fresh_from, n_new).copy_(wt.narrow(1, fresh_from - s, n_new));
     }
 
+    // Feet first, then seams: the seam filter also smooths a lock that starts or ends at a seam.
+    if (config.foot_lock && K == 0 && !edit && F >= 2)
+        out_poses = foot_lock(out_poses, out_trans, skel, meta.fps, config.foot_lock_options).poses;
     smooth_seams(out_poses, out_trans, result.seam_frames, key_frame_mask, path_frame_mask, config.keep_joints, keep_root);
     auto positions = forward_kinematics_axis_angle(out_poses, out_trans, skel).positions.contiguous();
     out_poses = out_poses.contiguous();

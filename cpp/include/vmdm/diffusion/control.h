@@ -30,6 +30,7 @@
 #include "vmdm/data/motion.h"
 #include "vmdm/diffusion/model.h"
 #include "vmdm/diffusion/sampler.h"
+#include "vmdm/geometry/foot_lock.h"
 
 namespace vmdm {
 
@@ -58,6 +59,12 @@ struct ControlConfig {
     // (pelvis) keeps the root rotation and the root position as well.
     Motion source;
     std::vector<int64_t> keep_joints;
+    // Foot locking (vmdm/geometry/foot_lock.h) of long motions and path following, i.e. without
+    // keys or kept joints (those stay exactly as given): a toe that stays low and vertically still but
+    // slides slower than max_speed is pinned. A generated foot sliding up to 1 m/s is a planted foot
+    // the sampler did not hold (the fixed root of a path makes it common); real swings skim faster.
+    bool foot_lock = true;
+    FootLockOptions foot_lock_options = {0.05, 1.0, 3, 4};
 };
 
 struct ControlResult {

@@ -1,0 +1,76 @@
+"""vmdm.foot_lock: numpy in and out, sliding stance toes pinned, bad input refused."""
+import numpy as np
+import pytest
+
+import vmdm
+
+LEG_JOINTS = [1, 2, 4, 5, 7, 8]
+
+
+def walking(frames=60, creep=0.1, dtype=np.float64):
+    """Legs alternate stance and swing while the pelvis creeps forward, so stance toes slide."""
+    t = np.arange(frames)
+
+    def swing(start, length):
+        phase = (t - start) / length
+        return np.where((phase >= 0) & (phase < 1), np.sin(np.pi * phase), 0.0)
+
+    sl, sr = swing(30, 15), swing(8, 15) + swing(53, 15)
+    poses = np.zeros((frames, 24, 3))
+    poses[:, 1, 0], poses[:, 4, 0], poses[:, 7, 0] = -0.15 - 0.6 * sl, 0.3 + 1.2 * sl, -0.15
+    poses[:, 2, 0], poses[:, 5, 0], poses[:, 8, 0] = -0.15 - 0.6 * sr, 0.3 + 1.2 * sr, -0.15
+    poses[:, 0, 1] = 0.05 * np.sin(t / 10)
+    poses[:, 16, 2] = -1.2 + 0.2 * np.sin(t / 7)
+    trans = np.stack([np.zeros(frames), np.full(frames, 0.9), creep * t / 30], -1)
+    return poses.astype(dtype), trans.astype(dtype)
+
+
+def locked_drift(positions, contact):
+    """Largest horizontal distance of a locked toe from the first frame of its segment."""
+    worst = 0.0
+    for side, toe in enumerate((10, 11)):
+        start = None
+        for f in range(len(contact)):
+            if not contact[f, side]:
+                start = None
+                continue
+            start = f if start is None else start
+            worst = max(worst, np.linalg.norm(positions[f, toe, [0, 2]] - positions[start, toe, [0, 2]]))
+    return worst
+
+
+def test_pins_sliding_toes_and_changes_only_the_legs():
+    poses, trans = walking()
+    before = vmdm.fk(poses, trans)
+    r = vmdm.foot_lock(poses, trans, 30.0)
+    assert r["poses"].shape == poses.shape and r["contact"].shape == (60, 2) and r["contact"].dtype == bool
+    assert r["contacts"] >= 3 and r["clamped_frames"] == 0
+    assert locked_drift(before, r["contact"]) > 0.03
+    assert locked_drift(r["positions"], r["contact"]) < 0.002
+    assert r["slide_after"] < 0.02 * r["slide_before"]
+    others = [j for j in range(24) if j not in LEG_JOINTS]
+    np.testing.assert_array_equal(r["poses"][:, others], poses[:, others])
+    np.testing.assert_array_equal(r["trans"], trans)
+    np.testing.assert_allclose(r["positions"], vmdm.fk(r["poses"], r["trans"]), atol=1e-12)
+
+
+def test_batches_and_keeps_float32():
+    poses, trans = walking(dtype=np.float32)
+    r = vmdm.foot_lock(poses[None].repeat(2, 0), trans[None].repeat(2, 0), 30.0, blend_frames=2)
+    assert r["poses"].dtype == np.float32 and r["poses"].shape == (2, 60, 24, 3)
+    np.testing.assert_array_equal(r["poses"][0], r["poses"][1])
+    assert np.isfinite(r["positions"]).all()
+
+
+def test_refuses_bad_input():
+    poses, trans = walking(20)
+    with pytest.raises(ValueError, match="fps"):
+        vmdm.foot_lock(poses, trans, 0.0)
+    with pytest.raises(ValueError, match=r"24, 3"):
+        vmdm.foot_lock(poses[:, :23], trans, 30.0)
+    with pytest.raises(ValueError, match=r"foot_lock\(trans\)"):
+        vmdm.foot_lock(poses, trans[:10], 30.0)
+    with pytest.raises(ValueError, match="min_frames"):
+        vmdm.foot_lock(poses, trans, 30.0, min_frames=0)
+    with pytest.raises(TypeError, match=r"foot_lock\(poses\)"):
+        vmdm.foot_lock(None, trans, 30.0)
