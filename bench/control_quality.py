@@ -16,6 +16,10 @@
   (eq. 16, alpha 100) of the frames between, against the real clip's.
 * path: real clips' pelvis floor paths followed; root error on the floor, and foot skating
   (metrics.h) against the real clips'.
+* partial body: the legs (pelvis and root path included) of real walk windows kept, the rest
+  regenerated with an upper-body content label; the error of the kept joints against the source,
+  and how often the evaluator (--evaluator, from `vmdm train-evaluator`) recognises the requested
+  content in the canonicalised result, against chance (1 / number of content classes).
 """
 import argparse
 import json
@@ -61,6 +65,7 @@ def main():
     ap.add_argument("--shared", default=str(ROOT.parent / "shared"))
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--num", type=int, default=4, help="long samples (seeds 0..num-1)")
+    ap.add_argument("--evaluator", help="evaluator for the partial-body recognition (skipped without one)")
     ap.add_argument("--out")
     args = ap.parse_args()
     shared = pathlib.Path(args.shared)
@@ -145,6 +150,28 @@ def main():
     out["path"] = {"clips": len(root_err), "mean_root_error_m": float(np.mean(root_err)),
                    "foot_skating": float(np.mean(skate_gen)), "foot_skating_real": float(np.mean(skate_real)),
                    "foot_skating_ratio": float(np.mean(skate_gen) / np.mean(skate_real))}
+    # --- partial body ---
+    legs = _core.joints_from_names("legs")
+    evaluator = vmdm.load_evaluator(args.evaluator) if args.evaluator else None
+    upper = [c for c in ("wave-both-hands", "raise-up-both-hands", "punch", "wave-right-hand", "bow") if c in content]
+    kept_err, asked, got = [], [], []
+    for i, c in enumerate(clips[:8]):
+        window = W
+        src = vmdm.Motion(poses=c.poses[:window], trans=c.trans[:window], fps=fps, labels=c.labels)
+        for k, label in enumerate(upper):
+            g = model.edit(src, "legs", labels={"content": label}, steps=args.steps, seed=100 * i + k)[0]
+            kept_err.append(np.abs(g.positions[:, legs] - src.positions[:, legs]).max())
+            if evaluator is not None:
+                cp, ct = vmdm.canonicalize(g.poses, g.trans)
+                positions = vmdm.fk(cp, ct)
+                asked.append(label)
+                got.append(evaluator.classify(positions[None].astype(np.float32))["content"][0])
+    out["partial_body"] = {"clips": min(len(clips), 8), "labels": upper, "kept_joints": "legs (pelvis, hips, knees, ankles, feet)",
+                           "kept_joint_max_error_m": float(np.max(kept_err))}
+    if evaluator is not None:
+        classes = evaluator.heads["content"]
+        out["partial_body"].update({"recognition_accuracy": float(np.mean([a == b for a, b in zip(asked, got)])),
+                                    "chance": 1.0 / len(classes), "evaluator": args.evaluator})
     text = json.dumps(out, indent=1, default=float)
     print(text)
     if args.out:

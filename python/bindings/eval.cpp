@@ -5,7 +5,9 @@
 #include <cmath>
 
 #include "numpy_tensor.h"
+#include "vmdm/eval/evaluator.h"
 #include "vmdm/eval/metrics.h"
+#include "vmdm/geometry/rotations.h"
 
 namespace vmdm::py_bind {
 
@@ -68,6 +70,44 @@ void bind_eval(py::module_& m) {
         py::arg("positions"), py::arg("fps"), py::arg("contact_height") = 0.05,
         "The earlier measure: mean horizontal speed (m/s) of the foot joints 7, 8, 10, 11 in frames where they\n"
         "are low -> {'speed', 'low_fraction'}.");
+
+    // The evaluator of `vmdm eval` as a classifier, to score motions made outside `vmdm eval` (edits,
+    // long motions) with the same network.
+    py::class_<Evaluator, std::unique_ptr<Evaluator>>(m, "Evaluator")
+        .def_static(
+            "load", [](const std::string& path) { return Evaluator::load(path); }, py::arg("path"),
+            "Loads an evaluator written by `vmdm train-evaluator` (CheckpointError naming the file when it is not one).")
+        .def_property_readonly("window", [](const Evaluator& e) { return e.window; })
+        .def_property_readonly("fps", [](const Evaluator& e) { return e.fps; })
+        .def_property_readonly("heads",
+                               [](const Evaluator& e) {
+                                   py::dict d;
+                                   for (const auto& h : e.heads) d[py::str(h.name())] = h.classes;
+                                   return d;
+                               })
+        .def(
+            "classify",
+            [](Evaluator& e, py::object positions) {
+                auto p = nonempty(to_tensor(positions, "classify(positions)"), "classify(positions)", "(N, W, J, 3)");
+                if (p.dim() != 4 || p.size(1) != e.window || p.size(2) != e.num_joints || p.size(3) != 3)
+                    throw py::value_error("classify: expected canonical windows (N, " + std::to_string(e.window) + ", " +
+                                          std::to_string(e.num_joints) + ", 3) of joint positions, got " + vmdm::detail::shape_string(p.sizes()));
+                Evaluator::Output out;
+                {
+                    py::gil_scoped_release release;
+                    out = e.forward(p.to(at::kFloat));
+                }
+                py::dict d;
+                for (size_t h = 0; h < e.heads.size(); ++h) {
+                    auto ids = out.logits[h].argmax(1);
+                    py::list names;
+                    for (int64_t i = 0; i < ids.size(0); ++i) names.append(e.heads[h].classes[ids[i].item<int64_t>()]);
+                    d[py::str(e.heads[h].name())] = names;
+                }
+                return d;
+            },
+            py::arg("positions"),
+            "Joint positions of canonical windows (N, window, J, 3) -> {head name: [predicted class per window]}.");
 }
 
 }  // namespace vmdm::py_bind

@@ -89,6 +89,13 @@ def foot_lock(poses, trans, fps, skeleton="smpl24", max_height=0.05, max_speed=0
     return _core.foot_lock(poses, trans, fps, skeleton, max_height, max_speed, min_frames, blend_frames)
 
 
+def load_evaluator(path):
+    """The evaluator of ``vmdm eval`` (from ``vmdm train-evaluator``) as a classifier:
+    ``load_evaluator(p).classify(positions)`` with canonical windows (N, window, J, 3) returns
+    {head: [predicted class per window]}; ``.heads`` lists each head's classes."""
+    return _core.Evaluator.load(str(path))
+
+
 def read_asf_amc(asf, amc, fps=120.0, length_scale=None):
     """Reads a CMU ASF/AMC pair into a dict on its own skeleton (metres, Y up)."""
     return _core.read_asf_amc(str(asf), str(amc), fps, length_scale)

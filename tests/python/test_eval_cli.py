@@ -34,6 +34,28 @@ def test_train_evaluator_reports_accuracy_against_chance(setup):
     assert test_acc > 0.2  # far above the 1/16 of chance even after 120 steps
 
 
+def test_evaluator_classifies_windows_from_python(setup, bandai_data):
+    """vmdm.load_evaluator: the network of `vmdm eval` as a classifier, as accurate on the test split
+    as train-evaluator reported; bad input names the expected form."""
+    import vmdm
+
+    d, p = setup
+    e = vmdm.load_evaluator(d / "eval.pt")
+    assert set(e.heads) == {"content", "style"} and len(e.heads["content"]) == 16 and e.window == 64
+    z = np.load(bandai_data)
+    test = np.where(z["split"] == 1)[0]
+    got = e.classify(z["positions"][test])
+    truth = [str(z["vocab_content"][i]) for i in z["label_content"][test]]
+    acc = np.mean([a == b for a, b in zip(got["content"], truth)])
+    reported = float(re.search(r"content\s+16 classes, accuracy: train [\d.]+, test (\d\.\d+)", p.stdout).group(1))
+    assert abs(acc - reported) < 0.02, (acc, reported)
+    with pytest.raises(ValueError, match=r"\(N, 64, 24, 3\)"):
+        e.classify(np.zeros((2, 10, 24, 3)))
+    (d / "bad.pt").write_bytes(b"not an evaluator" * 100)
+    with pytest.raises(ValueError, match="bad.pt"):
+        vmdm.load_evaluator(d / "bad.pt")
+
+
 def test_eval_prints_the_table_and_writes_json_with_the_floor(setup):
     d, _ = setup
     out = d / "report.json"
