@@ -423,6 +423,8 @@ def main():
                     "(default: 1 at ci scale, 3 otherwise)")
     ap.add_argument("--jobs", type=int, default=1, choices=[1, 2], help="cells trained at once (2: one core each)")
     ap.add_argument("--only-table1", action="store_true", help="train Table 1's cells first, nothing else")
+    ap.add_argument("--tables-only", action="store_true", help="write the markdown from the rows so far; train and "
+                    "evaluate nothing (a study in progress)")
     ap.add_argument("--shared", type=pathlib.Path, default=pathlib.Path(os.environ.get("VMDM_SHARED", ROOT.parent / "shared")))
     a = ap.parse_args()
     cfg = dict(SCALES[a.scale])
@@ -437,6 +439,8 @@ def main():
              "--no-progress")
     evaluator = a.evaluator or out / "evaluator.pt"
     if not evaluator.exists():
+        if a.tables_only:
+            raise SystemExit(f"--tables-only: no evaluator at {evaluator} (give --evaluator)")
         vmdm("train-evaluator", "--data", data, "--out", evaluator, "--steps", cfg["eval_steps"],
              "--heads", cfg.get("heads", "content"))
     results = out / "results.jsonl"
@@ -454,7 +458,7 @@ def main():
     # Stages: Table 1 (and jp_v_nogeo), then (a) and (b), then the cells that depend on their results.
     stages = [table1_cells] + ([] if a.only_table1 or not focused else [lambda: focused_cells(), lambda: dependent_cells(done)])
     planned = len(table1_cells()) + (len(focused_cells()) + 3 if focused else 0)
-    for stage in stages:
+    for stage in [] if a.tables_only else stages:
         cells = stage()
         for c in cells:
             if c["cell"] in done:
@@ -472,7 +476,7 @@ def main():
         if evaluate_cell(row, seeds, cfg, data, evaluator, runs, core, sweep=row["cell"] in sweep_cells):
             print(f"{row['cell']}: evaluated with seeds {seeds}", flush=True)
 
-    on_cores(summarise, [r for r in rows if r.get("scale") == cfg], a.jobs)
+    on_cores(summarise, [] if a.tables_only else [r for r in rows if r.get("scale") == cfg], a.jobs)
     results.write_text("".join(json.dumps(r) + "\n" for r in rows))
     order = [c["cell"] for c in table1_cells() + (focused_cells() if focused else [])]
     rows = sorted(done_cells(results, cfg).values(), key=lambda r: order.index(r["cell"]) if r["cell"] in order else 99)

@@ -101,7 +101,7 @@ POSES, TRANS, POSITIONS = (4, 24, 3), (4, 3), (2, 12, 24, 3)
 
 # Bindings that take no array (or only files): driven by the scalar/file strategies below, listed
 # here so that the coverage test knows every name of _core is exercised.
-NON_ARRAY = {"CancelToken", "CheckpointError", "CoreModel", "FOOT_JOINTS", "MotionFileError", "NpzError",
+NON_ARRAY = {"CancelToken", "CheckpointError", "CoreModel", "Evaluator", "FOOT_JOINTS", "MotionFileError", "NpzError",
              "SamplingCancelled", "Skeleton", "configure_threads", "cpu_allocator_stats", "has_fast_bf16",
              "release_cached_memory", "representations", "retarget_presets", "preset_directory", "skeleton",
              "feature_dim", "joints_from_names", "read_model_meta", "read_npz", "list_npz", "read_bvh",
@@ -171,6 +171,7 @@ def fuzz_scalars_and_files(data, tmp):
     for name in ("read_model_meta", "read_npz", "list_npz", "read_bvh"):
         call(name, getattr(_core, name), data.draw(paths))
     call("CoreModel.load", _core.CoreModel.load, data.draw(paths))
+    call("Evaluator.load", _core.Evaluator.load, data.draw(paths))
     call("read_asf_amc", _core.read_asf_amc, data.draw(paths), data.draw(paths),
          data.draw(st.sampled_from([120.0, 0.0, float("nan")])))
     call("retarget_file", _core.retarget_file, data.draw(paths),
@@ -193,7 +194,7 @@ def fuzz_model(data, model):
     call("sample", model.sample, **kw)
     call("sample_controlled", model.sample_controlled, kw["num"], labels, kw["sampler"], kw["steps"], kw["eta"],
          kw["guidance"], 0, kw["smooth"], kw["precision"], kw["frames"], 16, "", [], None, None,
-         data.draw(arrays((30, 2))), [], None, None)
+         data.draw(arrays((30, 2))), [], None, None, foot_lock=data.draw(st.booleans()))
 
 
 def child(model_path, examples):

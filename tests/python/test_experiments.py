@@ -51,3 +51,8 @@ def test_ci_scale_pipeline_fills_every_cell_and_resumes(shared_dir, tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     assert (tmp_path / "md" / "results.md").read_text() == md
+    (tmp_path / "md" / "results.md").unlink()  # --tables-only: the markdown from the rows, nothing run
+    only = subprocess.run(cmd + ["--tables-only", "--evaluator", str(tmp_path / "evaluator.pt")], capture_output=True,
+                          text=True, timeout=300)
+    assert only.returncode == 0 and "done before" not in only.stdout, only.stderr[-2000:]
+    assert (tmp_path / "md" / "results.md").read_text().split("Command:")[0] == md.split("Command:")[0]

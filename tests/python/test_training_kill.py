@@ -64,3 +64,19 @@ def test_sigkill_at_random_moments_then_resume_reproduces_the_curve(bandai_data,
     assert steps_split == list(range(1, STEPS + 1))
     assert steps_full == steps_split
     assert loss_split == loss_full  # bit for bit: every random draw comes from (seed, step)
+
+
+def test_resume_removes_temp_files_of_dead_writers_only(bandai_data, tmp_path):
+    """A kill during a checkpoint write or a log truncation leaves `<file>.tmp-<pid>-<n>`; the next
+    run removes those whose writer process is gone, and never a live writer's."""
+    run = tmp_path / "run"
+    args = ["--rep", "jp", "--preset", "tiny", "--batch", "8", "--no-progress", "--no-plot"]
+    run_vmdm("train", "--data", bandai_data, "--out", run, "--steps", "2", *args)
+    dead = 2 ** 22 + 7  # above Linux's pid_max default: no such process
+    stale = [run / f"checkpoint.pt.tmp-{dead}-0", run / f"log.jsonl.tmp-{dead}-1"]
+    live = run / f"log.jsonl.tmp-{os.getpid()}-0"
+    for f in stale + [live]:
+        f.write_bytes(b"half-written")
+    run_vmdm("train", "--data", bandai_data, "--out", run, "--steps", "3", "--resume", *args)
+    assert temp_files(run) == [live.name]
+    assert len(losses(run / "log.jsonl")[0]) == 3

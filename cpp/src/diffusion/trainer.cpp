@@ -222,8 +222,11 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
 
     if (writer) fs::create_directories(config.out_dir);
     const fs::path ckpt = fs::path(config.out_dir) / "checkpoint.pt";
-    if (writer) remove_stale_temp_files(ckpt.string());  // a run killed while writing its checkpoint left one
     const fs::path log_path = fs::path(config.out_dir) / "log.jsonl";
+    if (writer) {  // a run killed while writing its checkpoint or truncating its log left a temp file
+        remove_stale_temp_files(ckpt.string());
+        remove_stale_temp_files(log_path.string());
+    }
 
     std::unique_ptr<MotionModel> model;
     auto make_optimizer = [&](MotionModel& m) {
