@@ -70,16 +70,19 @@ if(GLOO_INCLUDE_DIR AND NOT GLOO_INCLUDE_DIR IN_LIST CMAKE_CXX_IMPLICIT_INCLUDE_
   set_source_files_properties(${CMAKE_SOURCE_DIR}/cpp/src/diffusion/distributed.cpp PROPERTIES INCLUDE_DIRECTORIES "${GLOO_INCLUDE_DIR}")
 endif()
 
-# ---- CLI ----
+# ---- CLI: bin/vmdm-core (every command, LibTorch) behind bin/vmdm (a launcher without LibTorch:
+# it hands `vmdm sample` to a running `vmdm serve`, else runs vmdm-core) ----
 file(GLOB VMDM_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/cpp/cli/*.cpp)
-if(VMDM_CLI_SOURCES)
-  add_executable(vmdm ${VMDM_CLI_SOURCES})
-  target_link_libraries(vmdm PRIVATE vmdm_core nlohmann_json::nlohmann_json)
-  target_compile_definitions(vmdm PRIVATE VMDM_SOURCE_DIR_STR="${CMAKE_SOURCE_DIR}")
-  if(TARGET CLI11::CLI11)
-    target_link_libraries(vmdm PRIVATE CLI11::CLI11)
-  endif()
+add_executable(vmdm_cli ${VMDM_CLI_SOURCES})
+set_target_properties(vmdm_cli PROPERTIES OUTPUT_NAME vmdm-core)
+target_link_libraries(vmdm_cli PRIVATE vmdm_core nlohmann_json::nlohmann_json)
+target_compile_definitions(vmdm_cli PRIVATE VMDM_SOURCE_DIR_STR="${CMAKE_SOURCE_DIR}")
+if(TARGET CLI11::CLI11)
+  target_link_libraries(vmdm_cli PRIVATE CLI11::CLI11)
 endif()
+add_executable(vmdm ${CMAKE_SOURCE_DIR}/cpp/cli/launcher/launcher.cpp)
+target_compile_options(vmdm PRIVATE -Wall -Wextra)
+add_dependencies(vmdm vmdm_cli)
 
 # ---- Python module vmdm._core, placed into build/python/vmdm next to the package ----
 file(GLOB VMDM_BINDING_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/python/bindings/*.cpp)

@@ -198,7 +198,7 @@ void add_bench_command(CLI::App& app) {
     sample->callback([=] {
         configure_runtime();
         so->reference = !*no_reference;
-        so->cli = self_executable();
+        so->cli = executable_dir() + "/vmdm";  // the launcher users type (vmdm-core is self)
         print(bench_sample(*so), *json);
     });
 }

@@ -3,6 +3,7 @@
 #pragma once
 #include <CLI/CLI.hpp>
 
+#include <atomic>
 #include <cmath>
 #include <limits>
 #include <string>
@@ -19,6 +20,15 @@ void add_train_evaluator_command(CLI::App& app);
 void add_eval_command(CLI::App& app);
 void add_export_command(CLI::App& app);
 void add_merge_command(CLI::App& app);
+void add_serve_command(CLI::App& app);
+
+// The whole command line (main.cpp); `vmdm serve` runs its clients' commands through it as well.
+int run_command_line(int argc, char** argv);
+
+// Inside `vmdm serve` (serve.cpp), while a client's command runs: true, and the flag that turns
+// true when the client hangs up (the samplers poll it and stop). Outside: false and nullptr.
+bool serving();
+const std::atomic<bool>* serve_cancel_flag();
 
 // A number option that must be finite and within [lo, hi] (CLI11's own range checks let NaN
 // through): `--steps -1` and `--guidance nan` fail at parse time with

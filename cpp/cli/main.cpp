@@ -35,23 +35,22 @@ std::string executable_dir() {
     return slash == std::string::npos ? "." : path.substr(0, slash);
 }
 
-}  // namespace vmdm::cli
-
-int main(int argc, char** argv) {
+int run_command_line(int argc, char** argv) {
     CLI::App app{"vMDM: human-motion generation by diffusion (prepare, train, sample, info)", "vmdm"};
     app.require_subcommand(1);
     app.set_version_flag("--version", "vmdm 0.1.0");
-    vmdm::cli::set_command_line(argc, argv);
-    vmdm::cli::add_prepare_command(app);
-    vmdm::cli::add_merge_command(app);
-    vmdm::cli::add_info_command(app);
-    vmdm::cli::add_train_command(app);
-    vmdm::cli::add_sample_command(app);
-    vmdm::cli::add_train_evaluator_command(app);
-    vmdm::cli::add_eval_command(app);
-    vmdm::cli::add_retarget_command(app);
-    vmdm::cli::add_bench_command(app);
-    vmdm::cli::add_export_command(app);
+    set_command_line(argc, argv);
+    add_prepare_command(app);
+    add_merge_command(app);
+    add_info_command(app);
+    add_train_command(app);
+    add_sample_command(app);
+    add_serve_command(app);
+    add_train_evaluator_command(app);
+    add_eval_command(app);
+    add_retarget_command(app);
+    add_bench_command(app);
+    add_export_command(app);
     // A word where a (sub)command is expected that names none: say so, and list the commands
     // (CLI11 alone answers "A subcommand is required").
     {
@@ -87,3 +86,7 @@ int main(int argc, char** argv) {
     }
     return 0;
 }
+
+}  // namespace vmdm::cli
+
+int main(int argc, char** argv) { return vmdm::cli::run_command_line(argc, argv); }

@@ -10,6 +10,7 @@
 #include <iostream>
 #include <memory>
 #include <nlohmann/json.hpp>
+#include <sys/stat.h>
 #include <torch/cuda.h>
 
 #include "commands.h"
@@ -38,6 +39,27 @@ struct SampleArgs {
     bool no_foot_lock = false;
     int64_t resample = 1;
 };
+
+// The model file, loaded. Inside `vmdm serve` the last one stays in memory and is used again while
+// its file is unchanged (same inode, size and modification time).
+std::shared_ptr<MotionModel> load_model_file(const std::string& path, const at::Device& device) {
+    if (!serving()) return MotionModel::load(path, device);
+    static std::string cached_key;
+    static std::shared_ptr<MotionModel> cached;
+    struct stat st {};
+    std::string key;
+    if (::stat(path.c_str(), &st) == 0)
+        key = fs::absolute(path).string() + "|" + std::to_string(st.st_dev) + ":" + std::to_string(st.st_ino) + ":" +
+              std::to_string(st.st_size) + ":" + std::to_string(st.st_mtim.tv_sec) + "." + std::to_string(st.st_mtim.tv_nsec) +
+              "|" + device.str();
+    if (key.empty() || key != cached_key) {
+        cached.reset();  // one model in memory at a time
+        cached_key.clear();
+        cached = MotionModel::load(path, device);
+        cached_key = key;
+    }
+    return cached;
+}
 
 // A motion for keyframes or partial edits: a vMDM motion file, the first motion of a `vmdm sample`
 // .npz, or a .bvh (retargeted to SMPL with the preset that fits its joint names: detect_preset).
@@ -217,7 +239,7 @@ void add_sample_command(CLI::App& app) {
         const at::Device device(a->device);
         if (device.is_cuda() && !torch::cuda::is_available())
             throw std::invalid_argument("--device cuda: this LibTorch build has no CUDA (Debian's is CPU-only); use --device cpu");
-        auto model = MotionModel::load(a->model, device);
+        auto model = load_model_file(a->model, device);
         auto t0 = std::chrono::steady_clock::now();
         std::unique_ptr<ProgressBar> bar;
         SampleProgress progress;
@@ -265,12 +287,12 @@ void add_sample_command(CLI::App& app) {
                 if (a->no_progress) return;
                 if (!wbar) wbar = std::make_unique<ProgressBar>("sample", total, "windows");
                 wbar->tick(done - wbar->done());
-            });
+            }, serve_cancel_flag());
             wbar.reset();
             result.motions = std::move(r.motions);
             window_starts = r.window_starts;
         } else {
-            result = sample(*model, a->config, progress);
+            result = sample(*model, a->config, progress, serve_cancel_flag());
         }
         bar.reset();
         nlohmann::json settings = {{"model", a->model}, {"sampler", a->config.sampler}, {"steps", a->config.steps},

@@ -2,7 +2,10 @@
 
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
+#include <fcntl.h>
+#include <signal.h>
 #include <sys/resource.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -13,6 +16,7 @@
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <thread>
 
 #include "vmdm/data/prepare.h"
 #include "vmdm/diffusion/gemm.h"
@@ -342,21 +346,55 @@ nlohmann::json bench_sample(const BenchSampleOptions& o) {
         out["large_batch"] = j;
     }
     if (!o.model.empty() && !o.cli.empty() && fs::exists(o.model)) {
-        // `vmdm sample --num 1 --steps 50` as a whole process vs the same call on a loaded model.
+        // `vmdm sample --num 1 --steps 50` as a process, on its own (LibTorch starts in it) and handed
+        // to a running `vmdm serve`, against the same call on a loaded, warmed-up model.
         auto model = MotionModel::load(o.model);
         SampleConfig c;
         const double api = best_seconds(3, [&] { sample(*model, c); });
-        const auto out_file = scratch_dir("cli") / "one.npz";
-        const std::string cmd = "'" + o.cli + "' sample --model '" + o.model + "' --out '" + out_file.string() + "' --no-progress >/dev/null 2>&1";
-        std::vector<double> runs;
-        for (int i = 0; i < 3; ++i) {
-            const double t0 = now();
-            run_command(cmd);
-            runs.push_back(now() - t0);
+        const auto dir = scratch_dir("cli");
+        const auto out_file = dir / "one.npz";
+        const std::string args = " sample --model '" + o.model + "' --out '" + out_file.string() + "' --no-progress >/dev/null 2>&1";
+        auto median_of_runs = [&](const std::string& env) {
+            std::vector<double> runs;
+            for (int i = 0; i < 5; ++i) {
+                const double t0 = now();
+                run_command(env + " '" + o.cli + "'" + args);
+                runs.push_back(now() - t0);
+            }
+            return median(runs);
+        };
+        const double alone = median_of_runs("VMDM_SERVER=off");
+        nlohmann::json j = {{"model", o.model}, {"api_seconds", api}, {"cli_seconds", alone}, {"ratio", alone / api}};
+        // The server: vmdm-core next to the launcher, on a socket of its own, warmed up with the model.
+        const auto sock = dir / "serve.sock";
+        const auto core = (fs::path(o.cli).parent_path() / "vmdm-core").string();
+        const pid_t pid = ::fork();
+        if (pid == 0) {
+            const int null_fd = ::open("/dev/null", O_WRONLY);
+            ::dup2(null_fd, 1);
+            ::dup2(null_fd, 2);
+            ::execl(core.c_str(), "vmdm", "serve", "--socket", sock.c_str(), "--warm-up", o.model.c_str(), "--idle-exit", "5",
+                    static_cast<char*>(nullptr));
+            ::_exit(127);
         }
-        fs::remove_all(out_file.parent_path());
-        out["cli_fixed_cost"] = {{"model", o.model}, {"api_seconds", api}, {"cli_seconds", median(runs)},
-                                 {"ratio", median(runs) / api}};
+        bool up = false;
+        for (int i = 0; pid > 0 && i < 600 && !up; ++i) {  // up to 60 s
+            std::this_thread::sleep_for(std::chrono::milliseconds(100));
+            up = fs::exists(sock);
+        }
+        if (up) {
+            const double served = median_of_runs("VMDM_SERVER='" + sock.string() + "'");
+            j["served_cli_seconds"] = served;
+            j["served_ratio"] = served / api;
+        } else {
+            j["served_error"] = "vmdm serve did not start";
+        }
+        if (pid > 0) {
+            ::kill(pid, SIGTERM);
+            ::waitpid(pid, nullptr, 0);
+        }
+        fs::remove_all(dir);
+        out["cli_fixed_cost"] = j;
     }
     return out;
 }

@@ -148,6 +148,13 @@ CASES = [
      ["{dir}"], ("model",)),
     ("sample-bad-device", ["sample", "--model", "{model}", "--out", "{out_npz}", "--device", "tpu", "--no-progress"],
      ["tpu"], ("model",)),
+    # serve (every case must fail before the server would start listening)
+    ("serve-socket-is-a-file", ["serve", "--socket", "{text}"], ["{text}", "not a socket"], ()),
+    ("serve-socket-folder-is-a-file", ["serve", "--socket", "{unwritable}"], ["{text}", "not a folder"], ()),
+    ("serve-socket-too-long", ["serve", "--socket", "/tmp/" + "s" * 120 + ".sock"], ["--socket", "107", "characters"], ()),
+    ("serve-missing-warm-up", ["serve", "--socket", "{dir}/s.sock", "--warm-up", "{missing}"], ["--warm-up", "{missing}"], ()),
+    ("serve-fake-warm-up", ["serve", "--socket", "{dir}/s.sock", "--warm-up", "{fake_pt}"], ["{fake_pt}", "--warm-up"], ()),
+    ("serve-idle-exit-negative", ["serve", "--idle-exit", "-1"], ["--idle-exit", "[0, 1e+06]"], ()),
     # train-evaluator
     ("train-evaluator-missing-required", ["train-evaluator"], ["--data", "required"], ()),
     ("train-evaluator-missing-data", ["train-evaluator", "--data", "{missing}", "--out", "{out_pt}"],
@@ -275,7 +282,7 @@ def test_cli_error(case, files, request):
     assert not os.path.exists(values["out_npz"]) and not os.path.exists(values["out_pt"])
 
 
-KNOWN_COMMANDS = ("prepare", "merge", "info", "train", "sample", "train-evaluator", "eval", "retarget", "bench", "export")
+KNOWN_COMMANDS = ("prepare", "merge", "info", "train", "sample", "serve", "train-evaluator", "eval", "retarget", "bench", "export")
 EXIT_CODES = {
     1: "the command ran and stopped at the error",
     2: "unknown command",

@@ -103,6 +103,6 @@ def test_retarget_cli_and_python(shared_dir, tmp_path):
 
 
 def test_every_command_has_help():
-    for cmd in ([], ["prepare"], ["train"], ["sample"], ["retarget"], ["info"], ["bench"], ["bench", "train"]):
+    for cmd in ([], ["prepare"], ["train"], ["sample"], ["serve"], ["retarget"], ["info"], ["bench"], ["bench", "train"]):
         p = run(*cmd, "--help")
         assert "Usage" in p.stdout or "usage" in p.stdout.lower()
