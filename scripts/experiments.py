@@ -31,7 +31,7 @@ import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "build" / "python"))
-VMDM = ROOT / "build" / "bin" / "vmdm"
+VMDM = pathlib.Path(os.environ.get("VMDM_CLI", ROOT / "build" / "bin" / "vmdm"))  # a snapshot keeps a long study safe from rebuilds
 REPS = ["jp", "rp6jr", "rpqjr", "rpajr", "rpejr", "rpmjr"]
 # train steps, preset, batch, eval samples, DDIM steps, evaluator steps [, training precision, evaluator
 # heads, the sampler sweep of experiment (a) as (sampler, steps)]. "report" is the dataset-1 study of

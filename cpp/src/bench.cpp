@@ -146,10 +146,11 @@ SampleTiming time_sample(MotionModel& model, SampleConfig config, int timed, dou
     const double fixed = std::max(0.0, now() - t0 - r.seconds_per_step);
     const double estimate = fixed + r.seconds_per_step * total;
     if (estimate <= budget) {
-        t0 = now();
-        sample(model, config);
-        r.seconds_per_run = now() - t0;
-        r.timed = "full run";
+        // Best of 3 where they fit the budget, as the reference times its full runs: one run of a
+        // 0.1 s case varies by 30-50% on a shared VM.
+        const int repeats = estimate * 3 <= budget ? 3 : 1;
+        r.seconds_per_run = best_seconds(repeats, [&] { sample(model, config); });
+        r.timed = repeats > 1 ? "best of 3 full runs" : "full run";
     } else {
         r.seconds_per_run = estimate;
         r.timed = "median of " + std::to_string(steps.size()) + " steps x " + std::to_string(total) + " + fixed cost";
@@ -306,10 +307,15 @@ nlohmann::json bench_sample(const BenchSampleOptions& o) {
         nlohmann::json t;
         for (const auto& precision : o.precisions) {
             c.precision = precision_from_name(precision);
-            configure_runtime(1);
-            const double one = time_sample(*model, c, 4, 0).seconds_per_step;
-            configure_runtime(threads);
-            const double all = time_sample(*model, c, 4, 0).seconds_per_step;
+            // 1, all, 1, all threads, each the median of 7 steps; the better of each pair. A
+            // single 3-step sample of each moved the ratio by +-0.1 between runs on this VM.
+            double one = 1e30, all = 1e30;
+            for (int round = 0; round < 2; ++round) {
+                configure_runtime(1);
+                one = std::min(one, time_sample(*model, c, 8, 0).seconds_per_step);
+                configure_runtime(threads);
+                all = std::min(all, time_sample(*model, c, 8, 0).seconds_per_step);
+            }
             t[preset + "_ddim50_batch64_" + precision] = {{"seconds_per_step_1_thread", one},
                                                          {"seconds_per_step_" + std::to_string(threads) + "_threads", all},
                                                          {"speedup", one / all}};
@@ -350,7 +356,15 @@ nlohmann::json bench_sample(const BenchSampleOptions& o) {
         // to a running `vmdm serve`, against the same call on a loaded, warmed-up model.
         auto model = MotionModel::load(o.model);
         SampleConfig c;
-        const double api = best_seconds(3, [&] { sample(*model, c); });
+        // Medians on both sides (the process runs vary more than the in-process calls).
+        std::vector<double> api_runs;
+        sample(*model, c);  // warm-up
+        for (int i = 0; i < 5; ++i) {
+            const double t0 = now();
+            sample(*model, c);
+            api_runs.push_back(now() - t0);
+        }
+        const double api = median(api_runs);
         const auto dir = scratch_dir("cli");
         const auto out_file = dir / "one.npz";
         const std::string args = " sample --model '" + o.model + "' --out '" + out_file.string() + "' --no-progress >/dev/null 2>&1";
