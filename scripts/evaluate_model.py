@@ -30,7 +30,7 @@ def run_eval(args, guidance, seed, path):
         return json.loads(path.read_text())
     cmd = [str(VMDM), "eval", "--model", args.model, "--evaluator", args.evaluator, "--data", args.data,
            "--num", str(args.num), "--steps", str(args.steps), "--seed", str(seed), "--guidance", str(guidance),
-           "--precision", args.precision, "--json", str(path), "--no-progress"]
+           "--precision", args.precision, "--json", str(path), "--no-progress"] + (["--foot-lock"] if args.foot_lock else [])
     print("$", " ".join(cmd), file=sys.stderr, flush=True)
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
@@ -93,6 +93,8 @@ def main():
     ap.add_argument("--num", type=int, default=500)
     ap.add_argument("--steps", type=int, default=50, help="DDIM steps")
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    ap.add_argument("--foot-lock", action="store_true",
+                    help="score the motions as `vmdm sample` gives them (feet locked); default: as decoded")
     args = ap.parse_args()
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -27,7 +27,6 @@ import statistics
 import subprocess
 import sys
 import threading
-import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "build" / "python"))
@@ -183,11 +182,10 @@ def run_cell(c, cfg, data, evaluator, runs, results, seeds, core=None, sweep=Fal
         args += [a for k in ("pos", "vel", "foot") for a in (f"--lambda-{k}", c["lambda"])]
     args += [] if c["train_seed"] == 0 else ["--seed", c["train_seed"]]
     args += ["--precision", cfg["precision"]] if "precision" in cfg else []
-    t0 = time.time()
     vmdm("train", *args, core=core)
-    train_s = time.time() - t0
     log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
-    row = dict(c, scale=cfg, train_seconds=train_s, steps_per_s=len(log) / max(log[-1]["elapsed_s"], 1e-9),
+    # the log's clock, not this call's: a resumed training spans several calls
+    row = dict(c, scale=cfg, train_seconds=log[-1]["elapsed_s"], steps_per_s=len(log) / max(log[-1]["elapsed_s"], 1e-9),
                final_loss=log[-1]["total"], cores=1 if core is not None else len(os.sched_getaffinity(0)))
     evaluate_cell(row, seeds, cfg, data, evaluator, runs, core, sweep=sweep)
     with _results_lock, open(results, "a") as f:

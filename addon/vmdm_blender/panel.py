@@ -75,6 +75,7 @@ class VMDM_PT_generate(SidebarPanel, bpy.types.Panel):
         col.prop(settings, "guidance")
         col.prop(settings, "precision")
         col.prop(settings, "smooth")
+        col.prop(settings, "foot_lock")
         col.prop(settings, "seed")
         col.prop(settings, "num")
 

@@ -87,6 +87,9 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
     seed: IntProperty(name="Seed", default=0, min=0, description="Variation i uses seed + i")
     smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=5.0,
                           description="Temporal Gaussian filter sigma in frames (0 = off)")
+    foot_lock: BoolProperty(name="Foot Lock", default=True,
+                            description="Pin feet in contact with the floor (leg IK) so they do not slide; "
+                                        "keys and kept joints are never changed")
     num: IntProperty(name="Variations", default=1, min=1, soft_max=16, description="Motions to generate, one Action each")
     bone_map: EnumProperty(name="Bone Map", items=bone_map_items,
                            description="How SMPL joints map to the target rig's bones")

@@ -58,6 +58,8 @@ void add_eval_command(CLI::App& app) {
     cmd->add_option("--precision", a->precision, "fp32 or bf16 (the sampler's matrix products)")
         ->check(CLI::IsMember({"fp32", "bf16"}))
         ->capture_default_str();
+    cmd->add_flag("--foot-lock", a->config.sample.foot_lock,
+                  "pin sliding feet after sampling, as `vmdm sample` does (default: score the network's motions as decoded)");
     cmd->add_flag("--no-progress", a->no_progress, "no progress line");
     cmd->callback([a] {
         configure_runtime();

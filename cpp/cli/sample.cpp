@@ -198,7 +198,8 @@ void add_sample_command(CLI::App& app) {
                     "frames per motion (default: the model's window; longer motions are made window by window)")->check(number_in(1));
     cmd->add_option("--schedule", a->schedule, "labels along the motion: FRAME:field=value[;field=value],... (see below)");
     cmd->add_option("--overlap", a->overlap, "frames each window continues from the previous one")->capture_default_str()->check(number_in(0));
-    cmd->add_flag("--no-foot-lock", a->no_foot_lock, "long motions and --path: leave sliding feet as sampled (default: pinned by foot-contact IK)");
+    cmd->add_flag("--no-foot-lock", a->no_foot_lock,
+                  "leave sliding feet as sampled (default: feet in contact pinned by foot-contact IK; not with --keyframes or --keep-joints)");
     cmd->add_option("--resample", a->resample, "with control: each sampler step taken this many times (RePaint), so known values reach the rest")
         ->capture_default_str()->check(number_in(1));
     cmd->add_option("--keyframes", a->keyframes, "motion whose poses at --key-frames are kept (.npz motion or samples, .bvh)");
@@ -249,6 +250,7 @@ void add_sample_command(CLI::App& app) {
                 bar->tick(done - bar->done());
             };
         a->config.precision = precision_from_name(a->precision);
+        a->config.foot_lock = !a->no_foot_lock;
         if (a->keep_joints.empty() != a->source.empty()) throw std::invalid_argument("--keep-joints and --source go together");
         if (!a->key_frames.empty() && a->keyframes.empty()) throw std::invalid_argument("--key-frames needs --keyframes FILE");
         const bool controlled = !a->schedule.empty() || !a->keyframes.empty() || !a->path.empty() || !a->keep_joints.empty() ||

@@ -86,7 +86,7 @@ void bind_diffusion(py::module_& m) {
             [](MotionModel& self, int64_t num, const std::map<std::string, std::string>& labels, const std::string& sampler,
                int64_t steps, double eta, double guidance, uint64_t seed, double smooth, int64_t frames, int ik_refine,
                const std::function<void(int64_t, int64_t)>& progress, std::shared_ptr<CancelToken> cancel,
-               const std::string& precision) {
+               const std::string& precision, bool foot_lock) {
                 SampleConfig c;
                 c.num = num;
                 c.labels = labels;
@@ -99,6 +99,7 @@ void bind_diffusion(py::module_& m) {
                 c.frames = frames;
                 c.ik_refine_iterations = ik_refine;
                 c.precision = precision_from_name(precision);
+                c.foot_lock = foot_lock;
                 SampleProgress cb;
                 if (progress)
                     cb = [&progress](int64_t done, int64_t total) {
@@ -119,7 +120,7 @@ void bind_diffusion(py::module_& m) {
             py::arg("num") = 1, py::arg("labels") = std::map<std::string, std::string>{}, py::arg("sampler") = "ddim",
             py::arg("steps") = 50, py::arg("eta") = 0.0, py::arg("guidance") = 1.0, py::arg("seed") = 0, py::arg("smooth") = 1.0,
             py::arg("frames") = 0, py::arg("ik_refine") = 0, py::arg("progress") = nullptr, py::arg("cancel") = nullptr,
-            py::arg("precision") = "fp32")
+            py::arg("precision") = "fp32", py::arg("foot_lock") = false)
         .def(
             "sample_controlled",
             [](MotionModel& self, int64_t num, const std::map<std::string, std::string>& labels, const std::string& sampler,

@@ -20,7 +20,8 @@ class Model:
         return self.meta["representation"]
 
     def sample(self, num=1, labels=None, sampler="ddim", steps=50, eta=0.0, guidance=1.0, seed=0, smooth=1.0,
-               frames=0, ik_refine=0, progress=None, cancel=None, return_features=False, precision="fp32"):
+               frames=0, ik_refine=0, progress=None, cancel=None, return_features=False, precision="fp32",
+               foot_lock=True):
         """Generates ``num`` motions.
 
         labels: {field: value}, e.g. {"content": "walk", "style": "tired"}; fields left out are
@@ -30,10 +31,12 @@ class Model:
         step; ``cancel`` is a ``vmdm.CancelToken``. The GIL is released while the network runs.
         ``seed``: motion i of the batch uses seed + i, so ``sample(num=4, seed=s)[i]`` equals
         ``sample(num=1, seed=s + i)[0]``. ``precision`` "fp32" or "bf16" (the network's matrix
-        products in bfloat16, about twice as fast on CPUs with AVX-512-BF16 or AMX).
+        products in bfloat16, about twice as fast on CPUs with AVX-512-BF16 or AMX). ``foot_lock``
+        pins feet in contact with the floor (``vmdm.foot_lock``, leg IK); False leaves them as
+        decoded. ``return_features`` gives the network's features too (before foot locking).
         """
         r = self._core.sample(num, dict(labels or {}), sampler, steps, eta, guidance, seed, smooth, frames, ik_refine,
-                              progress, cancel, precision)
+                              progress, cancel, precision, bool(foot_lock))
         motions = [Motion.from_dict(d) for d in r["motions"]]
         return (motions, r["features"]) if return_features else motions
 

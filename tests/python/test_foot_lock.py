@@ -1,8 +1,13 @@
 """vmdm.foot_lock: numpy in and out, sliding stance toes pinned, bad input refused."""
+import os
+import subprocess
+import tempfile
+
 import numpy as np
 import pytest
 
 import vmdm
+from conftest import ROOT, VMDM
 
 LEG_JOINTS = [1, 2, 4, 5, 7, 8]
 
@@ -74,3 +79,30 @@ def test_refuses_bad_input():
         vmdm.foot_lock(poses, trans, 30.0, min_frames=0)
     with pytest.raises(TypeError, match=r"foot_lock\(poses\)"):
         vmdm.foot_lock(None, trans, 30.0)
+
+
+def test_sampling_locks_feet_by_default():
+    """Model.sample and `vmdm sample` pin feet in contact unless told not to: the locked motion is
+    vmdm.foot_lock of the unlocked one (same noise), and the CLI's --no-foot-lock is foot_lock=False."""
+    model_path = ROOT / "models" / "default.pt"
+    if not model_path.exists():
+        pytest.skip("needs models/default.pt")
+    model = vmdm.load_model(model_path)
+    kw = dict(num=4, labels={"content": "walk"}, steps=10, seed=3)
+    locked, raw = model.sample(**kw), model.sample(foot_lock=False, **kw)
+    for a, b in zip(locked, raw):
+        np.testing.assert_array_equal(a.trans, b.trans)  # the root is never moved
+        expected = vmdm.foot_lock(b.poses, b.trans, b.fps, max_speed=1.0)
+        np.testing.assert_allclose(a.poses, expected["poses"], atol=1e-9)
+        np.testing.assert_allclose(a.positions, expected["positions"], atol=1e-9)
+        upper = [j for j in range(24) if j not in LEG_JOINTS]
+        np.testing.assert_array_equal(a.poses[:, upper], b.poses[:, upper])
+    assert any(vmdm.foot_lock(b.poses, b.trans, b.fps, max_speed=1.0)["contacts"] > 0 for b in raw), "walks have contacts"
+    with tempfile.TemporaryDirectory() as d:
+        for flag, want in (([], locked), (["--no-foot-lock"], raw)):
+            out = f"{d}/s.npz"
+            subprocess.run([str(VMDM), "sample", "--model", str(model_path), "--num", "4", "--label", "content=walk",
+                            "--steps", "10", "--seed", "3", "--no-progress", "--out", out, *flag], check=True,
+                           capture_output=True, env=dict(os.environ, VMDM_SERVER="off"))
+            with np.load(out) as z:
+                np.testing.assert_allclose(z["poses"], np.stack([m.poses for m in want]), atol=1e-5)

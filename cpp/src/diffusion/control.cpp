@@ -386,6 +386,7 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
 
         SampleConfig sc = config.sample;
         sc.frames = W;
+        sc.foot_lock = false;  // the whole motion is locked once, below (config.foot_lock)
         sc.seed = config.sample.seed + static_cast<uint64_t>(w) * (1ULL << 20);
         if (!config.schedule.empty()) {
             sc.labels = config.schedule[0].labels;

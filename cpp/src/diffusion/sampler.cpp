@@ -8,6 +8,7 @@
 #include <mutex>
 #include <stdexcept>
 
+#include "vmdm/geometry/foot_lock.h"
 #include "vmdm/geometry/ik.h"
 #include "vmdm/geometry/kinematics.h"
 #include "vmdm/geometry/smoothing.h"
@@ -118,7 +119,8 @@ at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, con
 }
 
 std::vector<Motion> features_to_motions(const at::Tensor& features, Representation rep, const Skeleton& skel, double fps,
-                                        const std::map<std::string, std::string>& labels, int ik_refine, double* ik_residual) {
+                                        const std::map<std::string, std::string>& labels, int ik_refine, double* ik_residual,
+                                        bool foot_lock) {
     auto f = features.to(at::kCPU).to(at::kDouble);
     at::Tensor poses, trans, positions;
     if (rep == Representation::JP) {
@@ -134,6 +136,11 @@ std::vector<Motion> features_to_motions(const at::Tensor& features, Representati
         poses = d.poses;
         trans = d.trans;
         positions = d.positions;
+    }
+    if (foot_lock && f.size(1) >= 2) {
+        auto locked = vmdm::foot_lock(poses, trans, skel, fps, FootLockOptions{0.05, 1.0, 3, 4});
+        poses = locked.poses;
+        positions = locked.positions;
     }
     poses = poses.contiguous();
     trans = trans.contiguous();
@@ -217,7 +224,7 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
     }
     std::map<std::string, std::string> labels = config.labels;
     result.motions = features_to_motions(result.features, meta.representation, meta.skeleton_ref(), meta.fps, labels,
-                                         config.ik_refine_iterations, &result.ik_residual);
+                                         config.ik_refine_iterations, &result.ik_residual, config.foot_lock && !mask.defined());
     return result;
 }
 

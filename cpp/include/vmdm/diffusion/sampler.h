@@ -28,6 +28,10 @@ struct SampleConfig {
     std::map<std::string, std::string> labels;  // field -> value; fields left out are unconditioned
     double smooth_sigma = 1.0;     // Gaussian filter on the features, frames (0 = off)
     int ik_refine_iterations = 0;  // jp only: gradient steps after the closed-form IK
+    // Foot locking after decoding (vmdm/geometry/foot_lock.h: toes low and slower than 1 m/s pinned,
+    // two-bone leg IK); not with known values (inpainting keeps what it was given). Off here; the
+    // CLI, the Python API and the add-on turn it on unless asked not to.
+    bool foot_lock = false;
     // Inpainting (sampling with known values): features (N or 1, F, D) in the model's representation
     // (not normalised) and a mask of the same shape, 1 where the value is known. At every step the
     // known part of x_t is replaced by the known values noised to that step (and by the values
@@ -70,6 +74,6 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
 // Features (N, F, D) of a model's representation -> Motions (FK or IK), with the given labels.
 std::vector<Motion> features_to_motions(const at::Tensor& features, Representation rep, const Skeleton& skeleton,
                                         double fps, const std::map<std::string, std::string>& labels,
-                                        int ik_refine_iterations = 0, double* ik_residual = nullptr);
+                                        int ik_refine_iterations = 0, double* ik_residual = nullptr, bool foot_lock = false);
 
 }  // namespace vmdm
