@@ -87,21 +87,31 @@ inline bool read_i32(int fd, int32_t& v) {
     return true;
 }
 
+// The request's 4-byte length as one message with room for three descriptors (SCM_RIGHTS).
+struct LengthWithFds {
+    unsigned char len[4] = {};
+    struct iovec iov {len, sizeof len};
+    alignas(struct cmsghdr) char control[CMSG_SPACE(3 * sizeof(int))] = {};
+    struct msghdr msg {};
+    LengthWithFds() {
+        msg.msg_iov = &iov;
+        msg.msg_iovlen = 1;
+        msg.msg_control = control;
+        msg.msg_controllen = sizeof control;
+    }
+    LengthWithFds(const LengthWithFds&) = delete;
+    LengthWithFds& operator=(const LengthWithFds&) = delete;
+};
+
 // The request's strings, with three descriptors attached to its first byte.
 inline bool send_request(int sock, const std::vector<std::string>& fields, const int fds[3]) {
     std::string body;
     for (const auto& f : fields) body.append(f).push_back('\0');
     if (body.size() > kMaxRequestBytes) return false;
     const uint32_t n = static_cast<uint32_t>(body.size());
-    unsigned char len[4];
-    for (int i = 0; i < 4; ++i) len[i] = static_cast<unsigned char>((n >> (8 * i)) & 0xff);
-    struct iovec iov {len, sizeof len};
-    alignas(struct cmsghdr) char control[CMSG_SPACE(3 * sizeof(int))] = {};
-    struct msghdr msg {};
-    msg.msg_iov = &iov;
-    msg.msg_iovlen = 1;
-    msg.msg_control = control;
-    msg.msg_controllen = sizeof control;
+    LengthWithFds m;
+    for (int i = 0; i < 4; ++i) m.len[i] = static_cast<unsigned char>((n >> (8 * i)) & 0xff);
+    struct msghdr& msg = m.msg;
     struct cmsghdr* cm = CMSG_FIRSTHDR(&msg);
     cm->cmsg_level = SOL_SOCKET;
     cm->cmsg_type = SCM_RIGHTS;
@@ -110,20 +120,15 @@ inline bool send_request(int sock, const std::vector<std::string>& fields, const
     ssize_t w;
     do w = ::sendmsg(sock, &msg, MSG_NOSIGNAL);
     while (w < 0 && errno == EINTR);
-    return w == static_cast<ssize_t>(sizeof len) && write_all(sock, body.data(), body.size());
+    return w == static_cast<ssize_t>(sizeof m.len) && write_all(sock, body.data(), body.size());
 }
 
 // Reads a request; on success `fds` holds the client's stdin, stdout and stderr (owned by the caller).
 inline bool recv_request(int sock, std::vector<std::string>& fields, int fds[3], std::string& error) {
     fds[0] = fds[1] = fds[2] = -1;
-    unsigned char len[4];
-    struct iovec iov {len, sizeof len};
-    alignas(struct cmsghdr) char control[CMSG_SPACE(3 * sizeof(int))] = {};
-    struct msghdr msg {};
-    msg.msg_iov = &iov;
-    msg.msg_iovlen = 1;
-    msg.msg_control = control;
-    msg.msg_controllen = sizeof control;
+    LengthWithFds m;
+    struct msghdr& msg = m.msg;
+    const unsigned char* len = m.len;
     ssize_t r;
     do r = ::recvmsg(sock, &msg, MSG_WAITALL | MSG_CMSG_CLOEXEC);
     while (r < 0 && errno == EINTR);
@@ -144,7 +149,7 @@ inline bool recv_request(int sock, std::vector<std::string>& fields, int fds[3],
         error = why;
         return false;
     };
-    if (r != static_cast<ssize_t>(sizeof len)) return fail("the client sent no request");
+    if (r != static_cast<ssize_t>(sizeof m.len)) return fail("the client sent no request");
     if (got != 3 || (msg.msg_flags & MSG_CTRUNC)) return fail("the request did not carry stdin, stdout and stderr");
     uint32_t n = 0;
     for (int i = 0; i < 4; ++i) n |= static_cast<uint32_t>(len[i]) << (8 * i);
