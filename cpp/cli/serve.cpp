@@ -110,7 +110,8 @@ bool same_user(int conn) {
     return ::getsockopt(conn, SOL_SOCKET, SO_PEERCRED, &cred, &len) == 0 && cred.uid == ::getuid();
 }
 
-// While a command runs: a client hanging up cancels it; other clients are told "busy".
+// While a command runs: a client hanging up, or a stop signal to the server, cancels it; other
+// clients are told "busy".
 class Watcher {
 public:
     Watcher(int conn, int listen_fd) : conn_(conn), listen_(listen_fd) {
@@ -128,10 +129,11 @@ public:
 
 private:
     void run() {
-        bool watch_conn = true;
+        bool watch_conn = true, watch_signal = true;
         for (;;) {
-            struct pollfd p[3] = {{stop_[0], POLLIN, 0}, {listen_, POLLIN, 0}, {watch_conn ? conn_ : -1, POLLIN | POLLRDHUP, 0}};
-            if (::poll(p, 3, -1) < 0) {
+            struct pollfd p[4] = {{stop_[0], POLLIN, 0}, {listen_, POLLIN, 0}, {watch_conn ? conn_ : -1, POLLIN | POLLRDHUP, 0},
+                                  {watch_signal ? g_signal_pipe[0] : -1, POLLIN, 0}};
+            if (::poll(p, 4, -1) < 0) {
                 if (errno == EINTR) continue;
                 return;
             }
@@ -139,6 +141,10 @@ private:
             if (p[2].revents) {  // the client sends nothing more: readable means it hung up
                 g_cancel = true;
                 watch_conn = false;
+            }
+            if (p[3].revents) {  // SIGTERM/SIGINT/SIGHUP: stop this command; the main loop then exits (the byte stays)
+                g_cancel = true;
+                watch_signal = false;
             }
             if (p[1].revents & POLLIN) {
                 UniqueFd other(::accept4(listen_, nullptr, nullptr, SOCK_CLOEXEC));
@@ -273,13 +279,14 @@ void serve_connection(int conn, int listen_fd, const std::string& identity) {
     const int status = run_for_client(argv, env, f[2], mask, fds, conn, listen_fd);
     const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     const bool cancelled = g_cancel.load();
-    proto::write_i32(conn, proto::kExited, status);
     std::string line;
     for (std::size_t i = 1; i < argv.size(); ++i) line += (i > 1 ? " " : "") + argv[i];
     char timing[64];
     std::snprintf(timing, sizeof timing, "%.3f s", seconds);
-    log_line("ran `vmdm " + line + "` in " + f[2] + ": exit " + std::to_string(status) + (cancelled ? " (client hung up)" : "") +
-             ", " + timing);
+    // logged before the client hears the status, so the log is complete when the client returns
+    log_line("ran `vmdm " + line + "` in " + f[2] + ": exit " + std::to_string(status) +
+             (cancelled ? " (cancelled: the client hung up or the server is stopping)" : "") + ", " + timing);
+    proto::write_i32(conn, proto::kExited, status);
 }
 
 struct ServeOptions {

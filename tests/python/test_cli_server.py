@@ -42,8 +42,9 @@ class Server:
         return self.log_path.read_text()
 
     def stop(self):
-        self.proc.send_signal(signal.SIGTERM)
-        self.proc.wait(timeout=30)
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            self.proc.wait(timeout=60)
         self.log.close()
 
 
@@ -177,16 +178,26 @@ def test_busy_server_and_hang_up(server, tmp_path):
     p = run(sample_args("short.npz"), server.socket, tmp_path)
     assert p.returncode == 0 and (tmp_path / "short.npz").exists(), p.stderr
     assert long.poll() is None, "the short command did not wait for the long one"
-    # Ctrl-C on the long one: the client dies, the server stops the command at its next step
-    long.send_signal(signal.SIGINT)
+    # The long one's client dies (Ctrl-C at a terminal; SIGTERM here, since a shell without job
+    # control starts background commands with SIGINT ignored): the server stops it at its next step
+    long.send_signal(signal.SIGTERM)
     long.wait(timeout=30)
     for _ in range(300):
-        if "(client hung up)" in server.text():
+        if "(cancelled" in server.text():
             break
         time.sleep(0.1)
-    assert "(client hung up)" in server.text(), server.text()
+    assert "(cancelled" in server.text(), server.text()
     assert time.monotonic() - t0 < 120
     assert not (tmp_path / "long.npz").exists(), "a cancelled command writes nothing"
     assert server.text().count("ran `vmdm sample") == 1, "the short command was not served"
     p = run(sample_args("after.npz"), server.socket, tmp_path)
     assert p.returncode == 0 and server.text().count("ran `vmdm sample") == 2
+    # stopping the server while it runs a command cancels the command: the client hears exit 1
+    long = subprocess.Popen([str(VMDM), *map(str, long_args)], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert long.stderr.readline().startswith("sample [")
+    server.proc.send_signal(signal.SIGTERM)
+    server.proc.wait(timeout=60)
+    assert long.wait(timeout=30) == 1 and not (tmp_path / "long.npz").exists()
+    assert "sampling cancelled" in long.stderr.read()
+    assert server.text().count("(cancelled") == 2 and "stopping" in server.text()
