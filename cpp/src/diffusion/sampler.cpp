@@ -138,9 +138,18 @@ std::vector<Motion> features_to_motions(const at::Tensor& features, Representati
         positions = d.positions;
     }
     if (foot_lock && f.size(1) >= 2) {
-        auto locked = vmdm::foot_lock(poses, trans, skel, fps, FootLockOptions{0.05, 1.0, 3, 4});
-        poses = locked.poses;
-        positions = locked.positions;
+        // In chunks: at batch 1000 one call made ~40 MB temporaries of every shape, and their fresh
+        // pages cost as much kernel time as the whole sampler (5.5% of CPU time against 2.9%).
+        constexpr int64_t kChunk = 64;
+        std::vector<at::Tensor> locked_poses, locked_positions;
+        for (int64_t i = 0; i < poses.size(0); i += kChunk) {
+            const int64_t n = std::min(kChunk, poses.size(0) - i);
+            auto locked = vmdm::foot_lock(poses.narrow(0, i, n), trans.narrow(0, i, n), skel, fps, FootLockOptions{0.05, 1.0, 3, 4});
+            locked_poses.push_back(locked.poses);
+            locked_positions.push_back(locked.positions);
+        }
+        poses = at::cat(locked_poses);
+        positions = at::cat(locked_positions);
     }
     poses = poses.contiguous();
     trans = trans.contiguous();
