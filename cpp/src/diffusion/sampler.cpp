@@ -138,8 +138,8 @@ std::vector<Motion> features_to_motions(const at::Tensor& features, Representati
         positions = d.positions;
     }
     if (foot_lock && f.size(1) >= 2) {
-        // In chunks: at batch 1000 one call made ~40 MB temporaries of every shape, and their fresh
-        // pages cost as much kernel time as the whole sampler (5.5% of CPU time against 2.9%).
+        // In chunks of 64 motions, so the temporaries stay small: peak RSS at batch 1000 3.87 -> 3.56 GB.
+        // (It did not lower the kernel time the foot lock adds there: bench/README.md.)
         constexpr int64_t kChunk = 64;
         std::vector<at::Tensor> locked_poses, locked_positions;
         for (int64_t i = 0; i < poses.size(0); i += kChunk) {
