@@ -323,31 +323,33 @@ nlohmann::json bench_sample(const BenchSampleOptions& o) {
         out["threads_scaling"] = t;
     }
     if (o.large_batch > 0 && !o.presets.empty()) {
-        // Kernel share of CPU time and peak RSS at a large batch: the whole call (its first step
-        // touches all the memory the batch needs) and the steps after the first.
+        // Kernel share of CPU time and peak RSS at a large batch: the whole call as `vmdm sample` makes
+        // it (its first step touches all the memory the batch needs; decoding and foot locking at the
+        // end), the steps after the first, and the decoding alone.
         const std::string preset = o.presets.back();
         auto model = random_model(preset);
         SampleConfig c;
         c.num = o.large_batch;
-        c.steps = 50;
-        c.labels = {{"content", "c0"}};
         const int timed = 4;
+        c.steps = timed;
+        c.foot_lock = true;
+        c.labels = {{"content", "c0"}};
         std::vector<Usage> marks{Usage::now()};
         std::vector<double> stamps{now()};
-        std::atomic<bool> cancel{false};
-        try {
-            sample(*model, c, [&](int64_t done, int64_t) {
-                marks.push_back(Usage::now());
-                stamps.push_back(now());
-                if (done >= timed) cancel = true;
-            }, &cancel);
-        } catch (const SamplingCancelled&) {
-        }
+        sample(*model, c, [&](int64_t, int64_t) {
+            marks.push_back(Usage::now());
+            stamps.push_back(now());
+        });
+        marks.push_back(Usage::now());
+        stamps.push_back(now());
+        const size_t last_step = marks.size() - 2;
         nlohmann::json j = {{"preset", preset}, {"batch", o.large_batch}, {"steps", timed},
                             {"first_step_s", stamps[1] - stamps[0]},
-                            {"seconds_per_step_after_first", (stamps.back() - stamps[1]) / (timed - 1)},
+                            {"seconds_per_step_after_first", (stamps[last_step] - stamps[1]) / (timed - 1)},
+                            {"decode_and_foot_lock_s", stamps.back() - stamps[last_step]},
                             {"whole_call", usage_between(marks.front(), marks.back())},
-                            {"after_first_step", usage_between(marks[1], marks.back())},
+                            {"after_first_step", usage_between(marks[1], marks[last_step])},
+                            {"decode_and_foot_lock", usage_between(marks[last_step], marks.back())},
                             {"allocator", cpu_allocator_stats().installed ? "vmdm caching" : "system (VMDM_CPU_ALLOCATOR=system)"}};
         out["large_batch"] = j;
     }

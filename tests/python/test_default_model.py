@@ -70,6 +70,20 @@ def test_batched_sampling_gives_each_motion_its_own_seed():
     assert np.abs(batch[0].positions - batch[1].positions).max() > 0.05  # and they do differ
 
 
+def test_large_batches_run_in_chunks_that_do_not_change_the_motions():
+    """A large batch goes through the network 128 guided motions at a time and is decoded and
+    foot-locked 64 at a time (peak memory at batch 1000: 3.6 -> 1.0 GB). The motions on either side
+    of each seam are the ones sampled alone."""
+    model = vmdm.load_model(MODEL)
+    kw = dict(labels={"content": "walk"}, guidance=2.0, steps=3)
+    batch = model.sample(num=260, seed=11, **kw)
+    assert len(batch) == 260
+    for i in (63, 64, 127, 128, 255, 256, 259):
+        alone = model.sample(num=1, seed=11 + i, **kw)[0]
+        assert np.abs(alone.positions - batch[i].positions).max() < 1e-3, i  # metres: float rounding only
+        assert np.abs(alone.poses - batch[i].poses).max() < 1e-3, i
+
+
 @pytest.mark.skipif(not vmdm.has_fast_bf16(), reason="no native bf16 on this CPU")
 def test_bf16_sampling_stays_close_to_fp32():
     """precision='bf16' rounds the network's product operands to bfloat16. From the same noise,

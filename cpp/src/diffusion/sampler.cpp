@@ -121,56 +121,56 @@ at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, con
 std::vector<Motion> features_to_motions(const at::Tensor& features, Representation rep, const Skeleton& skel, double fps,
                                         const std::map<std::string, std::string>& labels, int ik_refine, double* ik_residual,
                                         bool foot_lock) {
-    auto f = features.to(at::kCPU).to(at::kDouble);
-    at::Tensor poses, trans, positions;
-    if (rep == Representation::JP) {
-        positions = f.unflatten(-1, {skel.num_joints(), 3});
-        IKOptions opt;
-        opt.refine_iterations = ik_refine;
-        auto ik = inverse_kinematics(positions, skel, {}, {}, opt);
-        poses = ik.poses;
-        trans = ik.trans;
-        if (ik_residual) *ik_residual = ik.residual;
-    } else {
-        auto d = decode(rep, f, skel);
-        poses = d.poses;
-        trans = d.trans;
-        positions = d.positions;
-    }
-    if (foot_lock && f.size(1) >= 2) {
-        // In chunks of 64 motions, so the temporaries stay small: peak RSS at batch 1000 3.87 -> 3.56 GB.
-        // (It did not lower the kernel time the foot lock adds there: bench/README.md.)
-        constexpr int64_t kChunk = 64;
-        std::vector<at::Tensor> locked_poses, locked_positions;
-        for (int64_t i = 0; i < poses.size(0); i += kChunk) {
-            const int64_t n = std::min(kChunk, poses.size(0) - i);
-            auto locked = vmdm::foot_lock(poses.narrow(0, i, n), trans.narrow(0, i, n), skel, fps, FootLockOptions{0.05, 1.0, 3, 4});
-            locked_poses.push_back(locked.poses);
-            locked_positions.push_back(locked.positions);
-        }
-        poses = at::cat(locked_poses);
-        positions = at::cat(locked_positions);
-    }
-    poses = poses.contiguous();
-    trans = trans.contiguous();
-    positions = positions.contiguous();
+    const int64_t N = features.size(0), F = features.size(1), J = skel.num_joints();
     std::vector<Motion> out;
-    const int64_t N = f.size(0), F = f.size(1), J = skel.num_joints();
-    for (int64_t n = 0; n < N; ++n) {
-        Motion m;
-        m.num_frames = static_cast<int>(F);
-        m.fps = fps;
-        m.num_joints = static_cast<int>(J);
-        const double* p = poses[n].data_ptr<double>();
-        m.poses.assign(p, p + F * J * 3);
-        const double* t = trans[n].data_ptr<double>();
-        m.trans.assign(t, t + F * 3);
-        const double* q = positions[n].data_ptr<double>();
-        m.positions.assign(q, q + F * J * 3);
-        m.labels = labels;
-        m.source = "vmdm sample";
-        out.push_back(std::move(m));
+    out.reserve(static_cast<size_t>(N));
+    double residual_sum = 0;
+    // In chunks of 64 motions: decoding works in float64 with several (n, F, J, 3, 3) temporaries, and
+    // a whole batch of 1000 at once peaked at 2.3 GB, most of it fresh pages the kernel zero-fills.
+    constexpr int64_t kChunk = 64;
+    for (int64_t start = 0; start < N; start += kChunk) {
+        const int64_t n = std::min(kChunk, N - start);
+        auto f = features.narrow(0, start, n).to(at::kCPU).to(at::kDouble);
+        at::Tensor poses, trans, positions;
+        if (rep == Representation::JP) {
+            IKOptions opt;
+            opt.refine_iterations = ik_refine;
+            auto ik = inverse_kinematics(f.unflatten(-1, {J, 3}), skel, {}, {}, opt);
+            poses = ik.poses;
+            trans = ik.trans;
+            positions = f.unflatten(-1, {J, 3});
+            residual_sum += ik.residual * static_cast<double>(n);
+        } else {
+            auto d = decode(rep, f, skel);
+            poses = d.poses;
+            trans = d.trans;
+            positions = d.positions;
+        }
+        if (foot_lock && F >= 2) {
+            auto locked = vmdm::foot_lock(poses, trans, skel, fps, kSampleFootLock);
+            poses = locked.poses;
+            positions = locked.positions;
+        }
+        poses = poses.contiguous();
+        trans = trans.contiguous();
+        positions = positions.contiguous();
+        for (int64_t i = 0; i < n; ++i) {
+            Motion m;
+            m.num_frames = static_cast<int>(F);
+            m.fps = fps;
+            m.num_joints = static_cast<int>(J);
+            const double* p = poses[i].data_ptr<double>();
+            m.poses.assign(p, p + F * J * 3);
+            const double* t = trans[i].data_ptr<double>();
+            m.trans.assign(t, t + F * 3);
+            const double* q = positions[i].data_ptr<double>();
+            m.positions.assign(q, q + F * J * 3);
+            m.labels = labels;
+            m.source = "vmdm sample";
+            out.push_back(std::move(m));
+        }
     }
+    if (ik_residual && rep == Representation::JP) *ik_residual = residual_sum / static_cast<double>(std::max<int64_t>(N, 1));
     return out;
 }
 
@@ -206,11 +206,26 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
         }
     } restore{*model.net, model.net->precision()};
     model.net->set_precision(config.precision);
-    DenoiseFn denoise = [&](const at::Tensor& x, const at::Tensor& t) {
-        if (!guided) return model.net->forward(x, t, cond);
-        auto both = model.net->forward(at::cat({x, x}), at::cat({t, t}), at::cat({cond, uncond}));
+    auto denoise_rows = [&](const at::Tensor& x, const at::Tensor& t, const at::Tensor& c_ids, const at::Tensor& u_ids) {
+        if (!guided) return model.net->forward(x, t, c_ids);
+        auto both = model.net->forward(at::cat({x, x}), at::cat({t, t}), at::cat({c_ids, u_ids}));
         auto c = both.narrow(0, 0, x.size(0)), u = both.narrow(0, x.size(0), x.size(0));
         return u + config.guidance * (c - u);
+    };
+    // The network sees at most kForwardBatch sequences at once. Its products are as fast per sequence
+    // from about 64 on, while its activations grow with the batch: at batch 1000 (2000 guided) one
+    // step touched ~3 GB, which the kernel had to zero-fill first (the largest share of kernel time).
+    constexpr int64_t kForwardBatch = 256;
+    const int64_t per_chunk = guided ? kForwardBatch / 2 : kForwardBatch;
+    DenoiseFn denoise = [&](const at::Tensor& x, const at::Tensor& t) {
+        if (x.size(0) <= per_chunk) return denoise_rows(x, t, cond, uncond);
+        auto rows = [](const at::Tensor& v, int64_t i, int64_t n) { return v.defined() ? v.narrow(0, i, n) : v; };
+        std::vector<at::Tensor> parts;
+        for (int64_t i = 0; i < x.size(0); i += per_chunk) {
+            const int64_t n = std::min(per_chunk, x.size(0) - i);
+            parts.push_back(denoise_rows(x.narrow(0, i, n), t.narrow(0, i, n), rows(cond, i, n), rows(uncond, i, n)));
+        }
+        return at::cat(parts);
     };
     at::Tensor known, mask;
     if (config.known.defined() || config.known_mask.defined()) {
@@ -232,6 +247,10 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
         result.features = at::where(mask > 0.5, config.known.to(options).expand_as(result.features), result.features);
     }
     std::map<std::string, std::string> labels = config.labels;
+    // The network's idle blocks go back now: decoding allocates other sizes, and with the cache near
+    // its cap (batch 1000) each of them would be fresh pages from the kernel, chunk after chunk.
+    x = at::Tensor();
+    release_cached_memory();
     result.motions = features_to_motions(result.features, meta.representation, meta.skeleton_ref(), meta.fps, labels,
                                          config.ik_refine_iterations, &result.ik_residual, config.foot_lock && !mask.defined());
     return result;

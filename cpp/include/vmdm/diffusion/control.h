@@ -64,7 +64,7 @@ struct ControlConfig {
     // slides slower than max_speed is pinned. A generated foot sliding up to 1 m/s is a planted foot
     // the sampler did not hold (the fixed root of a path makes it common); real swings skim faster.
     bool foot_lock = true;
-    FootLockOptions foot_lock_options = {0.05, 1.0, 3, 4};
+    FootLockOptions foot_lock_options = kSampleFootLock;
 };
 
 struct ControlResult {

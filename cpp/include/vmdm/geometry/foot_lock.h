@@ -30,6 +30,10 @@ struct FootLockOptions {
     int blend_frames = 4;      // frames to fade the lock in before and out after a segment (0 = hard)
 };
 
+// What sampling applies to generated motions (SampleConfig.foot_lock, ControlConfig): 1 m/s rather
+// than 0.5, since a generated stance foot slides faster than a captured one (README, "Control").
+inline constexpr FootLockOptions kSampleFootLock{0.05, 1.0, 3, 4};
+
 struct FootLockResult {
     at::Tensor poses;      // (N, F, J, 3) axis-angle, same dtype and leading shape as the input
     at::Tensor trans;      // (N, F, 3), the input's
