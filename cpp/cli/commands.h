@@ -8,6 +8,8 @@
 #include <limits>
 #include <string>
 
+#include "serve_protocol.h"
+
 namespace vmdm::cli {
 
 void add_prepare_command(CLI::App& app);
@@ -56,7 +58,6 @@ inline CLI::Validator number_in(double lo, double hi = std::numeric_limits<doubl
 // The command line as typed (for the files' metadata).
 const std::string& command_line();
 void set_command_line(int argc, char** argv);
-// Folder of the running executable (build/bin for a build tree).
-std::string executable_dir();
+using serve_protocol::executable_dir;  // folder of the running executable (build/bin for a build tree)
 
 }  // namespace vmdm::cli

@@ -1,9 +1,7 @@
 // vmdm: the command-line front end of the vMDM library (SPEC §7).
-#include <unistd.h>
 
 #include <c10/util/Exception.h>
 
-#include <climits>
 #include <iostream>
 
 #include "commands.h"
@@ -24,15 +22,6 @@ void set_command_line(int argc, char** argv) {
         bool quote = a.empty() || a.find_first_of(" \t\"'\\$") != std::string::npos;
         g_command_line += (i ? " " : "") + (quote ? "'" + a + "'" : a);
     }
-}
-
-std::string executable_dir() {
-    char buf[PATH_MAX];
-    ssize_t n = ::readlink("/proc/self/exe", buf, sizeof buf - 1);
-    if (n <= 0) return ".";
-    std::string path(buf, static_cast<size_t>(n));
-    auto slash = path.find_last_of('/');
-    return slash == std::string::npos ? "." : path.substr(0, slash);
 }
 
 int run_command_line(int argc, char** argv) {

@@ -10,7 +10,6 @@
 #include <iostream>
 #include <memory>
 #include <nlohmann/json.hpp>
-#include <sys/stat.h>
 #include <torch/cuda.h>
 
 #include "commands.h"
@@ -46,12 +45,8 @@ std::shared_ptr<MotionModel> load_model_file(const std::string& path, const at::
     if (!serving()) return MotionModel::load(path, device);
     static std::string cached_key;
     static std::shared_ptr<MotionModel> cached;
-    struct stat st {};
-    std::string key;
-    if (::stat(path.c_str(), &st) == 0)
-        key = fs::absolute(path).string() + "|" + std::to_string(st.st_dev) + ":" + std::to_string(st.st_ino) + ":" +
-              std::to_string(st.st_size) + ":" + std::to_string(st.st_mtim.tv_sec) + "." + std::to_string(st.st_mtim.tv_nsec) +
-              "|" + device.str();
+    const std::string version = serve_protocol::file_identity(path);
+    const std::string key = version.empty() ? std::string() : fs::absolute(path).string() + "|" + version + "|" + device.str();
     if (key.empty() || key != cached_key) {
         cached.reset();  // one model in memory at a time
         cached_key.clear();

@@ -298,7 +298,7 @@ struct ServeOptions {
 void serve(const ServeOptions& o) {
     if (::pipe2(g_signal_pipe, O_CLOEXEC) != 0) throw std::runtime_error("cannot create a pipe: " + errno_text());
     const std::string self = fs::read_symlink("/proc/self/exe").string();
-    const std::string identity = proto::build_identity(self);
+    const std::string identity = proto::file_identity(self);
     UniqueFd listener(listen_on(o.socket));
     struct Unlinker {
         std::string path;

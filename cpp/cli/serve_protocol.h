@@ -19,6 +19,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <climits>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -39,13 +40,25 @@ inline std::string socket_path() {
     return "/tmp/vmdm-" + std::to_string(::getuid()) + "/server.sock";
 }
 
-// Names one build of the executable: a rebuilt or another build tree's vmdm-core differs, so a
-// server started before a rebuild never runs a newer client's command with older code.
-inline std::string build_identity(const std::string& executable) {
+// Names one version of a file (device, inode, size, modification time; empty if it cannot be read).
+// Of vmdm-core it names the build: a rebuilt or another build tree's differs, so a server started
+// before a rebuild never runs a newer client's command with older code. Of a model file it keys
+// the server's loaded model.
+inline std::string file_identity(const std::string& path) {
     struct stat st {};
-    if (::stat(executable.c_str(), &st) != 0) return {};
+    if (::stat(path.c_str(), &st) != 0) return {};
     return std::to_string(st.st_dev) + ":" + std::to_string(st.st_ino) + ":" + std::to_string(st.st_size) + ":" +
            std::to_string(st.st_mtim.tv_sec) + "." + std::to_string(st.st_mtim.tv_nsec);
+}
+
+// Folder of the running executable (build/bin for a build tree).
+inline std::string executable_dir() {
+    char buf[PATH_MAX];
+    ssize_t n = ::readlink("/proc/self/exe", buf, sizeof buf - 1);
+    if (n <= 0) return ".";
+    std::string path(buf, static_cast<std::size_t>(n));
+    auto slash = path.find_last_of('/');
+    return slash == std::string::npos ? "." : path.substr(0, slash);
 }
 
 inline bool write_all(int fd, const void* data, std::size_t n) {

@@ -23,15 +23,6 @@ namespace {
 
 namespace proto = vmdm::serve_protocol;
 
-std::string executable_dir() {
-    char buf[PATH_MAX];
-    ssize_t n = ::readlink("/proc/self/exe", buf, sizeof buf - 1);
-    if (n <= 0) return ".";
-    std::string path(buf, static_cast<std::size_t>(n));
-    auto slash = path.find_last_of('/');
-    return slash == std::string::npos ? "." : path.substr(0, slash);
-}
-
 bool wait_readable(int fd, int timeout_ms) {
     struct pollfd p {fd, POLLIN, 0};
     int r;
@@ -69,7 +60,7 @@ int run_on_server(const std::string& core, int argc, char** argv) {
     ::umask(mask);
     char mask_text[8];
     std::snprintf(mask_text, sizeof mask_text, "%o", static_cast<unsigned>(mask));
-    std::vector<std::string> fields{proto::kMagic, proto::build_identity(core), cwd, mask_text, std::to_string(argc)};
+    std::vector<std::string> fields{proto::kMagic, proto::file_identity(core), cwd, mask_text, std::to_string(argc)};
     for (int i = 0; i < argc; ++i) fields.emplace_back(argv[i]);
     std::size_t envc = 0;
     for (char** e = environ; *e; ++e) ++envc;
@@ -93,7 +84,7 @@ int run_on_server(const std::string& core, int argc, char** argv) {
 }  // namespace
 
 int main(int argc, char** argv) {
-    const std::string core = executable_dir() + "/vmdm-core";
+    const std::string core = proto::executable_dir() + "/vmdm-core";
     if (argc >= 2 && std::strcmp(argv[1], "sample") == 0) {
         const int status = run_on_server(core, argc, argv);
         if (status >= 0) return status;
