@@ -453,8 +453,11 @@ def main():
         print(f"{c['cell']}: FID {row['model']['fid']:.3g} (floor {row['floor']['fid']:.3g}), "
               f"{row['steps_per_s']:.2f} steps/s, {row['train_seconds']:.0f} s", flush=True)
 
-    # Stages: Table 1 (and jp_v_nogeo), then (a) and (b), then the cells that depend on their results.
-    stages = [table1_cells] + ([] if a.only_table1 or not focused else [lambda: focused_cells(), lambda: dependent_cells(done)])
+    # Stages: Table 1 (and jp_v_nogeo), then (a)'s weightings, then (b) together with the cells that
+    # depend on Table 1 and (a) ((c), the second seeds), so both cores stay busy.
+    weightings = [c for c in focused_cells() if c["cell"] in {weighting_cell("v", w) for w in WEIGHTINGS}]
+    stages = [table1_cells] + ([] if a.only_table1 or not focused else [
+        lambda: weightings, lambda: [c for c in focused_cells() if c not in weightings] + dependent_cells(done)])
     planned = len(table1_cells()) + (len(focused_cells()) + 3 if focused else 0)
     for stage in [] if a.tables_only else stages:
         cells = stage()
