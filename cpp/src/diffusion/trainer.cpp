@@ -37,6 +37,7 @@ nlohmann::json TrainConfig::to_json() const {
 EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& fields_in) {
     EncodedData out;
     const int64_t N = data.num_windows, W = data.window, J = data.num_joints;
+    if (N < 1) throw std::invalid_argument("training data has no windows (prepare it from longer clips, or a smaller --window)");
     out.skeleton = Skeleton::name_for_joint_count(static_cast<int>(J));
     const auto& skel = Skeleton::by_name(out.skeleton);
     auto fl = at::TensorOptions().dtype(at::kFloat);
@@ -49,7 +50,15 @@ EncodedData encode_training_data(const TrainingData& data, Representation rep, c
                                         " needs joint rotations, but this data has positions only (e.g. HumanML3D): use --rep jp");
         auto poses = at::from_blob(const_cast<float*>(data.poses.data()), {N, W, J, 3}, fl);
         auto trans = at::from_blob(const_cast<float*>(data.trans.data()), {N, W, 3}, fl);
-        out.features = encode(rep, poses, trans, skel).contiguous();
+        // In chunks of windows: encode() works on (n, W, J, 3, 3) temporaries, which for all the merged
+        // data at once (16,574 windows) took several GB.
+        constexpr int64_t kChunk = 512;
+        for (int64_t i = 0; i < N; i += kChunk) {
+            const int64_t n = std::min(kChunk, N - i);
+            auto part = encode(rep, poses.narrow(0, i, n), trans.narrow(0, i, n), skel);
+            if (!out.features.defined()) out.features = at::empty({N, part.size(1), part.size(2)}, part.options());
+            out.features.narrow(0, i, n).copy_(part);
+        }
     }
     out.contacts = at::from_blob(const_cast<uint8_t*>(data.contacts.data()), {N, W, 4}, at::kByte).to(at::kFloat);
     out.split = at::from_blob(const_cast<uint8_t*>(data.split.data()), {N}, at::kByte).clone();
@@ -100,11 +109,22 @@ at::Tensor drop_labels(const at::Tensor& labels, double all, double each) {
 }
 
 std::pair<at::Tensor, at::Tensor> feature_statistics(const at::Tensor& features, const at::Tensor& split) {
-    auto train = features.index_select(0, (split == 0).nonzero().flatten());
-    if (train.size(0) == 0) throw std::invalid_argument("no training windows (every window is in the test split)");
-    auto flat = train.flatten(0, 1).to(at::kDouble);
-    auto mean = flat.mean(0);
-    auto std = flat.std(0, /*unbiased=*/false);
+    auto train_idx = (split == 0).nonzero().flatten();
+    const int64_t N = train_idx.size(0);
+    if (N == 0) throw std::invalid_argument("no training windows (every window is in the test split)");
+    // Two passes in float64 over chunks of windows (mean, then the mean squared deviation): a float64
+    // copy of all the merged data was 1.7 GB, and its deviations as much again.
+    constexpr int64_t kChunk = 1024;
+    auto chunk = [&](int64_t i) {
+        return features.index_select(0, train_idx.narrow(0, i, std::min(kChunk, N - i))).flatten(0, 1).to(at::kDouble);
+    };
+    const double rows = static_cast<double>(N * features.size(1));
+    auto mean = at::zeros({features.size(2)}, features.options().dtype(at::kDouble));
+    for (int64_t i = 0; i < N; i += kChunk) mean += chunk(i).sum(0);
+    mean /= rows;
+    auto var = at::zeros_like(mean);
+    for (int64_t i = 0; i < N; i += kChunk) var += (chunk(i) - mean).square().sum(0);
+    auto std = (var / rows).sqrt();
     // A relative floor: a near-constant feature (numerical noise around a fixed value) is scaled
     // like a feature of 1% of the mean spread, not blown up to unit variance; an all-constant data
     // set falls back to 1. (The mean, not the median: many constant dims must not pull it to 0.)
@@ -211,6 +231,9 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     const auto rep = representation_from_name(config.representation);
     auto data = load_training_data(config.data);
     auto enc = encode_training_data(data, rep, config.label_fields);
+    const int64_t data_window = data.window;
+    const double data_fps = data.fps;
+    data = TrainingData{};  // encoded now; the raw arrays (~1 GB for the merged data) are not needed again
     auto [mean, std] = feature_statistics(enc.features, enc.split);
     std::unique_ptr<dist::ProcessGroup> group;  // world size 1 needs none
     if (world > 1) {
@@ -255,8 +278,8 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         meta.objective = objective_from_name(config.objective);
         meta.weighting = loss_weighting_from_name(config.weighting);
         meta.skeleton = enc.skeleton;
-        meta.window = data.window;
-        meta.fps = data.fps;
+        meta.window = data_window;
+        meta.fps = data_fps;
         meta.cond_dropout = config.cond_dropout;
         meta.label_fields = enc.label_fields;
         meta.vocabularies = enc.vocabularies;
@@ -297,6 +320,10 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     auto P = enc.positions.index_select(0, train_idx).to(device);
     auto C = enc.contacts.index_select(0, train_idx).to(device);
     auto L = enc.labels.defined() ? enc.labels.index_select(0, train_idx).to(device) : at::Tensor();
+    // The full encoded copies are not needed past this point; their memory and encode()'s idle blocks
+    // go back before the loop rather than staying cached for the whole run.
+    enc.features = enc.positions = enc.contacts = enc.labels = enc.split = at::Tensor();
+    release_cached_memory();
     const int64_t N = X.size(0);
     const int64_t T = model->schedule.num_steps();
     std::unique_ptr<dist::GradientSync> sync;
