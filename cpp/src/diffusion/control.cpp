@@ -447,24 +447,10 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
     if (config.foot_lock && K == 0 && !edit && F >= 2)
         out_poses = foot_lock(out_poses, out_trans, skel, meta.fps, config.foot_lock_options).poses;
     smooth_seams(out_poses, out_trans, result.seam_frames, key_frame_mask, path_frame_mask, config.keep_joints, keep_root);
-    auto positions = forward_kinematics_axis_angle(out_poses, out_trans, skel).positions.contiguous();
-    out_poses = out_poses.contiguous();
-    out_trans = out_trans.contiguous();
-    for (int64_t n = 0; n < N; ++n) {
-        Motion m;
-        m.num_frames = static_cast<int>(F);
-        m.fps = meta.fps;
-        m.num_joints = static_cast<int>(J);
-        const double* p = out_poses[n].data_ptr<double>();
-        m.poses.assign(p, p + F * J * 3);
-        const double* t = out_trans[n].data_ptr<double>();
-        m.trans.assign(t, t + F * 3);
-        const double* q = positions[n].data_ptr<double>();
-        m.positions.assign(q, q + F * J * 3);
-        m.labels = config.schedule.empty() ? config.sample.labels : config.schedule[0].labels;
-        m.source = "vmdm sample (controlled)";
-        result.motions.push_back(std::move(m));
-    }
+    auto positions = forward_kinematics_axis_angle(out_poses, out_trans, skel).positions;
+    const auto& labels = config.schedule.empty() ? config.sample.labels : config.schedule[0].labels;
+    for (int64_t n = 0; n < N; ++n)
+        result.motions.push_back(motion_from_tensors(out_poses[n], out_trans[n], positions[n], meta.fps, labels, "vmdm sample (controlled)"));
     return result;
 }
 

@@ -118,6 +118,24 @@ at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, con
     return x;
 }
 
+Motion motion_from_tensors(const at::Tensor& poses, const at::Tensor& trans, const at::Tensor& positions, double fps,
+                           const std::map<std::string, std::string>& labels, const std::string& source) {
+    auto flat = [](const at::Tensor& x) {
+        auto c = x.to(at::kCPU, at::kDouble).contiguous();
+        return std::vector<double>(c.data_ptr<double>(), c.data_ptr<double>() + c.numel());
+    };
+    Motion m;
+    m.num_frames = static_cast<int>(poses.size(0));
+    m.num_joints = static_cast<int>(poses.size(1));
+    m.fps = fps;
+    m.poses = flat(poses);
+    m.trans = flat(trans);
+    m.positions = flat(positions);
+    m.labels = labels;
+    m.source = source;
+    return m;
+}
+
 std::vector<Motion> features_to_motions(const at::Tensor& features, Representation rep, const Skeleton& skel, double fps,
                                         const std::map<std::string, std::string>& labels, int ik_refine, double* ik_residual,
                                         bool foot_lock) {
@@ -151,24 +169,7 @@ std::vector<Motion> features_to_motions(const at::Tensor& features, Representati
             poses = locked.poses;
             positions = locked.positions;
         }
-        poses = poses.contiguous();
-        trans = trans.contiguous();
-        positions = positions.contiguous();
-        for (int64_t i = 0; i < n; ++i) {
-            Motion m;
-            m.num_frames = static_cast<int>(F);
-            m.fps = fps;
-            m.num_joints = static_cast<int>(J);
-            const double* p = poses[i].data_ptr<double>();
-            m.poses.assign(p, p + F * J * 3);
-            const double* t = trans[i].data_ptr<double>();
-            m.trans.assign(t, t + F * 3);
-            const double* q = positions[i].data_ptr<double>();
-            m.positions.assign(q, q + F * J * 3);
-            m.labels = labels;
-            m.source = "vmdm sample";
-            out.push_back(std::move(m));
-        }
+        for (int64_t i = 0; i < n; ++i) out.push_back(motion_from_tensors(poses[i], trans[i], positions[i], fps, labels, "vmdm sample"));
     }
     if (ik_residual && rep == Representation::JP) *ik_residual = residual_sum / static_cast<double>(std::max<int64_t>(N, 1));
     return out;

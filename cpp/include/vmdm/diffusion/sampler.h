@@ -71,6 +71,10 @@ struct SampleResult {
 SampleResult sample(MotionModel& model, const SampleConfig& config, const SampleProgress& progress = {},
                     const std::atomic<bool>* cancel = nullptr);
 
+// One Motion from float64 tensors: poses and positions (F, J, 3), trans (F, 3).
+Motion motion_from_tensors(const at::Tensor& poses, const at::Tensor& trans, const at::Tensor& positions, double fps,
+                           const std::map<std::string, std::string>& labels, const std::string& source);
+
 // Features (N, F, D) of a model's representation -> Motions (FK or IK), with the given labels.
 std::vector<Motion> features_to_motions(const at::Tensor& features, Representation rep, const Skeleton& skeleton,
                                         double fps, const std::map<std::string, std::string>& labels,
