@@ -15,6 +15,7 @@
 #include "vmdm/diffusion/model.h"
 #include "vmdm/diffusion/sampler.h"
 #include "vmdm/diffusion/trainer.h"
+#include "vmdm/geometry/kinematics.h"
 #include "vmdm/io/bvh.h"
 #include "test_support.h"
 
@@ -416,6 +417,36 @@ TEST(Trainer, NoneLabelsTrainTheNoLabelEmbedding) {
     EXPECT_EQ(meta.label_id("style", "none"), -1);
     EXPECT_EQ(meta.label_id("style", "tired"), 1);
     EXPECT_THROW(meta.label_id("style", "sad"), std::invalid_argument);
+}
+
+TEST(Trainer, EncodingInChunksEqualsEncodingAtOnce) {
+    // encode_training_data works 512 windows at a time (memory); 1,100 windows cross two seams.
+    at::manual_seed(4);
+    const int64_t N = 1100, W = 3, J = 24;
+    TrainingData d;
+    d.num_windows = N;
+    d.window = W;
+    d.num_joints = J;
+    auto poses = (at::rand({N, W, J, 3}) - 0.5) * 2.0, trans = at::randn({N, W, 3});
+    auto pos = forward_kinematics_axis_angle(poses.to(at::kDouble), trans.to(at::kDouble), Skeleton::smpl24()).positions.to(at::kFloat);
+    auto vec = [](const at::Tensor& t) { auto c = t.contiguous(); return std::vector<float>(c.data_ptr<float>(), c.data_ptr<float>() + c.numel()); };
+    d.poses = vec(poses), d.trans = vec(trans), d.positions = vec(pos);
+    d.contacts.assign(static_cast<size_t>(N * W * 4), 0);
+    d.split.assign(static_cast<size_t>(N), 0);
+    d.clip.assign(static_cast<size_t>(N), 0);
+    for (auto rep : {Representation::RP6JR, Representation::RPMJR}) {
+        auto whole = encode(rep, poses, trans, Skeleton::smpl24());
+        auto enc = encode_training_data(d, rep, {});
+        ASSERT_EQ(enc.features.sizes(), whole.sizes());
+        EXPECT_TRUE(at::equal(enc.features, whole)) << representation_name(rep);
+    }
+    d.num_windows = 0;
+    try {
+        encode_training_data(d, Representation::RP6JR, {});
+        FAIL() << "no windows accepted";
+    } catch (const std::invalid_argument& e) {
+        EXPECT_NE(std::string(e.what()).find("no windows"), std::string::npos) << e.what();
+    }
 }
 
 TEST(Trainer, TinyModelOverfitsEightRealWindows) {

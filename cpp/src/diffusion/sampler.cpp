@@ -153,10 +153,10 @@ std::vector<Motion> features_to_motions(const at::Tensor& features, Representati
         if (rep == Representation::JP) {
             IKOptions opt;
             opt.refine_iterations = ik_refine;
-            auto ik = inverse_kinematics(f.unflatten(-1, {J, 3}), skel, {}, {}, opt);
+            positions = f.unflatten(-1, {J, 3});
+            auto ik = inverse_kinematics(positions, skel, {}, {}, opt);
             poses = ik.poses;
             trans = ik.trans;
-            positions = f.unflatten(-1, {J, 3});
             residual_sum += ik.residual * static_cast<double>(n);
         } else {
             auto d = decode(rep, f, skel);
@@ -248,8 +248,8 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
         result.features = at::where(mask > 0.5, config.known.to(options).expand_as(result.features), result.features);
     }
     std::map<std::string, std::string> labels = config.labels;
-    // The network's idle blocks go back now: decoding allocates other sizes, and with the cache near
-    // its cap (batch 1000) each of them would be fresh pages from the kernel, chunk after chunk.
+    // The network's idle blocks go back now rather than when sample() returns: decoding allocates
+    // other sizes and cannot reuse them, and they would count against the cache's cap meanwhile.
     x = at::Tensor();
     release_cached_memory();
     result.motions = features_to_motions(result.features, meta.representation, meta.skeleton_ref(), meta.fps, labels,
