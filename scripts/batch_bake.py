@@ -2,8 +2,9 @@
 
     blender -b --python scripts/batch_bake.py -- --model M --label content=walk --num 20 --out DIR --format fbx
 
-Motion i uses seed SEED + i and is written to DIR/<labels>_seed<S>.<ext>, so every file can be
-made again on its own, and a rerun only makes the files that are missing (existing ones are
+Motion i draws the noise of (SEED, i) and is written to DIR/<labels>_seed<S>_v<i>.<ext> (motion 0:
+DIR/<labels>_seed<S>.<ext>), so every file can be made again on its own, and a rerun only makes
+the files that are missing (existing ones are
 skipped unless --overwrite; without it a file that appears during the run is not replaced either:
 the new file is hard-linked into place, which fails when the name is taken).  Files are written
 atomically (a temporary file ``.NAME.tmp-PID-N.EXT`` beside the target, fsync, rename): an
@@ -32,14 +33,15 @@ def parse_args(argv):
     p.add_argument("--label", action="append", default=[], metavar="FIELD=VALUE",
                    help="condition, repeatable (e.g. --label content=walk --label style=tired)")
     p.add_argument("--num", type=int, default=1, help="number of motions (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first motion; motion i uses seed + i")
+    p.add_argument("--seed", type=int, default=0, help="seed; motion i draws the noise of (seed, i)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--format", choices=("fbx", "blend"), default="fbx")
     p.add_argument("--overwrite", action="store_true", help="replace files that exist (default: skip them)")
     p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim")
     p.add_argument("--steps", type=int, default=50, help="DDIM steps (default: %(default)s)")
     p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance scale")
-    p.add_argument("--smooth", type=float, default=1.0, help="Gaussian smoothing sigma in frames (0 = off)")
+    p.add_argument("--smooth", type=float, default=None,
+                   help="Gaussian smoothing sigma in frames (0 = off; default: the model's own)")
     p.add_argument("--frames", type=int, default=0, help="frames per motion (0: the model's window)")
     p.add_argument("--mannequin", action=argparse.BooleanOptionalAction, default=None,
                    help="give the rig a mannequin body and write it (default: in .blend files, not in FBX)")
@@ -64,10 +66,9 @@ def main(argv):
         return 2
 
     jobs = []
-    for i in range(args.num):
-        seed = args.seed + i
-        path = os.path.join(args.out, f"{bake.action_name(labels, seed)}.{args.format}")
-        jobs.append((seed, path))
+    for row in range(args.num):
+        path = os.path.join(args.out, f"{bake.action_name(labels, args.seed, row=row)}.{args.format}")
+        jobs.append((row, path))
     stale = [t for _, p in jobs for t in export.remove_stale_temp_files(p)]
     if stale:
         print(f"batch_bake: removed {len(stale)} temporary file(s) of an interrupted run: "
@@ -82,10 +83,10 @@ def main(argv):
     if todo:
         bpy.ops.wm.read_factory_settings(use_empty=True)
         rig = api.create_smpl_rig(mannequin=mannequin, ground=args.format == "blend")
-    for seed, path in todo:
+    for row, path in todo:
         try:
             t0 = time.perf_counter()
-            motion = api.generate(args.model, labels, num=1, seed=seed, frames=args.frames, sampler=args.sampler,
+            motion = api.generate(args.model, labels, num=1, seed=args.seed, first_row=row, frames=args.frames, sampler=args.sampler,
                                   steps=args.steps, guidance=args.guidance, smooth=args.smooth)[0]
             t1 = time.perf_counter()
             action = bake.bake(motion, rig)

@@ -1,16 +1,18 @@
 #!/usr/bin/python3
 """Scores one model at several classifier-free guidance scales, several sampling seeds each, and
-checks it against the default-model targets (issue 11). Resumable: a report already written for a
+checks it against the default-model targets (issue 24). Resumable: a report already written for a
 (guidance, seed) pair is read back, not recomputed.
 
     /usr/bin/python3 scripts/evaluate_model.py --model models/default.pt --evaluator EVAL.pt \\
-        --data all.npz --out .cache/eval_default [--guidance 1 1.5 2 3] [--seeds 0 1 2] [--num 500]
+        --data all.npz --out .cache/eval_default [--guidance 1 1.5 2 3] [--seeds 0 1 2] [--num 500] \\
+        [--foot-lock] [--no-root-follow] [--smooth SIGMA]
 
 Writes OUT/g<scale>_s<seed>.json (the `vmdm eval --json` reports), OUT/summary.json (mean and std
 over seeds per scale, the real floor, the targets and whether each is met) and prints a Markdown
-table. Targets, each against the real data in the same report:
-FID <= 1.5 x the real-vs-real floor; recognition accuracy >= 80% of the real test split's for every
-evaluator head; foot skating <= 1.2 x real; smoothness within 10% of real; diversity >= 90% of real.
+table. Targets (issue 24), each against the real data in the same report: FID <= 2 x the
+real-vs-real floor; content and style accuracy >= 0.80; foot skating <= 1.5 x real; stance drift of
+walks <= 1.5 x real; smoothness and mean joint acceleration within 10% of real; pelvis speed p50 and
+p90 within 15% of real for every content label; diversity >= 90% of real; recall >= 0.8 x the floor's.
 """
 import argparse
 import json
@@ -21,8 +23,9 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 VMDM = ROOT / "build" / "bin" / "vmdm"
-METRICS = ["fid", "kid", "precision", "recall", "diversity", "smoothness", "foot_skating", "skate_ratio",
+METRICS = ["fid", "kid", "precision", "recall", "diversity", "smoothness", "acceleration", "foot_skating", "skate_ratio",
            "contact_fraction", "low_foot_speed"]
+LABEL_METRICS = ["accuracy", "foot_skating", "stance_drift", "pelvis_speed_p50", "pelvis_speed_p90"]
 
 
 def run_eval(args, guidance, seed, path):
@@ -30,7 +33,8 @@ def run_eval(args, guidance, seed, path):
         return json.loads(path.read_text())
     cmd = [str(VMDM), "eval", "--model", args.model, "--evaluator", args.evaluator, "--data", args.data,
            "--num", str(args.num), "--steps", str(args.steps), "--seed", str(seed), "--guidance", str(guidance),
-           "--precision", args.precision, "--json", str(path), "--no-progress"] + (["--foot-lock"] if args.foot_lock else [])
+           "--precision", args.precision, "--json", str(path), "--no-progress"] + (["--foot-lock"] if args.foot_lock else []) \
+        + (["--no-root-follow"] if args.no_root_follow else []) + (["--smooth", str(args.smooth)] if args.smooth is not None else [])
     print("$", " ".join(cmd), file=sys.stderr, flush=True)
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
@@ -55,23 +59,50 @@ def summarise(reports):
     for h in heads:
         out["accuracy_by_head"][h] = mean_std([r["model"]["accuracy_by_head"].get(h) for r in reports])
         out["real_accuracy_by_head"][h] = mean_std([r["real"]["accuracy_by_head"].get(h) for r in reports])
+    # per content label: model mean over seeds, real (test split) from the first report
+    out["by_label"] = {}
+    if reports[0].get("by_label"):
+        for row in reports[0]["by_label"]["labels"]:
+            label = row["label"]
+            rows = [next(x for x in r["by_label"]["labels"] if x["label"] == label) for r in reports]
+            out["by_label"][label] = {
+                "count": row["model"]["count"], "real_count": row["real"]["count"],
+                "model": {m: mean_std([x["model"].get(m) for x in rows]) for m in LABEL_METRICS},
+                "real": {m: (row["real"].get(m), 0.0) for m in LABEL_METRICS}}
     return out
 
 
 def targets(s):
-    """(name, value, bound, met) for each target of issue 11."""
+    """(name, value, bound, met) for each target of issue 24."""
     m, r = s["model"], s["real"]
-    rows = [("FID <= 1.5 x floor", m["fid"][0], 1.5 * r["fid"][0], m["fid"][0] <= 1.5 * r["fid"][0])]
-    for h, (acc, _) in s["accuracy_by_head"].items():
-        real = s["real_accuracy_by_head"][h][0]
-        if acc is not None and real is not None:
-            rows.append((f"accuracy {h} >= 0.8 x real", acc, 0.8 * real, acc >= 0.8 * real))
-    rows.append(("foot skating <= 1.2 x real", m["foot_skating"][0], 1.2 * r["foot_skating"][0],
-                 m["foot_skating"][0] <= 1.2 * r["foot_skating"][0]))
+
+    def within(value, ref, rel):
+        return value is not None and ref is not None and abs(value - ref) <= rel * abs(ref)
+
+    rows = [("FID <= 2 x floor", m["fid"][0], 2 * r["fid"][0], m["fid"][0] <= 2 * r["fid"][0])]
+    for h in ("content", "style"):
+        acc = s["accuracy_by_head"].get(h, (None, None))[0]
+        if acc is not None:
+            rows.append((f"accuracy {h} >= 0.80", acc, 0.80, acc >= 0.80))
+    rows.append(("foot skating <= 1.5 x real", m["foot_skating"][0], 1.5 * r["foot_skating"][0],
+                 m["foot_skating"][0] <= 1.5 * r["foot_skating"][0]))
+    walk = s["by_label"].get("walk")
+    if walk and walk["model"]["stance_drift"][0] is not None and walk["real"]["stance_drift"][0] is not None:
+        md, rd = walk["model"]["stance_drift"][0], walk["real"]["stance_drift"][0]
+        rows.append(("stance drift of walks <= 1.5 x real", md, 1.5 * rd, md <= 1.5 * rd))
     rows.append(("smoothness within 10% of real", m["smoothness"][0], r["smoothness"][0],
-                 abs(m["smoothness"][0] - r["smoothness"][0]) <= 0.1 * r["smoothness"][0]))
+                 within(m["smoothness"][0], r["smoothness"][0], 0.10)))
+    if m["acceleration"][0] is not None:
+        rows.append(("joint acceleration within 10% of real", m["acceleration"][0], r["acceleration"][0],
+                     within(m["acceleration"][0], r["acceleration"][0], 0.10)))
+    for label, row in s["by_label"].items():
+        for q in ("p50", "p90"):
+            mv, rv = row["model"][f"pelvis_speed_{q}"][0], row["real"][f"pelvis_speed_{q}"][0]
+            if mv is not None and rv is not None and row["real_count"] > 0 and row["count"] > 0:
+                rows.append((f"pelvis speed {q} of {label} within 15% of real", mv, rv, within(mv, rv, 0.15)))
     rows.append(("diversity >= 0.9 x real", m["diversity"][0], 0.9 * r["diversity"][0],
                  m["diversity"][0] >= 0.9 * r["diversity"][0]))
+    rows.append(("recall >= 0.8 x floor", m["recall"][0], 0.8 * r["recall"][0], m["recall"][0] >= 0.8 * r["recall"][0]))
     return rows
 
 
@@ -95,6 +126,8 @@ def main():
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
     ap.add_argument("--foot-lock", action="store_true",
                     help="score the motions as `vmdm sample` gives them (feet locked); default: as decoded")
+    ap.add_argument("--no-root-follow", action="store_true", help="with --foot-lock: lock the legs alone")
+    ap.add_argument("--smooth", type=float, default=None, help="Gaussian filter sigma (default: the model's own)")
     args = ap.parse_args()
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -109,7 +142,7 @@ def main():
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
 
     heads = list(next(iter(summary["scales"].values()))["accuracy_by_head"])
-    cols = ["fid", "precision", "recall", "diversity", "smoothness", "foot_skating", "skate_ratio"]
+    cols = ["fid", "precision", "recall", "diversity", "smoothness", "acceleration", "foot_skating", "skate_ratio"]
     print("| guidance | " + " | ".join(cols + [f"acc. {h}" for h in heads]) + " | targets met |")
     print("|---" * (len(cols) + len(heads) + 2) + "|")
     first = next(iter(summary["scales"].values()))
@@ -119,6 +152,14 @@ def main():
         met = sum(t["met"] for t in s["targets"])
         print(f"| {g} | " + " | ".join([fmt(s["model"][c]) for c in cols] + [fmt(s["accuracy_by_head"][h]) for h in heads])
               + f" | {met}/{len(s['targets'])} |")
+    for g, s in summary["scales"].items():
+        if s["by_label"]:
+            print(f"\nguidance {g}, per content label (model / real):")
+            print("| label | n | " + " | ".join(LABEL_METRICS) + " |")
+            print("|---" * (len(LABEL_METRICS) + 2) + "|")
+            for label, row in s["by_label"].items():
+                print(f"| {label} | {row['count']}/{row['real_count']} | " + " | ".join(
+                    f"{fmt(row['model'][m], 2)} / {fmt(row['real'][m], 2)}" for m in LABEL_METRICS) + " |")
     for g, s in summary["scales"].items():
         print(f"\nguidance {g}:")
         for t in s["targets"]:

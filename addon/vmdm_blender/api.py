@@ -96,10 +96,11 @@ def parse_schedule(text, fps, frames=None, labels=None):
 
 
 def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddim", steps=50, eta=0.0,
-             guidance=1.0, smooth=1.0, progress=None, cancel=None, precision="fp32", schedule=None, overlap=OVERLAP,
-             foot_lock=True):
-    """Samples ``num`` motions in one batched call; motion i uses seed ``seed + i`` (so any one of
-    them can be made again alone) and gets a ``.seed`` attribute.  labels: {field: value}; fields
+             guidance=1.0, smooth=None, progress=None, cancel=None, precision="fp32", schedule=None, overlap=OVERLAP,
+             foot_lock=True, first_row=0):
+    """Samples ``num`` motions in one batched call; motion i draws the noise of (``seed``,
+    ``first_row + i``), so any one of them can be made again alone with ``num=1, first_row=i``, and
+    gets ``.seed`` and ``.row`` attributes.  ``smooth`` None: the model's own filter sigma.  labels: {field: value}; fields
     left out or set to None are unconditioned.  ``frames`` 0: the model's window; longer motions,
     and any with a ``schedule`` ([(frame, {field: value})], see :func:`parse_schedule`), are made
     by ``Model.generate_long`` in windows overlapping by ``overlap`` frames.  progress(done, total)
@@ -109,7 +110,7 @@ def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddi
     model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
     labels = check_labels(model, labels)
     sampling = dict(num=num, sampler=sampler, steps=steps, eta=eta, guidance=guidance, seed=seed, smooth=smooth,
-                    progress=progress, cancel=cancel, precision=precision, foot_lock=foot_lock)
+                    progress=progress, cancel=cancel, precision=precision, foot_lock=foot_lock, first_row=first_row)
     if schedule or frames > model.meta["window"]:
         schedule = [(int(f), check_labels(model, lab)) for f, lab in schedule] if schedule else None
         motions = model.generate_long(frames or model.meta["window"], schedule=schedule, labels=labels,
@@ -117,7 +118,7 @@ def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddi
     else:
         motions = model.sample(labels=labels, frames=frames, **sampling)
     for i, m in enumerate(motions):
-        m.seed = seed + i
+        m.seed, m.row = seed, first_row + i
     return motions
 
 
@@ -213,8 +214,8 @@ class ControlTask:
 def _controlled(method, model_path, labels, sampling, *args, **kw):
     model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
     motions = getattr(model, method)(*args, labels=check_labels(model, labels), **kw, **sampling)
-    for m in motions:
-        m.seed = sampling.get("seed", 0)
+    for i, m in enumerate(motions):
+        m.seed, m.row = sampling.get("seed", 0), sampling.get("first_row", 0) + i
     return motions
 
 

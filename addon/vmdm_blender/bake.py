@@ -63,14 +63,17 @@ def set_scene_fps(scene, fps):
     scene.render.fps_base = base / fps
 
 
-def action_name(labels=None, seed=None, prefix=""):
-    """'walk_tired_seed3' from labels and seed (Blender adds .001 if the name is taken)."""
+def action_name(labels=None, seed=None, prefix="", row=0):
+    """'walk_tired_seed3' from labels and seed; variation (row) 2 of that seed is
+    'walk_tired_seed3_v2' (Blender adds .001 if the name is taken)."""
     parts = [prefix] if prefix else []
     parts += [str(v) for v in (labels or {}).values() if v not in (None, "", "none")]
     if not parts:
         parts = ["vmdm"]  # unconditioned
     if seed is not None:
         parts.append(f"seed{seed}")
+        if row:
+            parts.append(f"v{row}")
     name = "_".join(parts)
     return re.sub(r"[^\w.\-]+", "-", name)[:60]
 
@@ -100,6 +103,7 @@ def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
         raise ValueError(f"motion poses have shape {poses.shape}, expected (frames, {len(names)}, 3)")
     scene = scene or bpy.context.scene
     seed = getattr(motion, "seed", None) if seed is None else seed
+    row = int(getattr(motion, "row", 0) or 0)
 
     bones = [obj.data.bones[n] for n in names]
     B = np.array([np.array(b.matrix_local.to_3x3()) for b in bones])  # (24, 3, 3) rest orientations
@@ -111,7 +115,7 @@ def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
 
     frames = frame_start + np.arange(poses.shape[0], dtype=np.float64)
     keep_previous_action(obj)
-    action = bpy.data.actions.new(name or action_name(motion.labels, seed))
+    action = bpy.data.actions.new(name or action_name(motion.labels, seed, row=row))
     action.use_fake_user = True  # variations that are not assigned stay in the file
     key_bones(obj, action, {n: quats[:, j] for j, n in enumerate(names)}, (names[0], loc), frames)
 
@@ -119,6 +123,7 @@ def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
     action["vmdm_fps"] = float(motion.fps)
     if seed is not None:
         action["vmdm_seed"] = int(seed)
+        action["vmdm_row"] = row  # the motion is remade alone by seed and row (first_row)
     if getattr(motion, "source", ""):
         action["vmdm_source"] = str(motion.source)
     set_scene_fps(scene, float(motion.fps))

@@ -182,7 +182,8 @@ class SampleJob:
 def _sampling(settings):
     """The sampler settings of the panel, as keywords of api.generate and the control functions."""
     return dict(seed=settings.seed, sampler=settings.sampler, steps=settings.steps, guidance=settings.guidance,
-                smooth=settings.smooth, precision=settings.precision, foot_lock=settings.foot_lock)
+                smooth=None if settings.smooth_auto else settings.smooth, precision=settings.precision,
+                foot_lock=settings.foot_lock)
 
 
 def _request(settings):

@@ -74,7 +74,11 @@ class VMDM_PT_generate(SidebarPanel, bpy.types.Panel):
         sub.prop(settings, "steps")
         col.prop(settings, "guidance")
         col.prop(settings, "precision")
-        col.prop(settings, "smooth")
+        row = col.row(align=True)
+        row.prop(settings, "smooth_auto", text="", icon="MOD_SMOOTH")
+        sub = row.row(align=True)
+        sub.enabled = not settings.smooth_auto
+        sub.prop(settings, "smooth")
         col.prop(settings, "foot_lock")
         col.prop(settings, "seed")
         col.prop(settings, "num")

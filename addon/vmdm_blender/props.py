@@ -84,7 +84,10 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
         ("fp32", "FP32", "Full precision"),
         ("bf16", "BF16", "Network products in bfloat16: about twice as fast on CPUs with AVX-512-BF16 or AMX"),
     ])
-    seed: IntProperty(name="Seed", default=0, min=0, description="Variation i uses seed + i")
+    seed: IntProperty(name="Seed", default=0, min=0,
+                      description="Variation i draws the noise of (seed, i); two seeds share no variation")
+    smooth_auto: BoolProperty(name="Model's Smoothing", default=True,
+                              description="Smooth as the model's evaluation chose (its stored filter sigma)")
     smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=5.0,
                           description="Temporal Gaussian filter sigma in frames (0 = off)")
     foot_lock: BoolProperty(name="Foot Lock", default=True,

@@ -18,6 +18,8 @@ struct EvalArgs {
     std::string model, evaluator, data, json, device = "cpu", precision = "fp32";
     EvalConfig config;
     bool no_progress = false;
+    double smooth = -1;  // < 0: the model's own sigma
+    bool no_root_follow = false;
 };
 }  // namespace
 
@@ -37,8 +39,8 @@ void add_eval_command(CLI::App& app) {
     cmd->add_option("--steps", a->config.sample.steps, "DDIM steps")->capture_default_str()->check(number_in(1));
     cmd->add_option("--eta", a->config.sample.eta, "DDIM eta")->capture_default_str()->check(number_in(0));
     cmd->add_option("--guidance", a->config.sample.guidance, "classifier-free guidance scale")->capture_default_str()->check(number_in(-1e6, 1e6));
-    cmd->add_option("--smooth", a->config.sample.smooth_sigma, "Gaussian filter sigma in frames (0 = off)")->capture_default_str()->check(number_in(0, 1e4));
-    cmd->add_option("--seed", a->config.sample.seed, "sampling seed (chunk c uses seed + c)")->capture_default_str();
+    cmd->add_option("--smooth", a->smooth, "Gaussian filter sigma in frames (0 = off; default: the model's own)")->check(number_in(0, 1e4));
+    cmd->add_option("--seed", a->config.sample.seed, "sampling seed (motion i draws the noise of (seed, i))")->capture_default_str();
     cmd->add_option("--metric-seed", a->config.seed, "seed of the label draws and of the metrics' random subsets")->capture_default_str();
     cmd->add_option("--batch", a->config.batch, "motions per sampler call")->capture_default_str()->check(number_in(1));
     cmd->add_option("--kid-subsets", a->config.kid_subsets, "KID: number of subset pairs averaged (1 with --kid-subset-size 0: full sets)")->capture_default_str()->check(number_in(1));
@@ -60,10 +62,13 @@ void add_eval_command(CLI::App& app) {
         ->capture_default_str();
     cmd->add_flag("--foot-lock", a->config.sample.foot_lock,
                   "pin sliding feet after sampling, as `vmdm sample` does (default: score the network's motions as decoded)");
+    cmd->add_flag("--no-root-follow", a->no_root_follow, "with --foot-lock: lock the legs alone, without moving the root first");
     cmd->add_flag("--no-progress", a->no_progress, "no progress line");
     cmd->callback([a] {
         configure_runtime();
         a->config.sample.precision = precision_from_name(a->precision);
+        if (a->smooth >= 0) a->config.sample.smooth_sigma = a->smooth;
+        a->config.sample.root_follow = !a->no_root_follow;
         const at::Device device(a->device);
         auto model = MotionModel::load(a->model, device);
         auto evaluator = Evaluator::load(a->evaluator, device);

@@ -87,13 +87,12 @@ void add_prepare_command(CLI::App& app) {
     cmd->add_option("--input-fps", args->input_fps, "Frame rate of inputs that do not record one (humanml3d, humanact12)")
         ->capture_default_str()
         ->check(number_in(0, 1e4, true));
-    cmd->add_option("--contact-speed", args->prepare.contact.max_speed, "Foot contact: max joint speed, m/s")->capture_default_str();
-    cmd->add_option("--contact-ankle-height", args->prepare.contact.max_ankle_height,
-                    "Foot contact: max ankle height above the window floor, m")
-        ->capture_default_str();
-    cmd->add_option("--contact-foot-height", args->prepare.contact.max_foot_height,
-                    "Foot contact: max foot (toe) joint height above the window floor, m")
-        ->capture_default_str();
+    cmd->add_option("--contact-height", args->prepare.contact.max_height,
+                    "Foot contact: max toe height above the window floor, m (ankles: plus their rest height above the toe)")
+        ->capture_default_str()->check(number_in(0, 10, true));
+    cmd->add_option("--contact-vertical-speed", args->prepare.contact.max_vertical_speed,
+                    "Foot contact: max vertical speed of a foot joint in contact, m/s")
+        ->capture_default_str()->check(number_in(0, 100, true));
     cmd->add_option("--python", args->source.python, "humanact12: Python interpreter that runs vmdm.datasets")->capture_default_str();
     cmd->add_option("--jobs", args->jobs, "Clips processed in parallel (0 = every available CPU)")->capture_default_str()->check(CLI::NonNegativeNumber);
     cmd->add_flag("--no-progress", args->no_progress, "Do not draw the progress bar");

@@ -37,6 +37,8 @@ struct SampleArgs {
     int64_t overlap = 16;
     bool no_foot_lock = false;
     int64_t resample = 1;
+    double smooth = -1;  // < 0: the model's own sigma (meta.smooth_sigma)
+    bool no_root_follow = false;
 };
 
 // The model file, loaded. Inside `vmdm serve` the last one stays in memory and is used again while
@@ -187,14 +189,19 @@ void add_sample_command(CLI::App& app) {
     cmd->add_option("--eta", a->config.eta, "DDIM eta (0 deterministic, 1 = DDPM-like)")->capture_default_str()->check(number_in(0));
     cmd->add_option("--label", a->labels, "label as field=value (repeatable), e.g. --label content=walk");
     cmd->add_option("--guidance", a->config.guidance, "classifier-free guidance scale (1 = conditional only)")->capture_default_str()->check(number_in(-1e6, 1e6));
-    cmd->add_option("--seed", a->config.seed, "random seed (same seed, same motions)")->capture_default_str();
-    cmd->add_option("--smooth", a->config.smooth_sigma, "Gaussian filter sigma in frames (0 = off)")->capture_default_str()->check(number_in(0, 1e4));
+    cmd->add_option("--seed", a->config.seed, "random seed: motion i draws the noise of (seed, first row + i); seeds share no motions")->capture_default_str();
+    cmd->add_option("--first-row", a->config.first_row, "row of the first motion: --num 1 --first-row I remakes motion I of a batch alone")
+        ->capture_default_str();
+    cmd->add_option("--smooth", a->smooth, "Gaussian filter sigma in frames (0 = off; default: the model's own, `vmdm info` shows it)")
+        ->check(number_in(0, 1e4));
     cmd->add_option("--frames", a->config.frames,
                     "frames per motion (default: the model's window; longer motions are made window by window)")->check(number_in(1));
     cmd->add_option("--schedule", a->schedule, "labels along the motion: FRAME:field=value[;field=value],... (see below)");
     cmd->add_option("--overlap", a->overlap, "frames each window continues from the previous one")->capture_default_str()->check(number_in(0));
     cmd->add_flag("--no-foot-lock", a->no_foot_lock,
                   "leave sliding feet as sampled (default: feet in contact pinned by foot-contact IK; not with --keyframes or --keep-joints)");
+    cmd->add_flag("--no-root-follow", a->no_root_follow,
+                  "with foot locking: lock the legs alone (default: first move the root so planted feet stay put; not on paths)");
     cmd->add_option("--resample", a->resample, "with control: each sampler step taken this many times (RePaint), so known values reach the rest")
         ->capture_default_str()->check(number_in(1));
     cmd->add_option("--keyframes", a->keyframes, "motion whose poses at --key-frames are kept (.npz motion or samples, .bvh)");
@@ -246,6 +253,8 @@ void add_sample_command(CLI::App& app) {
             };
         a->config.precision = precision_from_name(a->precision);
         a->config.foot_lock = !a->no_foot_lock;
+        if (a->smooth >= 0) a->config.smooth_sigma = a->smooth;
+        a->config.root_follow = !a->no_root_follow;
         if (a->keep_joints.empty() != a->source.empty()) throw std::invalid_argument("--keep-joints and --source go together");
         if (!a->key_frames.empty() && a->keyframes.empty()) throw std::invalid_argument("--key-frames needs --keyframes FILE");
         const bool controlled = !a->schedule.empty() || !a->keyframes.empty() || !a->path.empty() || !a->keep_joints.empty() ||
@@ -293,14 +302,14 @@ void add_sample_command(CLI::App& app) {
         }
         bar.reset();
         nlohmann::json settings = {{"model", a->model}, {"sampler", a->config.sampler}, {"steps", a->config.steps},
-                                   {"eta", a->config.eta}, {"guidance", a->config.guidance}, {"seed", a->config.seed}, {"precision", a->precision},
-                                   {"smooth", a->config.smooth_sigma}, {"num", a->config.num},
+                                   {"eta", a->config.eta}, {"guidance", a->config.guidance}, {"seed", a->config.seed}, {"first_row", a->config.first_row},
+                                   {"precision", a->precision}, {"smooth", a->config.smooth_sigma.value_or(model->meta.smooth_sigma)}, {"num", a->config.num},
                                    {"frames", result.motions[0].num_frames}, {"labels", a->config.labels},
                                    {"representation", representation_name(model->meta.representation)},
                                    {"objective", objective_name(model->meta.objective)}, {"ik_residual_m", result.ik_residual},
                                    {"schedule", a->schedule}, {"keyframes", a->keyframes}, {"key_frames", a->key_frames},
                                    {"path", a->path}, {"keep_joints", a->keep_joints}, {"source", a->source},
-                                   {"overlap", a->overlap}, {"foot_lock", !a->no_foot_lock}, {"window_starts", window_starts},
+                                   {"overlap", a->overlap}, {"foot_lock", !a->no_foot_lock}, {"root_follow", !a->no_root_follow}, {"window_starts", window_starts},
                                    {"command", command_line()}};
         std::vector<std::string> written;
         if (ext == ".npz") {

@@ -63,6 +63,12 @@ void add_train_command(CLI::App& app) {
         ->check(CLI::IsMember({"fp32", "bf16"}))
         ->capture_default_str();
     cmd->add_option("--device", c->device, "cpu or cuda (where LibTorch has CUDA)")->capture_default_str();
+    cmd->add_option("--ema", c->ema_decay,
+                    "decay of the weights' moving average that sampling uses (0: off, sample the optimizer's weights)")
+        ->capture_default_str()->check(number_in(0, 0.999999));
+    cmd->add_flag("--contact-channels", c->contact_channels,
+                  "the model also predicts foot contacts (4 channels), which sampling's foot lock then uses");
+    cmd->add_flag("--mirror", c->mirror, "add left-right mirrored copies of the training windows (labels kept)");
     cmd->add_flag("--resume", c->resume, "continue the run in --out from its checkpoint");
     cmd->add_flag("--distributed", c->distributed,
                   "data-parallel training over the ranks the launcher environment describes (Gloo on CPU, NCCL on CUDA)");

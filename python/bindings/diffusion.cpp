@@ -46,6 +46,8 @@ py::dict meta_to_dict(const ModelMeta& m) {
     d["window"] = m.window;
     d["fps"] = m.fps;
     d["step"] = m.step;
+    d["smooth_sigma"] = m.smooth_sigma;
+    d["contact_channels"] = m.contact_channels;
     py::dict vocab;
     for (size_t k = 0; k < m.label_fields.size(); ++k) vocab[py::str(m.label_fields[k])] = m.vocabularies[k];
     d["labels"] = vocab;
@@ -84,10 +86,12 @@ void bind_diffusion(py::module_& m) {
         .def(
             "sample",
             [](MotionModel& self, int64_t num, const std::map<std::string, std::string>& labels, const std::string& sampler,
-               int64_t steps, double eta, double guidance, uint64_t seed, double smooth, int64_t frames, int ik_refine,
+               int64_t steps, double eta, double guidance, uint64_t seed, std::optional<double> smooth, int64_t frames, int ik_refine,
                const std::function<void(int64_t, int64_t)>& progress, std::shared_ptr<CancelToken> cancel,
-               const std::string& precision, bool foot_lock) {
+               const std::string& precision, bool foot_lock, uint64_t first_row, bool root_follow) {
                 SampleConfig c;
+                c.first_row = first_row;
+                c.root_follow = root_follow;
                 c.num = num;
                 c.labels = labels;
                 c.sampler = sampler;
@@ -114,22 +118,26 @@ void bind_diffusion(py::module_& m) {
                 py::dict result;
                 result["motions"] = motions_to_list(r.motions);
                 result["features"] = to_numpy(r.features);
+                result["contacts"] = r.contacts.defined() ? py::object(to_numpy(r.contacts)) : py::object(py::none());
                 result["ik_residual"] = r.ik_residual;
                 return result;
             },
             py::arg("num") = 1, py::arg("labels") = std::map<std::string, std::string>{}, py::arg("sampler") = "ddim",
-            py::arg("steps") = 50, py::arg("eta") = 0.0, py::arg("guidance") = 1.0, py::arg("seed") = 0, py::arg("smooth") = 1.0,
+            py::arg("steps") = 50, py::arg("eta") = 0.0, py::arg("guidance") = 1.0, py::arg("seed") = 0, py::arg("smooth") = py::none(),
             py::arg("frames") = 0, py::arg("ik_refine") = 0, py::arg("progress") = nullptr, py::arg("cancel") = nullptr,
-            py::arg("precision") = "fp32", py::arg("foot_lock") = false)
+            py::arg("precision") = "fp32", py::arg("foot_lock") = false, py::arg("first_row") = 0, py::arg("root_follow") = true)
         .def(
             "sample_controlled",
             [](MotionModel& self, int64_t num, const std::map<std::string, std::string>& labels, const std::string& sampler,
-               int64_t steps, double eta, double guidance, uint64_t seed, double smooth, const std::string& precision,
+               int64_t steps, double eta, double guidance, uint64_t seed, std::optional<double> smooth, const std::string& precision,
                int64_t frames, int64_t overlap, const std::string& schedule, const std::vector<int64_t>& key_frames,
                py::object key_poses, py::object key_trans, py::object path, const std::vector<int64_t>& keep_joints,
                py::object source_poses, py::object source_trans, double source_fps, int64_t resample, bool foot_lock,
-               const std::function<void(int64_t, int64_t)>& progress, std::shared_ptr<CancelToken> cancel) {
+               const std::function<void(int64_t, int64_t)>& progress, std::shared_ptr<CancelToken> cancel, uint64_t first_row,
+               bool root_follow) {
                 ControlConfig c;
+                c.sample.first_row = first_row;
+                c.sample.root_follow = root_follow;
                 c.sample.num = num;
                 c.sample.labels = labels;
                 c.sample.sampler = sampler;
@@ -182,7 +190,7 @@ void bind_diffusion(py::module_& m) {
             py::arg("seed"), py::arg("smooth"), py::arg("precision"), py::arg("frames"), py::arg("overlap"), py::arg("schedule"),
             py::arg("key_frames"), py::arg("key_poses"), py::arg("key_trans"), py::arg("path"), py::arg("keep_joints"),
             py::arg("source_poses"), py::arg("source_trans"), py::arg("source_fps") = 0.0, py::arg("resample") = 1, py::arg("foot_lock") = true, py::arg("progress") = nullptr,
-            py::arg("cancel") = nullptr);
+            py::arg("cancel") = nullptr, py::arg("first_row") = 0, py::arg("root_follow") = true);
     m.def("joints_from_names", &joints_from_names, py::arg("names"),
           "SMPL-24 joint names or groups (legs, upper_body, arms, spine, head), comma-separated -> joint indices.");
     py::register_exception<SamplingCancelled>(m, "SamplingCancelled", PyExc_RuntimeError);

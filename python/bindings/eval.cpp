@@ -58,6 +58,36 @@ void bind_eval(py::module_& m) {
         "-> {'speed': their mean horizontal speed m/s, 'ratio': share sliding faster than skate_speed,\n"
         "'contact_fraction'}.");
     m.def(
+        "stance_drift",
+        [](py::object positions, double fps, double max_height, double max_vertical_speed, double min_pelvis_speed) {
+            if (!std::isfinite(fps)) throw py::value_error("stance_drift: fps must be a finite number > 0");
+            FootContactRule rule;
+            rule.max_height = max_height, rule.max_vertical_speed = max_vertical_speed;
+            auto r = stance_drift(nonempty(to_tensor(positions, "stance_drift(positions)"), "stance_drift(positions)", "(N, F, J, 3)"),
+                                  fps, rule, min_pelvis_speed);
+            py::dict d;
+            d["forward"] = r.forward;
+            d["events"] = r.events;
+            return d;
+        },
+        py::arg("positions"), py::arg("fps"), py::arg("max_height") = 0.05, py::arg("max_vertical_speed") = 0.10,
+        py::arg("min_pelvis_speed") = 0.2,
+        "Stance drift of positions (N, F, J, 3): over toe contacts (the foot-skating rule), the toe's velocity along\n"
+        "the pelvis's direction of travel -> {'forward': m/s (positive: the planted foot slides forward), 'events'}.");
+    m.def(
+        "mean_acceleration",
+        [](py::object positions, double fps) {
+            return mean_acceleration(nonempty(to_tensor(positions, "mean_acceleration(positions)"), "mean_acceleration(positions)", "(N, F, J, 3)"), fps);
+        },
+        py::arg("positions"), py::arg("fps"), "Mean joint acceleration |p[t+1] - 2 p[t] + p[t-1]| fps^2 over (N, F, J, 3), m/s^2.");
+    m.def(
+        "pelvis_speed",
+        [](py::object positions, double fps) {
+            if (!std::isfinite(fps)) throw py::value_error("pelvis_speed: fps must be a finite number > 0");
+            return to_numpy(pelvis_speed(nonempty(to_tensor(positions, "pelvis_speed(positions)"), "pelvis_speed(positions)", "(N, F, J, 3)"), fps));
+        },
+        py::arg("positions"), py::arg("fps"), "Mean horizontal pelvis speed of each window (N,), m/s.");
+    m.def(
         "low_foot_speed",
         [](py::object positions, double fps, double contact_height) {
             if (!std::isfinite(fps)) throw py::value_error("low_foot_speed: fps must be a finite number > 0");

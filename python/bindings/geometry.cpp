@@ -2,7 +2,9 @@
 #include <pybind11/stl.h>
 
 #include "numpy_tensor.h"
+#include "vmdm/geometry/contacts.h"
 #include "vmdm/geometry/foot_lock.h"
+#include "vmdm/geometry/mirror.h"
 #include "vmdm/geometry/kinematics.h"
 #include "vmdm/geometry/representations.h"
 #include "vmdm/geometry/rotations.h"
@@ -159,18 +161,33 @@ void bind_geometry(py::module_& m) {
           [](py::object x, double alpha) { return smoothness(nonempty(to_tensor(x, "smoothness(x)"), "smoothness(x)", "(N, T, M) or (T, M)"), alpha); }, py::arg("x"),
           py::arg("alpha") = 1.0, "Paper eq. 16 on (N, T, M) or (T, M) features.");
 
-    // Foot locking (foot contact IK).
+    // Foot contacts: the one rule of the data, the metric and the lock (contacts.h).
+    m.def("foot_contacts",
+          [](py::object positions, double fps, double max_height, double max_vertical_speed) {
+              FootContactRule rule;
+              rule.max_height = max_height, rule.max_vertical_speed = max_vertical_speed;
+              return to_numpy(foot_contacts(to_tensor(positions, "foot_contacts(positions)"), fps, rule));
+          },
+          py::arg("positions"), py::arg("fps"), py::arg("max_height") = FootContactRule{}.max_height,
+          py::arg("max_vertical_speed") = FootContactRule{}.max_vertical_speed,
+          "positions (N, F, J, 3) or (F, J, 3) -> contacts (..., F, 4) bool for left/right ankle, left/right toe: low above "
+          "the clip's floor and vertically still (the rule of vmdm prepare, the foot-skating metric and foot locking).");
+
+    // Foot locking (foot contact IK) and the root correction before it.
     m.def("foot_lock",
           [](py::object poses, py::object trans, double fps, const std::string& skeleton, double max_height, double max_speed,
-             int min_frames, int blend_frames) {
+             int min_frames, int blend_frames, double max_vertical_speed, py::object contacts) {
               auto [p, t] = same_dtype(to_tensor(poses, "foot_lock(poses)"), to_tensor(trans, "foot_lock(trans)"));
               FootLockOptions o;
-              o.max_height = max_height, o.max_speed = max_speed, o.min_frames = min_frames, o.blend_frames = blend_frames;
+              o.contact.max_height = max_height, o.contact.max_vertical_speed = max_vertical_speed;
+              o.max_speed = max_speed, o.min_frames = min_frames, o.blend_frames = blend_frames;
+              at::Tensor c;
+              if (!contacts.is_none()) c = to_tensor(contacts, "foot_lock(contacts)").to(at::kBool);
               const auto& s = skeleton_by_name(skeleton);
               FootLockResult r;
               {
                   py::gil_scoped_release release;
-                  r = foot_lock(p, t, s, fps, o);
+                  r = foot_lock(p, t, s, fps, o, c);
               }
               py::dict d;
               d["poses"] = to_numpy(r.poses);
@@ -185,8 +202,35 @@ void bind_geometry(py::module_& m) {
           },
           py::arg("poses"), py::arg("trans"), py::arg("fps"), py::arg("skeleton") = "smpl24", py::arg("max_height") = 0.05,
           py::arg("max_speed") = 0.5, py::arg("min_frames") = 3, py::arg("blend_frames") = 4,
+          py::arg("max_vertical_speed") = FootContactRule{}.max_vertical_speed, py::arg("contacts") = py::none(),
           "poses (N, F, J, 3) or (F, J, 3), trans (N, F, 3) or (F, 3) -> dict(poses, trans, positions, contact (..., F, 2) bool, "
           "contacts, clamped_frames, slide_before, slide_after (m/s over locked frames)).");
+    m.def("root_follow_feet",
+          [](py::object poses, py::object trans, double fps, const std::string& skeleton, py::object contacts, py::object weight,
+             double max_height, double max_vertical_speed) {
+              auto [p, t] = same_dtype(to_tensor(poses, "root_follow_feet(poses)"), to_tensor(trans, "root_follow_feet(trans)"));
+              FootContactRule rule;
+              rule.max_height = max_height, rule.max_vertical_speed = max_vertical_speed;
+              at::Tensor c, w;
+              if (!contacts.is_none()) c = to_tensor(contacts, "root_follow_feet(contacts)").to(at::kBool);
+              if (!weight.is_none()) w = to_tensor(weight, "root_follow_feet(weight)");
+              return to_numpy(root_follow_feet(p, t, skeleton_by_name(skeleton), fps, rule, c, w));
+          },
+          py::arg("poses"), py::arg("trans"), py::arg("fps"), py::arg("skeleton") = "smpl24", py::arg("contacts") = py::none(),
+          py::arg("weight") = py::none(), py::arg("max_height") = FootContactRule{}.max_height,
+          py::arg("max_vertical_speed") = FootContactRule{}.max_vertical_speed,
+          "The root's horizontal path moved so planted toes stay put (foot_lock.h); returns the new trans.");
+
+    // Left-right mirroring (mirror.h).
+    m.def("mirror_positions", [](py::object x, const std::string& skeleton) {
+              return to_numpy(mirror_positions(to_tensor(x, "mirror_positions(positions)"), skeleton_by_name(skeleton)));
+          }, py::arg("positions"), py::arg("skeleton") = "smpl24", "x -> -x with left and right joints swapped.");
+    m.def("mirror_rotations", [](py::object x, const std::string& skeleton) {
+              return to_numpy(mirror_rotations(to_tensor(x, "mirror_rotations(poses)"), skeleton_by_name(skeleton)));
+          }, py::arg("poses"), py::arg("skeleton") = "smpl24", "Axis-angle (..., J, 3): M R M with M = diag(-1, 1, 1), joints swapped.");
+    m.def("mirror_trans", [](py::object x) { return to_numpy(mirror_trans(to_tensor(x, "mirror_trans(trans)"))); }, py::arg("trans"));
+    m.def("mirror_contacts", [](py::object x) { return to_numpy(mirror_contacts(to_tensor(x, "mirror_contacts(contacts)"))); },
+          py::arg("contacts"), "(..., 4) in left/right ankle, left/right toe order: left and right swapped.");
 }
 
 }  // namespace vmdm::py_bind

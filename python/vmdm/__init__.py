@@ -43,6 +43,13 @@ from ._core import (  # noqa: F401  (re-exported API)
     encode,
     gaussian_smooth,
     smoothness,
+    mirror_positions,
+    mirror_rotations,
+    mirror_trans,
+    mirror_contacts,
+    foot_skating,
+    stance_drift,
+    pelvis_speed,
 )
 
 from ._core import CancelToken, CheckpointError, MotionFileError, SamplingCancelled  # noqa: F401
@@ -78,15 +85,42 @@ def ik(positions, skeleton="smpl24", refine=0):
     return _core.ik(positions, skeleton, refine)
 
 
-def foot_lock(poses, trans, fps, skeleton="smpl24", max_height=0.05, max_speed=0.5, min_frames=3, blend_frames=4):
+def foot_lock(poses, trans, fps, skeleton="smpl24", max_height=0.05, max_speed=0.5, min_frames=3, blend_frames=4,
+              max_vertical_speed=0.10, contacts=None):
     """Pins sliding feet (foot contact IK; see foot_lock.h).
 
-    poses (N, F, J, 3) or (F, J, 3) axis-angle, trans (N, F, 3) or (F, 3). A toe lower than
-    ``max_height`` above the clip's floor and slower than ``max_speed`` (m/s, horizontal) for at
-    least ``min_frames`` frames is held at one place, faded in and out over ``blend_frames``; a
-    two-bone IK moves hip, knee and ankle, nothing else changes. Returns dict(poses, trans,
-    positions, contact (..., F, 2) bool, contacts, clamped_frames, slide_before, slide_after)."""
-    return _core.foot_lock(poses, trans, fps, skeleton, max_height, max_speed, min_frames, blend_frames)
+    poses (N, F, J, 3) or (F, J, 3) axis-angle, trans (N, F, 3) or (F, 3). A toe in contact by
+    :func:`foot_contacts` (lower than ``max_height`` above the clip's floor, vertically slower than
+    ``max_vertical_speed``; or ``contacts`` (..., F, 4) as given, e.g. predicted) and horizontally
+    slower than ``max_speed`` (m/s) for at least ``min_frames`` frames is held at one place, faded
+    in and out over ``blend_frames``; a two-bone IK moves hip, knee and ankle, nothing else changes.
+    Returns dict(poses, trans, positions, contact (..., F, 2) bool, contacts, clamped_frames,
+    slide_before, slide_after)."""
+    return _core.foot_lock(poses, trans, fps, skeleton, max_height, max_speed, min_frames, blend_frames,
+                           max_vertical_speed, contacts)
+
+
+def foot_contacts(positions, fps, max_height=0.05, max_vertical_speed=0.10):
+    """Foot contacts (..., F, 4) bool (left/right ankle, left/right toe) of positions (N, F, J, 3) or
+    (F, J, 3): low above the clip's floor and vertically still. The one rule that ``vmdm prepare``,
+    the foot-skating metric and foot locking use."""
+    return _core.foot_contacts(positions, fps, max_height, max_vertical_speed)
+
+
+def root_follow_feet(poses, trans, fps, skeleton="smpl24", contacts=None, weight=None):
+    """The trans (..., F, 3) with the root's horizontal path moved so that toes planted on two
+    consecutive frames do not move (the step before foot locking; foot_lock.h). ``weight`` (F) or
+    (N, F) in [0, 1] scales the correction per frame (0 keeps the root as it is)."""
+    return _core.root_follow_feet(poses, trans, fps, skeleton, contacts, weight)
+
+
+def mirror(motion):
+    """The left-right mirror of a :class:`vmdm.Motion` (SMPL-24 or HumanML3D-22): x -> -x, left and
+    right joints swapped, labels kept (the augmentation of ``vmdm train --mirror``)."""
+    skel = "smpl24" if motion.poses.shape[1] == 24 else "humanml22"
+    out = Motion(poses=_core.mirror_rotations(motion.poses, skel), trans=_core.mirror_trans(motion.trans),
+                 fps=motion.fps, labels=dict(motion.labels or {}), source=getattr(motion, "source", ""))
+    return out
 
 
 def load_evaluator(path):

@@ -19,33 +19,38 @@ class Model:
     def representation(self):
         return self.meta["representation"]
 
-    def sample(self, num=1, labels=None, sampler="ddim", steps=50, eta=0.0, guidance=1.0, seed=0, smooth=1.0,
+    def sample(self, num=1, labels=None, sampler="ddim", steps=50, eta=0.0, guidance=1.0, seed=0, smooth=None,
                frames=0, ik_refine=0, progress=None, cancel=None, return_features=False, precision="fp32",
-               foot_lock=True):
+               foot_lock=True, first_row=0, root_follow=True):
         """Generates ``num`` motions.
 
         labels: {field: value}, e.g. {"content": "walk", "style": "tired"}; fields left out are
         unconditioned. sampler "ddpm" (1000 steps) or "ddim" (``steps``, ``eta``). ``guidance`` is
-        the classifier-free guidance scale, ``smooth`` the Gaussian filter sigma in frames (0 off),
-        ``frames`` the length (0: the training window). ``progress(done, total)`` is called every
+        the classifier-free guidance scale, ``smooth`` the Gaussian filter sigma in frames (0 off;
+        None: the model's own, ``meta["smooth_sigma"]``), ``frames`` the length (0: the training window). ``progress(done, total)`` is called every
         step; ``cancel`` is a ``vmdm.CancelToken``. The GIL is released while the network runs.
-        ``seed``: motion i of the batch uses seed + i, so ``sample(num=4, seed=s)[i]`` equals
-        ``sample(num=1, seed=s + i)[0]``. ``precision`` "fp32" or "bf16" (the network's matrix
+        ``seed``: motion i of the batch draws the noise of the pair (seed, first_row + i), so
+        ``sample(num=4, seed=s)[i]`` equals ``sample(num=1, seed=s, first_row=i)[0]``, and two seeds
+        share no motion. ``precision`` "fp32" or "bf16" (the network's matrix
         products in bfloat16, about twice as fast on CPUs with AVX-512-BF16 or AMX). ``foot_lock``
-        pins feet in contact with the floor (``vmdm.foot_lock``, leg IK); False leaves them as
+        pins feet in contact with the floor (``vmdm.foot_lock``, leg IK), after moving the root so
+        planted toes stay put (``root_follow``, ``vmdm.root_follow_feet``); False leaves them as
         decoded. ``return_features`` gives the network's features too (before foot locking).
         """
         r = self._core.sample(num, dict(labels or {}), sampler, steps, eta, guidance, seed, smooth, frames, ik_refine,
-                              progress, cancel, precision, bool(foot_lock))
+                              progress, cancel, precision, bool(foot_lock), int(first_row), bool(root_follow))
         motions = [Motion.from_dict(d) for d in r["motions"]]
+        if r["contacts"] is not None:  # a model with contact channels: what it predicted, (F, 4) bool each
+            for m, c in zip(motions, r["contacts"]):
+                m.contacts = c
         return (motions, r["features"]) if return_features else motions
 
     # --- control: motions of any length, keyframes, paths, partial edits (vmdm/diffusion/control.h) ---
 
     def _controlled(self, num=1, labels=None, frames=0, overlap=16, schedule=None, key_frames=(), key_poses=None,
                     key_trans=None, path=None, keep_joints=(), source=None, sampler="ddim", steps=50, eta=0.0,
-                    guidance=1.0, seed=0, smooth=1.0, precision="fp32", resample=1, foot_lock=True, progress=None,
-                    cancel=None):
+                    guidance=1.0, seed=0, smooth=None, precision="fp32", resample=1, foot_lock=True, progress=None,
+                    cancel=None, first_row=0, root_follow=True):
         if schedule is not None and not isinstance(schedule, str):  # [(frame, {field: value}), ...]
             schedule = ",".join(f"{int(f)}:" + ";".join(f"{k}={v}" for k, v in dict(lab).items()) for f, lab in schedule)
         if isinstance(keep_joints, str):
@@ -57,7 +62,7 @@ class Model:
         r = self._core.sample_controlled(num, dict(labels or {}), sampler, steps, eta, guidance, seed, smooth, precision,
                                          frames, overlap, schedule or "", list(key_frames), key_poses, key_trans, path,
                                          list(keep_joints), src_poses, src_trans, src_fps, resample, bool(foot_lock),
-                                         progress, cancel)
+                                         progress, cancel, int(first_row), bool(root_follow))
         return [Motion.from_dict(d) for d in r["motions"]]
 
     def generate_long(self, frames, schedule=None, labels=None, overlap=16, **kw):

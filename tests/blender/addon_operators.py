@@ -48,7 +48,8 @@ results["generate_new_rig"]["seconds"] = time.perf_counter() - t
 new = sorted(set(bpy.data.actions.keys()) - before)
 rig = rigmod.find_smpl_rig(bpy.context)
 results["generate_actions"] = dict(ok=len(new) == 2 and rig is not None and rig.animation_data.action.name in new
-                                   and all("seed11" in n or "seed12" in n for n in new), actions=new,
+                                   and sorted(n.split(".")[0] for n in new) == ["walk_seed11", "walk_seed11_v1"]
+                                   and sorted(bpy.data.actions[n]["vmdm_row"] for n in new) == [0, 1], actions=new,
                                    fps=[scene.render.fps, scene.render.fps_base], frames=[scene.frame_start, scene.frame_end])
 
 # Existing actions and keys are never changed; the previous action is kept (fake user).

@@ -8,14 +8,19 @@
 #include <functional>
 #include <iterator>
 #include <nlohmann/json.hpp>
+#include <torch/serialize/input-archive.h>
 #include <torch/serialize/output-archive.h>
 
 #include "vmdm/data/prepare.h"
 #include "vmdm/data/retarget.h"
 #include "vmdm/diffusion/model.h"
+#include "vmdm/diffusion/noise.h"
 #include "vmdm/diffusion/sampler.h"
 #include "vmdm/diffusion/trainer.h"
+#include "vmdm/geometry/contacts.h"
 #include "vmdm/geometry/kinematics.h"
+#include "vmdm/geometry/mirror.h"
+#include "vmdm/geometry/representations.h"
 #include "vmdm/io/bvh.h"
 #include "test_support.h"
 
@@ -79,6 +84,45 @@ TEST(Sampler, OracleDenoiserReturnsTheKnownSample) {
             EXPECT_LT((x - x0).abs().max().item<double>(), 1e-3) << name << " " << objective_name(o);
         }
     }
+}
+
+// Philox4x32-10 against the published known-answer vectors (Random123's kat_vectors).
+TEST(Noise, PhiloxKnownAnswers) {
+    auto words = [](const Philox4x32& b) { return std::vector<uint32_t>(b.x, b.x + 4); };
+    EXPECT_EQ(words(philox4x32_10(0, 0, 0)), (std::vector<uint32_t>{0x6627e8d5, 0xe169c58d, 0xbc57ac4c, 0x9b00dbd8}));
+    EXPECT_EQ(words(philox4x32_10(~0ULL, ~0ULL, ~0ULL)), (std::vector<uint32_t>{0x408f276d, 0x41c83b0e, 0xa20bc7c6, 0x6d5451fd}));
+    EXPECT_EQ(words(philox4x32_10(0x85a308d3243f6a88ULL, 0x0370734413198a2eULL, 0x299f31d0a4093822ULL)),
+              (std::vector<uint32_t>{0xd16cfe09, 0x94fdcceb, 0x5001e420, 0x24126ea1}));
+}
+
+// Row r of seed s is the stream (s, r): standard normal, the same alone as in any batch, and
+// unrelated to every other (seed, row), including (s + 1, r - 1), which "row i uses seed + i" shared.
+TEST(Sampler, EachRowDrawsTheNoiseOfItsSeedAndRow) {
+    std::vector<float> a(20000);
+    RowNoise(5, 3).fill_standard_normal(a.data(), static_cast<int64_t>(a.size()));
+    auto t = at::from_blob(a.data(), {static_cast<int64_t>(a.size())}, at::kFloat).to(at::kDouble);
+    EXPECT_NEAR(t.mean().item<double>(), 0.0, 0.03);
+    EXPECT_NEAR(t.std().item<double>(), 1.0, 0.03);
+    EXPECT_NEAR((t.abs() > 1.96).to(at::kDouble).mean().item<double>(), 0.05, 0.01);
+
+    CosineSchedule s(1000);
+    // DDPM draws fresh noise every step; x_T's denoiser output is recorded per call.
+    auto run = [&](uint64_t seed, uint64_t first_row, int64_t rows) {
+        SampleConfig c;
+        c.sampler = "ddim";
+        c.steps = 3;
+        c.eta = 1.0;
+        c.seed = seed;
+        c.first_row = first_row;
+        DenoiseFn half = [](const at::Tensor& xt, const at::Tensor&) { return 0.5 * xt; };
+        return run_reverse_process(s, Objective::X0, half, {rows, 8, 3}, c, at::TensorOptions().dtype(at::kFloat));
+    };
+    auto batch = run(1, 0, 6);
+    for (int64_t r = 0; r < 6; ++r) EXPECT_TRUE(run(1, static_cast<uint64_t>(r), 1)[0].equal(batch[r])) << "row " << r;
+    auto next_seed = run(2, 0, 6);
+    for (int64_t i = 0; i < 6; ++i)
+        for (int64_t j = 0; j < 6; ++j) EXPECT_GT((batch[i] - next_seed[j]).abs().max().item<double>(), 1e-2) << i << " vs " << j;
+    EXPECT_GT((batch[0] - batch[1]).abs().max().item<double>(), 1e-2);
 }
 
 // DDIM always starts from pure noise (t = T-1): with one step it must not evaluate t = 0 on noise.
@@ -283,6 +327,139 @@ TEST(Trainer, ResumeReproducesTheUninterruptedLossCurve) {
     EXPECT_EQ(model->meta.label_fields, (std::vector<std::string>{"content", "style"}));
     EXPECT_EQ(model->meta.vocabularies[0], (std::vector<std::string>{"bow", "run", "walk"}));
     EXPECT_EQ(model->meta.representation, Representation::RP6JR);
+    fs::remove_all(dir);
+}
+
+// The weight average: the optimizer's trajectory is the same with or without it (train_weights of
+// an EMA run == the weights of a run without), the first update is decay (1+1)/(10+1) of the
+// initial weights, and a run resumed from a checkpoint ends with the same average bit for bit.
+TEST(Trainer, EmaUpdateAndResumeAreExact) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_ema";
+    fs::remove_all(dir);
+    auto data = bandai_windows(dir);
+    if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    TrainConfig c;
+    c.data = data;
+    c.representation = "rpmjr";
+    c.objective = "x0";
+    c.preset = "tiny";
+    c.batch = 8;
+    c.checkpoint_every = 4;
+    c.progress = false;
+    c.plot = false;
+    auto read = [](const fs::path& ckpt) {
+        std::vector<at::Tensor> own;
+        auto m = MotionModel::load(ckpt.string(), at::kCPU, [&](torch::serialize::InputArchive& a) {
+            torch::serialize::InputArchive w;
+            if (!a.try_read("train_weights", w)) return;
+            for (size_t i = 0;; ++i) {
+                at::Tensor t;
+                if (!w.try_read(std::to_string(i), t)) break;
+                own.push_back(t);
+            }
+        });
+        return std::make_pair(m->net->parameters(), own);
+    };
+    auto run = [&](const std::string& name, int64_t steps, double decay, bool resume = false) {
+        c.out_dir = (dir / name).string();
+        c.steps = steps;
+        c.ema_decay = decay;
+        c.resume = resume;
+        train(c);
+        return read(dir / name / "checkpoint.pt");
+    };
+    auto [init, init_own] = run("init", 0, 0.9995);  // step 0: the average is the initial weights
+    auto [ema1, own1] = run("one", 1, 0.9995);
+    ASSERT_EQ(own1.size(), ema1.size());
+    const double d = 2.0 / 11.0;  // min(0.9995, (1 + 1) / (10 + 1))
+    for (size_t i = 0; i < ema1.size(); ++i)
+        EXPECT_LT((ema1[i] - (d * init[i] + (1 - d) * own1[i])).abs().max().item<double>(), 1e-6) << "tensor " << i;
+    auto [plain, plain_own] = run("plain", 8, 0.0);
+    EXPECT_TRUE(plain_own.empty());  // EMA off: no second set of weights
+    auto [ema8, own8] = run("full", 8, 0.9995);
+    double moved = 0;
+    for (size_t i = 0; i < own8.size(); ++i) {
+        EXPECT_TRUE(own8[i].equal(plain[i])) << "the optimizer's weights must not depend on the average (tensor " << i << ")";
+        moved = std::max(moved, (ema8[i] - own8[i]).abs().max().item<double>());
+    }
+    EXPECT_GT(moved, 1e-5);  // the average is not the weights
+    run("split", 4, 0.9995);
+    auto [resumed, resumed_own] = run("split", 8, 0.9995, true);
+    for (size_t i = 0; i < ema8.size(); ++i) {
+        EXPECT_TRUE(resumed[i].equal(ema8[i])) << "average, tensor " << i;
+        EXPECT_TRUE(resumed_own[i].equal(own8[i])) << "weights, tensor " << i;
+    }
+    fs::remove_all(dir);
+}
+
+// Mirroring on real clips: twice is the identity (bit for bit for poses and trans), the mirrored
+// FK equals the mirrored positions to the SMPL rest skeleton's asymmetry, and the contact rule
+// finds a left-foot contact of the clip as a right-foot contact of its mirror.
+TEST(Trainer, MirroringRealClipsIsAnInvolutionThatSwapsFeet) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_mirror";
+    fs::remove_all(dir);
+    auto path = bandai_windows(dir);
+    if (path.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    auto d = load_training_data(path);
+    const int64_t N = d.num_windows, W = d.window, J = d.num_joints;
+    const auto& skel = Skeleton::smpl24();
+    auto poses = at::from_blob(d.poses.data(), {N, W, J, 3}, at::kFloat).clone();
+    auto trans = at::from_blob(d.trans.data(), {N, W, 3}, at::kFloat).clone();
+    auto positions = at::from_blob(d.positions.data(), {N, W, J, 3}, at::kFloat).clone();
+    EXPECT_TRUE(mirror_rotations(mirror_rotations(poses, skel), skel).equal(poses));
+    EXPECT_TRUE(mirror_trans(mirror_trans(trans)).equal(trans));
+    EXPECT_TRUE(mirror_positions(mirror_positions(positions, skel), skel).equal(positions));
+
+    ASSERT_EQ(append_mirrored_training_windows(d), N);  // every window is a training window here
+    ASSERT_EQ(d.num_windows, 2 * N);
+    auto mirrored = at::from_blob(d.positions.data(), {2 * N, W, J, 3}, at::kFloat).narrow(0, N, N);
+    const double asym = (mirrored - mirror_positions(positions, skel)).norm(2, -1).max().item<double>();
+    EXPECT_LT(asym, 0.02) << "metres";  // SMPL's neutral rest joints are symmetric to about a centimetre
+    auto before = foot_contacts(positions, d.fps), after = foot_contacts(mirrored, d.fps);
+    auto left_toe = before.select(2, 2), right_toe_of_mirror = after.select(2, 3);
+    ASSERT_GT(left_toe.sum().item<int64_t>(), 100);  // the clips do stand on their left feet
+    const double agree = left_toe.eq(right_toe_of_mirror).to(at::kDouble).mean().item<double>();
+    EXPECT_GT(agree, 0.97);
+    // the stored contacts are the swapped ones, and labels, clips and starts are copied
+    auto stored = at::from_blob(d.contacts.data(), {2 * N, W, 4}, at::kByte);
+    EXPECT_TRUE(stored.narrow(0, N, N).equal(mirror_contacts(stored.narrow(0, 0, N))));
+    for (const auto& [field, ids] : d.labels)
+        for (int64_t n = 0; n < N; ++n) EXPECT_EQ(ids[static_cast<size_t>(N + n)], ids[static_cast<size_t>(n)]) << field;
+    fs::remove_all(dir);
+}
+
+// A model with contact channels trains, predicts contacts (N, F, 4) and returns features of the
+// representation alone.
+TEST(Trainer, ContactChannelsArePredictedAndStripped) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_contact_channels";
+    fs::remove_all(dir);
+    auto data = bandai_windows(dir);
+    if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    TrainConfig c;
+    c.data = data;
+    c.representation = "rp6jr";
+    c.objective = "x0";
+    c.preset = "tiny";
+    c.batch = 8;
+    c.steps = 2;
+    c.progress = false;
+    c.plot = false;
+    c.contact_channels = true;
+    c.out_dir = (dir / "run").string();
+    train(c);
+    auto model = MotionModel::load((dir / "run" / "checkpoint.pt").string());
+    EXPECT_EQ(model->meta.contact_channels, 4);
+    EXPECT_EQ(model->meta.net.feature_dim, feature_dim(Representation::RP6JR, 24) + 4);
+    SampleConfig sc;
+    sc.num = 3;
+    sc.steps = 2;
+    sc.foot_lock = true;
+    auto r = sample(*model, sc);
+    EXPECT_EQ(r.features.size(2), feature_dim(Representation::RP6JR, 24));
+    ASSERT_TRUE(r.contacts.defined());
+    EXPECT_EQ(r.contacts.sizes(), (at::IntArrayRef{3, 64, 4}));
+    EXPECT_EQ(r.contacts.scalar_type(), at::kBool);
+    EXPECT_EQ(r.motions.size(), 3u);
     fs::remove_all(dir);
 }
 

@@ -11,6 +11,7 @@
 
 #include "vmdm/data/retarget.h"
 #include "vmdm/eval/metrics.h"
+#include "vmdm/geometry/contacts.h"
 #include "vmdm/geometry/foot_lock.h"
 #include "vmdm/geometry/kinematics.h"
 #include "vmdm/geometry/rotations.h"
@@ -219,4 +220,38 @@ TEST(FootLock, RealWalksSkateLess) {
     // The metric also counts swing toes skimming the floor (low, vertically still, ~4 m/s), which no
     // foot lock should touch; the locked contacts themselves go from ~5 cm/s to ~0 (checked above).
     EXPECT_LT(sum_after, 0.92 * sum_before);
+}
+
+// The root correction on a real walk whose pelvis was pushed forward 0.3 m/s more than its feet
+// step: with the clip's own contacts, every planted toe stays within 1 cm of where it was put down,
+// the root's height and every rotation stay as they were, and weight 0 (a path) changes nothing.
+TEST(FootLock, RootFollowsPlantedFeetOfARealWalk) {
+    auto path = shared_data() / "bandai-namco" / "dataset-1" / "data" / "dataset-1_walk_normal_001.bvh";
+    if (!fs::exists(path)) GTEST_SKIP() << "SKIPPED: " << path << " not found (set VMDM_SHARED)";
+    const auto& s = Skeleton::smpl24();
+    auto m = retarget_to_smpl(read_bvh(path.string()), "bandai-namco");
+    const int64_t F = std::min<int64_t>(m.num_frames, 150);
+    auto poses = at::tensor(m.poses, at::kDouble).view({m.num_frames, 24, 3}).narrow(0, 0, F);
+    auto trans = at::tensor(m.trans, at::kDouble).view({m.num_frames, 3}).narrow(0, 0, F);
+    auto real = forward_kinematics_axis_angle(poses, trans, s).positions;
+    auto contacts = foot_contacts(real, m.fps);
+    auto toe_contact = contacts.narrow(1, 2, 2).contiguous();
+    ASSERT_GT(toe_contact.sum().item<int64_t>(), 40);
+    auto pushed = trans.clone();
+    pushed.select(1, 2) += 0.3 * at::arange(F, at::kDouble) / m.fps;
+    auto before = forward_kinematics_axis_angle(poses, pushed, s).positions;
+    EXPECT_GT(max_locked_drift(before, toe_contact), 0.05);  // the push makes the planted feet slide
+    auto fixed = root_follow_feet(poses, pushed, s, m.fps, {}, contacts);
+    auto after = forward_kinematics_axis_angle(poses, fixed, s).positions;
+    const double drift = max_locked_drift(after, toe_contact);
+    std::cout << "planted toe drift: real clip " << max_locked_drift(real, toe_contact) << " m, pushed " << max_locked_drift(before, toe_contact)
+              << " m, after the root correction " << drift << " m\n";
+    EXPECT_LT(drift, 0.01);
+    EXPECT_TRUE(at::equal(fixed.select(1, 1), pushed.select(1, 1)));  // the height is never touched
+    // weight 0 everywhere (a path gives the root): unchanged, bit for bit
+    EXPECT_TRUE(at::equal(root_follow_feet(poses, pushed, s, m.fps, {}, contacts, at::zeros({F}, at::kDouble)), pushed));
+    // left to detect them itself it finds the same contacts (a horizontal push changes no height)
+    EXPECT_LT((root_follow_feet(poses, pushed, s, m.fps) - fixed).abs().max().item<double>(), 1e-12);
+    expect_error([&] { root_follow_feet(poses, pushed, s, m.fps, {}, contacts.narrow(0, 0, 10)); }, "contacts");
+    expect_error([&] { root_follow_feet(poses, pushed, s, m.fps, {}, {}, at::zeros({3}, at::kDouble)); }, "weight");
 }

@@ -156,7 +156,7 @@ TEST(Dropout, HashMaskHasTheRateScaleSeedAndGradient) {
     EXPECT_TRUE(at::equal(hash_dropout(x, 0.0, true), x));
 }
 
-TEST(Sampler, EachRowHasItsOwnSeed) {
+TEST(Sampler, EachRowIsTheSameAloneAsInABatch) {
     // Motion i of sample(num=N, seed=s) is motion 0 of sample(num=1, seed=s+i), for DDIM and DDPM.
     ModelMeta meta;
     meta.representation = Representation::RP6JR;
@@ -176,9 +176,10 @@ TEST(Sampler, EachRowHasItsOwnSeed) {
         const auto batch = sample(model, c).features;
         c.num = 1;
         for (int i = 0; i < 3; ++i) {
-            c.seed = 11 + i;
+            c.first_row = static_cast<uint64_t>(i);
             EXPECT_LT((sample(model, c).features[0] - batch[i]).abs().max().item<double>(), 1e-4) << sampler << " row " << i;
         }
+        c.first_row = 0;
         c.seed = 12;
         EXPECT_GT((sample(model, c).features[0] - batch[0]).abs().max().item<double>(), 1e-2);  // seeds differ
     }

@@ -207,27 +207,34 @@ TEST(Prepare, WindowsAreCanonical) {
 // ---------------- contacts ----------------
 
 TEST(Prepare, FootContactsDirect) {
-    // 3 frames x 24 joints: foot joints placed by hand
-    const int J = 24, W = 3;
-    std::vector<float> p(W * J * 3, 1.0f);
-    auto put = [&](int t, int j, float x, float y, float z) {
-        p[(t * J + j) * 3 + 0] = x;
-        p[(t * J + j) * 3 + 1] = y;
-        p[(t * J + j) * 3 + 2] = z;
+    // 3 frames x 24 joints: foot joints placed by hand (the floor is the right toe, y = 0)
+    const int64_t J = 24, W = 3;
+    auto p = at::ones({W, J, 3}, at::kFloat);
+    auto put = [&](int64_t t, int64_t j, float x, float y, float z) {
+        p[t][j][0] = x, p[t][j][1] = y, p[t][j][2] = z;
     };
-    for (int t = 0; t < W; ++t) {
-        put(t, 7, 0.1f, 0.05f, 0.0f);               // left ankle: still, low -> contact
-        put(t, 8, -0.1f, 0.05f, 0.1f * t);          // right ankle: low but 3 m/s at 30 fps -> no
-        put(t, 10, 0.1f, 0.30f, 0.0f);              // left foot: still but 30 cm up -> no
-        put(t, 11, -0.1f, 0.0f, 0.005f * t);        // right foot: 0.15 m/s on the floor -> contact
+    for (int64_t t = 0; t < W; ++t) {
+        const float f = static_cast<float>(t);
+        put(t, 7, 0.1f, 0.05f, 0.0f);            // left ankle: still, low (ankles have their rest height more) -> contact
+        put(t, 8, -0.1f, 0.05f + 0.01f * f, 0);  // right ankle: low but rising 0.3 m/s -> no
+        put(t, 10, 0.1f, 0.30f, 0.0f);           // left toe: still but 30 cm up -> no
+        put(t, 11, -0.1f, 0.0f, 0.1f * f);       // right toe: on the floor, sliding 3 m/s -> contact (it skates)
     }
-    auto c = foot_contacts(p.data(), W, J, 30.0);
-    for (int t = 0; t < W; ++t) {
-        EXPECT_EQ(c[t * 4 + 0], 1);
-        EXPECT_EQ(c[t * 4 + 1], 0);
-        EXPECT_EQ(c[t * 4 + 2], 0);
-        EXPECT_EQ(c[t * 4 + 3], 1);
+    auto c = foot_contacts(p, 30.0);
+    ASSERT_EQ(c.sizes(), (at::IntArrayRef{W, 4}));
+    for (int64_t t = 0; t < W; ++t) {
+        EXPECT_TRUE(c[t][0].item<bool>());
+        EXPECT_FALSE(c[t][1].item<bool>());
+        EXPECT_FALSE(c[t][2].item<bool>());
+        EXPECT_TRUE(c[t][3].item<bool>());
     }
+    FootContactRule loose;
+    loose.max_vertical_speed = 1.0;  // the rising ankle's 0.3 m/s now counts as still
+    EXPECT_TRUE(foot_contacts(p, 30.0, loose)[0][1].item<bool>());
+    loose.max_height = 0.25;  // and the toe 30 cm up is still too high
+    EXPECT_FALSE(foot_contacts(p, 30.0, loose)[0][2].item<bool>());
+    EXPECT_THROW(foot_contacts(p.narrow(0, 0, 1), 30.0), std::invalid_argument);      // one frame
+    EXPECT_THROW(foot_contacts(p.narrow(1, 0, 10), 30.0), std::invalid_argument);     // no feet
 }
 
 TEST(Prepare, StandingFootIsInContactSwingingFootIsNot) {
@@ -247,7 +254,10 @@ TEST(Prepare, StandingFootIsInContactSwingingFootIsNot) {
         right += d.contacts[i * 4 + 1] + d.contacts[i * 4 + 3];
     }
     EXPECT_EQ(right, 2 * 64 * 2) << "the standing right ankle and foot are in contact in every frame";
-    EXPECT_EQ(left, 0) << "the swinging left ankle and foot are never in contact";
+    // The swinging foot is in contact only where the rule cannot tell it from a stance: at the bottom
+    // of each swing it is low and, for an instant, vertically still (the metric counts those frames
+    // too; the foot lock's min_frames and speed limit leave them alone).
+    EXPECT_LT(left, 2 * 64 * 2 / 10) << "the swinging left ankle and foot are in contact at most at the bottom of each swing";
 }
 
 // ---------------- split and labels ----------------

@@ -53,7 +53,10 @@ def check_training_file(d, joints, rotations=True):
     for c in np.unique(d["clip"]):
         assert len(np.unique(d["split"][d["clip"] == c])) == 1
     meta = json.loads(str(d["meta"]))
-    assert meta["contact"]["max_speed_m_per_s"] == 0.4
+    assert meta["contact"]["max_height_m"] == 0.05 and meta["contact"]["max_vertical_speed_m_per_s"] == 0.10
+    # the stored contacts are the one contact rule's (the foot-skating metric and the foot lock use it too)
+    import vmdm
+    np.testing.assert_array_equal(d["contacts"].astype(bool), vmdm.foot_contacts(d["positions"], float(d["fps"])))
     return N
 
 

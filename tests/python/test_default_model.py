@@ -59,15 +59,39 @@ def test_default_model_follows_the_content_label(samples):
     assert v["walk"] > 0.5 and v["run"] > v["walk"] and v["bow"] < 0.4 * v["walk"]
 
 
-def test_batched_sampling_gives_each_motion_its_own_seed():
-    """sample(num=3, seed=s)[i] is sample(num=1, seed=s+i): the add-on generates its variations in
-    one batched call and any one of them can be made again alone."""
+def test_batched_sampling_gives_each_motion_its_own_noise_stream():
+    """sample(num=3, seed=s)[i] is sample(num=1, seed=s, first_row=i): the add-on generates its
+    variations in one batched call and any one of them can be made again alone. Two seeds share
+    no motion (row i of seed s used to be row i - 1 of seed s + 1)."""
     model = vmdm.load_model(MODEL)
-    batch = model.sample(num=3, labels={"content": "walk"}, steps=20, seed=7)
+    kw = dict(labels={"content": "walk"}, steps=20, foot_lock=False)
+    batch = model.sample(num=3, seed=7, **kw)
     for i, m in enumerate(batch):
-        alone = model.sample(num=1, labels={"content": "walk"}, steps=20, seed=7 + i)[0]
+        alone = model.sample(num=1, seed=7, first_row=i, **kw)[0]
         assert np.abs(alone.positions - m.positions).max() < 1e-3  # metres: float rounding only
     assert np.abs(batch[0].positions - batch[1].positions).max() > 0.05  # and they do differ
+    other = model.sample(num=3, seed=8, **kw)
+    gaps = [np.abs(a.positions - b.positions).max() for a in batch for b in other]
+    assert min(gaps) > 0.05, gaps
+
+
+def test_two_seeds_share_no_noise_row():
+    """The initial noise of every row (a 1-step DDIM returns x0 from it; the features show it) is
+    distinct across seeds 0..3 x rows 0..63, and row i alone equals row i in the batch."""
+    model = vmdm.load_model(MODEL)
+    kw = dict(steps=1, smooth=0, foot_lock=False, return_features=True)
+    rows = {}
+    for seed in range(4):
+        _, f = model.sample(num=64, seed=seed, **kw)
+        for i in range(64):
+            rows[(seed, i)] = f[i].ravel()
+    keys = list(rows)
+    X = np.stack([rows[k] for k in keys])
+    d = np.abs(X[:, None, :] - X[None, :, :]).max(-1)
+    np.fill_diagonal(d, np.inf)
+    assert d.min() > 1e-3, "two (seed, row) pairs gave the same motion"
+    _, alone = model.sample(num=1, seed=2, first_row=41, **kw)
+    assert np.abs(alone[0].ravel() - rows[(2, 41)]).max() < 1e-4
 
 
 def test_large_batches_run_in_chunks_that_do_not_change_the_motions():
@@ -79,7 +103,7 @@ def test_large_batches_run_in_chunks_that_do_not_change_the_motions():
     batch = model.sample(num=260, seed=11, **kw)
     assert len(batch) == 260
     for i in (63, 64, 127, 128, 255, 256, 259):
-        alone = model.sample(num=1, seed=11 + i, **kw)[0]
+        alone = model.sample(num=1, seed=11, first_row=i, **kw)[0]
         assert np.abs(alone.positions - batch[i].positions).max() < 1e-3, i  # metres: float rounding only
         assert np.abs(alone.poses - batch[i].poses).max() < 1e-3, i
 

@@ -84,6 +84,59 @@ def test_eval_prints_the_table_and_writes_json_with_the_floor(setup):
     assert r["reference"]["count"] == s["test_windows"]
 
 
+def test_eval_chunks_share_no_noise_and_report_per_label(setup):
+    """Motion i of `vmdm eval` draws the noise of (seed, i) whatever the chunk size, so --batch 3 and
+    --batch 16 score the very same motions (with "chunk c uses seed + c" they did not); and the
+    report breaks the scores down by content label, generated against the test split."""
+    d, _ = setup
+    reports = []
+    for batch in ("3", "16"):
+        out = d / f"chunks_{batch}.json"
+        p = run("eval", "--model", d / "run" / "checkpoint.pt", "--evaluator", d / "eval.pt", "--data", d / "data.npz",
+                "--num", "16", "--steps", "3", "--seed", "5", "--batch", batch, "--json", out, "--no-progress")
+        reports.append(json.loads(out.read_text()))
+    a, b = reports
+    for key in ("fid", "kid", "diversity", "smoothness", "foot_skating", "accuracy"):
+        assert a["model"][key] == pytest.approx(b["model"][key], rel=1e-6, abs=1e-9), key
+    p = run("eval", "--model", d / "run" / "checkpoint.pt", "--evaluator", d / "eval.pt", "--data", d / "data.npz",
+            "--num", "16", "--steps", "3", "--seed", "6", "--json", d / "seed6.json", "--no-progress")
+    assert json.loads((d / "seed6.json").read_text())["model"]["fid"] != pytest.approx(a["model"]["fid"], rel=1e-6)
+    # the per-label breakdown
+    by = a["by_label"]
+    assert by["field"] == "content"
+    rows = {r["label"]: r for r in by["labels"]}
+    assert sum(r["model"]["count"] for r in rows.values()) == 16
+    assert sum(r["real"]["count"] for r in rows.values()) == a["settings"]["test_windows"]
+    for r in rows.values():
+        for col in ("model", "real"):
+            if r[col]["count"]:
+                assert r[col]["pelvis_speed_p90"] >= r[col]["pelvis_speed_p50"] >= 0
+                assert r[col]["foot_skating"] >= 0
+    walk = rows["walk"]["real"]
+    assert walk["count"] > 0 and walk["pelvis_speed_p50"] > 0.5  # real walks travel
+    assert "by content" in p.stdout and "pelvis p90" in p.stdout and "walk" in p.stdout
+
+
+def test_stance_drift_and_pelvis_speed_bindings():
+    """stance_drift: a toe in contact that slides along with the pelvis drifts forward at its speed;
+    one that slides backwards drifts negatively; pelvis_speed is the mean horizontal speed."""
+    F = 30
+    p = np.zeros((1, F, 24, 3))
+    t = np.arange(F) / 30.0
+    p[0, :, 0, 2] = 1.0 * t          # pelvis 1 m/s forward (+z)
+    p[0, :, 0, 1] = 0.9
+    p[0, :, [7, 8], 1] = 0.08
+    p[0, :, 10, 2] = 0.3 * t         # left toe on the floor, sliding forward 0.3 m/s
+    p[0, :, 11, 2] = -0.2 * t        # right toe on the floor, sliding back 0.2 m/s
+    r = _core.stance_drift(p, fps=30.0)
+    assert r["events"] == 2 * (F - 1) and r["forward"] == pytest.approx(0.05)
+    np.testing.assert_allclose(_core.pelvis_speed(p, fps=30.0), [1.0])
+    p[0, :, 0, 2] = 0.0  # a pelvis standing still gives no direction: no events
+    assert _core.stance_drift(p, fps=30.0)["events"] == 0
+    with pytest.raises(ValueError, match="J >= 12"):
+        _core.stance_drift(np.zeros((1, 10, 5, 3)), fps=30.0)
+
+
 def test_eval_errors_are_clear(setup):
     d, _ = setup
     # A model checkpoint where the evaluator belongs.

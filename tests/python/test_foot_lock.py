@@ -83,20 +83,30 @@ def test_refuses_bad_input():
 
 def test_sampling_locks_feet_by_default():
     """Model.sample and `vmdm sample` pin feet in contact unless told not to: the locked motion is
-    vmdm.foot_lock of the unlocked one (same noise), and the CLI's --no-foot-lock is foot_lock=False."""
+    vmdm.foot_lock of the unlocked one (same noise) after vmdm.root_follow_feet moved its root (or
+    not, with root_follow=False), and the CLI's --no-foot-lock is foot_lock=False."""
     model_path = ROOT / "models" / "default.pt"
     if not model_path.exists():
         pytest.skip("needs models/default.pt")
     model = vmdm.load_model(model_path)
     kw = dict(num=4, labels={"content": "walk"}, steps=10, seed=3)
     locked, raw = model.sample(**kw), model.sample(foot_lock=False, **kw)
-    for a, b in zip(locked, raw):
-        np.testing.assert_array_equal(a.trans, b.trans)  # the root is never moved
+    legs_only = model.sample(root_follow=False, **kw)
+    moved = 0.0
+    for a, b, c in zip(locked, raw, legs_only):
+        np.testing.assert_array_equal(c.trans, b.trans)  # without the root correction the root stays
         expected = vmdm.foot_lock(b.poses, b.trans, b.fps, max_speed=1.0)
+        np.testing.assert_allclose(c.poses, expected["poses"], atol=1e-9)
+        trans = vmdm.root_follow_feet(b.poses, b.trans, b.fps)
+        np.testing.assert_allclose(a.trans, trans, atol=1e-9)
+        np.testing.assert_array_equal(a.trans[:, 1], b.trans[:, 1])  # only the horizontal path moves
+        moved = max(moved, float(np.abs(a.trans - b.trans).max()))
+        expected = vmdm.foot_lock(b.poses, trans, b.fps, max_speed=1.0)
         np.testing.assert_allclose(a.poses, expected["poses"], atol=1e-9)
         np.testing.assert_allclose(a.positions, expected["positions"], atol=1e-9)
         upper = [j for j in range(24) if j not in LEG_JOINTS]
         np.testing.assert_array_equal(a.poses[:, upper], b.poses[:, upper])
+    assert moved > 0.01, "generated walks' planted feet slide, so the root correction moves the root"
     assert any(vmdm.foot_lock(b.poses, b.trans, b.fps, max_speed=1.0)["contacts"] > 0 for b in raw), "walks have contacts"
     with tempfile.TemporaryDirectory() as d:
         for flag, want in (([], locked), (["--no-foot-lock"], raw)):
@@ -106,3 +116,27 @@ def test_sampling_locks_feet_by_default():
                            capture_output=True, env=dict(os.environ, VMDM_SERVER="off"))
             with np.load(out) as z:
                 np.testing.assert_allclose(z["poses"], np.stack([m.poses for m in want]), atol=1e-5)
+
+
+def test_one_contact_rule_in_prepare_the_metric_and_the_lock(bandai_data):
+    """The contacts `vmdm prepare` stores, the ones the foot-skating metric counts and the ones the
+    foot lock pins all come from vmdm.foot_contacts, on real windows."""
+    with np.load(bandai_data) as z:
+        positions, stored, poses, trans = z["positions"][:40], z["contacts"][:40], z["poses"][:40], z["trans"][:40]
+    detected = vmdm.foot_contacts(positions, 30.0)
+    assert detected.shape == stored.shape == (40, 64, 4)
+    np.testing.assert_array_equal(detected, stored.astype(bool))
+    assert 0.1 < detected.mean() < 0.9
+    toes = detected[:, :-1, 2:]  # the metric: toe events over frames t -> t + 1
+    assert vmdm.foot_skating(positions, 30.0)["contact_fraction"] == pytest.approx(toes.mean())
+    # a stricter rule changes all three together
+    strict = vmdm.foot_contacts(positions, 30.0, max_vertical_speed=0.03)
+    assert strict.sum() < detected.sum()
+    assert vmdm.foot_skating(positions, 30.0, max_vertical_speed=0.03)["contact_fraction"] == pytest.approx(strict[:, :-1, 2:].mean())
+    # the lock pins only contacts by that rule (slower than max_speed, at least 3 frames)
+    r = vmdm.foot_lock(poses, trans, 30.0, max_speed=10.0, blend_frames=0)
+    fk = vmdm.fk(poses.astype(np.float64), trans.astype(np.float64))
+    rule = vmdm.foot_contacts(fk, 30.0)[..., 2:]
+    assert r["contact"].any() and not (r["contact"] & ~rule).any()
+    given = vmdm.foot_lock(poses, trans, 30.0, max_speed=10.0, blend_frames=0, contacts=np.zeros_like(detected))
+    assert not given["contact"].any()  # given contacts (none) replace the rule

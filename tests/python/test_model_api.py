@@ -82,6 +82,20 @@ def test_cli_sample_npz_and_bvh(tiny_model, tmp_path):
     assert bad.returncode != 0 and "this model knows" in bad.stderr
 
 
+def test_cli_seeds_share_no_motion_and_a_row_is_made_again_alone(tiny_model, tmp_path):
+    """`vmdm sample --seed 1` and `--seed 2` share no motion (row i of seed s used to be row i - 1
+    of seed s + 1), and `--num 1 --first-row I` remakes motion I of a batch alone."""
+    def poses(*args):
+        out = tmp_path / "s.npz"
+        run("sample", "--model", tiny_model, "--out", out, "--steps", "4", "--no-foot-lock", "--no-progress", *args)
+        with np.load(out) as z:
+            return z["poses"]
+    one, two = poses("--num", "6", "--seed", "1"), poses("--num", "6", "--seed", "2")
+    gaps = np.abs(one[:, None] - two[None, :]).reshape(36, -1).max(-1)
+    assert gaps.min() > 1e-3, "a motion of seed 1 is also one of seed 2"
+    np.testing.assert_allclose(poses("--num", "1", "--seed", "1", "--first-row", "4")[0], one[4], atol=1e-4)
+
+
 def test_bad_checkpoints_are_clear_errors(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(vmdm.CheckpointError, match="junk.pt"):

@@ -11,6 +11,7 @@
 
 #include "vmdm/data/motion_io.h"
 #include "vmdm/geometry/kinematics.h"
+#include "vmdm/geometry/mirror.h"
 #include "vmdm/geometry/rotations.h"
 #include "vmdm/io/npz.h"
 
@@ -113,24 +114,44 @@ std::vector<int> window_starts(int frames, int window, int stride) {
     return out;
 }
 
-std::vector<uint8_t> foot_contacts(const float* p, int frames, int joints, double fps, const ContactThresholds& t) {
-    std::vector<uint8_t> out(static_cast<size_t>(frames) * 4, 0);
-    if (frames < 2) return out;  // no speed without two frames: call nothing a contact
-    for (int f = 0; f < frames; ++f) {
-        // forward difference; the last frame reuses the one before it
-        int a = f < frames - 1 ? f : f - 1;
-        for (int k = 0; k < 4; ++k) {
-            const int j = kFootJoints[k];
-            const float* x0 = p + (static_cast<size_t>(a) * joints + j) * 3;
-            const float* x1 = p + (static_cast<size_t>(a + 1) * joints + j) * 3;
-            double dx = x1[0] - x0[0], dy = x1[1] - x0[1], dz = x1[2] - x0[2];
-            double speed = std::sqrt(dx * dx + dy * dy + dz * dz) * fps;
-            double height = p[(static_cast<size_t>(f) * joints + j) * 3 + 1];
-            double max_height = k < 2 ? t.max_ankle_height : t.max_foot_height;
-            out[static_cast<size_t>(f) * 4 + k] = speed < t.max_speed && height < max_height;
-        }
+int64_t append_mirrored_training_windows(TrainingData& d) {
+    const int64_t N = d.num_windows, W = d.window, J = d.num_joints;
+    std::vector<int64_t> train;
+    for (int64_t n = 0; n < N; ++n)
+        if (d.split[static_cast<size_t>(n)] == 0) train.push_back(n);
+    if (train.empty()) return 0;
+    const Skeleton& skel = Skeleton::by_joint_count(static_cast<int>(J));
+    auto idx = at::tensor(train, at::kLong);
+    const int64_t M = idx.size(0);
+    auto rows = [&](std::vector<float>& v, at::IntArrayRef shape) {
+        return at::from_blob(v.data(), shape, at::kFloat).index_select(0, idx);
+    };
+    auto append = [](std::vector<float>& v, const at::Tensor& t) {
+        auto c = t.to(at::kFloat).contiguous();
+        v.insert(v.end(), c.data_ptr<float>(), c.data_ptr<float>() + c.numel());
+    };
+    auto trans = mirror_trans(rows(d.trans, {N, W, 3}));
+    at::Tensor positions;
+    if (d.rotations) {
+        auto poses = mirror_rotations(rows(d.poses, {N, W, J, 3}), skel);
+        positions = forward_kinematics_axis_angle(poses.to(at::kDouble), trans.to(at::kDouble), skel).positions;
+        append(d.poses, poses);
+    } else {
+        positions = mirror_positions(rows(d.positions, {N, W, J, 3}), skel);
     }
-    return out;
+    append(d.trans, trans);
+    append(d.positions, positions);
+    auto contacts = at::from_blob(d.contacts.data(), {N, W, 4}, at::kByte).index_select(0, idx);
+    auto swapped = mirror_contacts(contacts).contiguous();
+    d.contacts.insert(d.contacts.end(), swapped.data_ptr<uint8_t>(), swapped.data_ptr<uint8_t>() + swapped.numel());
+    for (int64_t n : train) {
+        d.split.push_back(0);
+        d.clip.push_back(d.clip[static_cast<size_t>(n)]);
+        d.start.push_back(d.start[static_cast<size_t>(n)]);
+        for (auto& [field, ids] : d.labels) ids.push_back(ids[static_cast<size_t>(n)]);
+    }
+    d.num_windows = N + M;
+    return M;
 }
 
 std::vector<uint8_t> split_by_clip(int clips, double test_fraction, uint64_t seed) {
@@ -220,11 +241,8 @@ ProcessedClip process_clip(const Motion& clip, const PrepareOptions& options) {
         return out;
     }
     append_float(out.positions, positions);
-    out.contacts.reserve(N * W * 4);
-    for (int64_t w = 0; w < N; ++w) {
-        auto c = foot_contacts(out.positions.data() + w * W * J * 3, W, static_cast<int>(J), options.fps, options.contact);
-        out.contacts.insert(out.contacts.end(), c.begin(), c.end());
-    }
+    auto contacts = foot_contacts(positions, options.fps, options.contact, "prepare").to(at::kByte).contiguous();
+    out.contacts.assign(contacts.data_ptr<uint8_t>(), contacts.data_ptr<uint8_t>() + contacts.numel());
     out.starts.assign(starts.begin(), starts.end());
     out.num_windows = N;
     return out;
@@ -323,10 +341,11 @@ TrainingData DatasetBuilder::finish() {
     meta["seed"] = options_.seed;
     meta["contact"] = {{"joints", {kFootJoints[0], kFootJoints[1], kFootJoints[2], kFootJoints[3]}},
                        {"joint_names", {"left_ankle", "right_ankle", "left_foot", "right_foot"}},
-                       {"max_speed_m_per_s", options_.contact.max_speed},
-                       {"max_ankle_height_m", options_.contact.max_ankle_height},
-                       {"max_foot_height_m", options_.contact.max_foot_height},
-                       {"speed", "forward difference |p[t+1] - p[t]| * fps"},
+                       {"rule", "low and vertically still (vmdm/geometry/contacts.h), as the foot-skating metric"},
+                       {"max_height_m", options_.contact.max_height},
+                       {"ankle_height", "max_height plus the ankle's rest height above the toe"},
+                       {"max_vertical_speed_m_per_s", options_.contact.max_vertical_speed},
+                       {"vertical_speed", "forward difference |y[t+1] - y[t]| * fps"},
                        {"height", "above the window floor (lowest foot joint over the window, y = 0)"}};
     meta["canonical"] = "frame-0 pelvis at x = z = 0, frame 0 facing +Z, floor y = 0 (SPEC 3)";
     meta["resampling"] = "slerp on quaternions for joint rotations, linear for trans and positions";

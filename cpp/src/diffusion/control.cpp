@@ -299,7 +299,7 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
         const int64_t n = std::min(F, path.size(0));
         path_frame_mask.narrow(0, 0, n).copy_(at::logical_not(at::isnan(path.narrow(0, 0, n)).any(1)));
     }
-    const int64_t D = meta.net.feature_dim;
+    const int64_t D = meta.net.feature_dim - meta.contact_channels;  // the representation's features (the sampler adds the rest)
     for (size_t w = 0; w < result.window_starts.size(); ++w) {
         if (cancel && cancel->load()) throw SamplingCancelled();
         const int64_t s = result.window_starts[w];
@@ -387,7 +387,7 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
         SampleConfig sc = config.sample;
         sc.frames = W;
         sc.foot_lock = false;  // the whole motion is locked once, below (config.foot_lock)
-        sc.seed = config.sample.seed + static_cast<uint64_t>(w) * (1ULL << 20);
+        sc.first_row = config.sample.first_row + static_cast<uint64_t>(w) * (1ULL << 32);  // windows never share rows
         if (!config.schedule.empty()) {
             sc.labels = config.schedule[0].labels;
             for (const auto& seg : config.schedule)
@@ -444,8 +444,13 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
     }
 
     // Feet first, then seams: the seam filter also smooths a lock that starts or ends at a seam.
-    if (config.foot_lock && K == 0 && !edit && F >= 2)
+    if (config.foot_lock && K == 0 && !edit && F >= 2) {
+        // The root follows planted feet in long motions; a path gives the root (its shift would also
+        // carry on into the path's frames), so there the legs alone are locked.
+        if (config.sample.root_follow && !path_frame_mask.any().item<bool>())
+            out_trans = root_follow_feet(out_poses, out_trans, skel, meta.fps, config.foot_lock_options.contact);
         out_poses = foot_lock(out_poses, out_trans, skel, meta.fps, config.foot_lock_options).poses;
+    }
     smooth_seams(out_poses, out_trans, result.seam_frames, key_frame_mask, path_frame_mask, config.keep_joints, keep_root);
     auto positions = forward_kinematics_axis_angle(out_poses, out_trans, skel).positions;
     const auto& labels = config.schedule.empty() ? config.sample.labels : config.schedule[0].labels;

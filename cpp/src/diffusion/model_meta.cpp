@@ -211,7 +211,9 @@ nlohmann::json ModelMeta::to_json() const {
             {"vocabularies", vocabularies},
             {"net", net.to_json()},
             {"train_config", train_config},
-            {"step", step}};
+            {"step", step},
+            {"smooth_sigma", smooth_sigma},
+            {"contact_channels", contact_channels}};
 }
 
 ModelMeta ModelMeta::from_json(const nlohmann::json& j) {
@@ -245,6 +247,11 @@ ModelMeta ModelMeta::from_json(const nlohmann::json& j) {
         m.train_config = nlohmann::json::object();
     }
     m.step = j.contains("step") ? whole_number(j["step"], "step", 0, std::numeric_limits<int64_t>::max()) : int64_t{0};
+    // checkpoints from before it was stored were all sampled with the paper's sigma 1
+    m.smooth_sigma = j.contains("smooth_sigma") ? real_number(j["smooth_sigma"], "smooth_sigma", 0.0, 1e4) : 1.0;
+    m.contact_channels = j.contains("contact_channels") ? whole_number(j["contact_channels"], "contact_channels", 0, 4) : int64_t{0};
+    if (m.contact_channels != 0 && m.contact_channels != 4) bad("contact_channels", "expected 0 or 4, got " + shown(j["contact_channels"]));
+    if (m.contact_channels >= m.net.feature_dim) bad("contact_channels", "expected fewer than net.feature_dim");
     return m;
 }
 

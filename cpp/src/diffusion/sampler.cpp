@@ -1,13 +1,11 @@
 #include "vmdm/diffusion/sampler.h"
 
-#include <ATen/CPUGeneratorImpl.h>
-
 #include <ATen/Parallel.h>
 
 #include <cmath>
-#include <mutex>
 #include <stdexcept>
 
+#include "vmdm/diffusion/noise.h"
 #include "vmdm/geometry/foot_lock.h"
 #include "vmdm/geometry/ik.h"
 #include "vmdm/geometry/kinematics.h"
@@ -17,20 +15,6 @@
 namespace vmdm {
 
 namespace {
-// n standard normal floats from one generator (Box-Muller on its 53-bit uniforms). One call per
-// row, without ATen's per-call dispatch: rows are often tiny (the oracle tests sample 20,000
-// one-number rows) and the sampler draws them every step.
-void fill_standard_normal(float* out, int64_t n, at::Generator& generator) {
-    auto* g = at::check_generator<at::CPUGeneratorImpl>(generator);
-    std::lock_guard<std::mutex> lock(generator.mutex());
-    auto uniform = [g] { return (static_cast<double>(g->random64() >> 11) + 0.5) * 0x1.0p-53; };  // in (0, 1)
-    for (int64_t j = 0; j < n; j += 2) {
-        const double r = std::sqrt(-2.0 * std::log(uniform())), a = 2.0 * M_PI * uniform();
-        out[j] = static_cast<float>(r * std::cos(a));
-        if (j + 1 < n) out[j + 1] = static_cast<float>(r * std::sin(a));
-    }
-}
-
 std::vector<int64_t> ddim_timesteps(int64_t T, int64_t steps) {
     // `steps` timesteps evenly spread over [0, T-1], largest first; always starting at T-1 (pure
     // noise), so one step denoises from the top instead of evaluating t = 0 on noise.
@@ -54,14 +38,15 @@ at::Tensor run_reverse_process(const CosineSchedule& s, Objective objective, con
     if (!ddpm && (config.steps < 1 || config.steps > T))
         throw std::invalid_argument("--steps must be in [1, " + std::to_string(T) + "] for ddim, got " + std::to_string(config.steps));
     const int64_t B = shape[0];
-    std::vector<at::Generator> gens;
-    for (int64_t i = 0; i < B; ++i) gens.push_back(at::detail::createCPUGenerator(config.seed + static_cast<uint64_t>(i)));
+    std::vector<RowNoise> streams;
+    streams.reserve(static_cast<size_t>(B));
+    for (int64_t i = 0; i < B; ++i) streams.emplace_back(config.seed, config.first_row + static_cast<uint64_t>(i));
     auto noise = [&](at::IntArrayRef sz) {
         auto n = at::empty(sz, at::TensorOptions().dtype(at::kFloat));
-        const int64_t row = n.numel() / std::max<int64_t>(1, B);
+        const int64_t per_row = n.numel() / std::max<int64_t>(1, B);
         float* data = n.data_ptr<float>();
         at::parallel_for(0, B, 1, [&](int64_t begin, int64_t end) {
-            for (int64_t i = begin; i < end; ++i) fill_standard_normal(data + i * row, row, gens[i]);
+            for (int64_t i = begin; i < end; ++i) streams[static_cast<size_t>(i)].fill_standard_normal(data + i * per_row, per_row);
         });
         return n.to(options);
     };
@@ -138,7 +123,7 @@ Motion motion_from_tensors(const at::Tensor& poses, const at::Tensor& trans, con
 
 std::vector<Motion> features_to_motions(const at::Tensor& features, Representation rep, const Skeleton& skel, double fps,
                                         const std::map<std::string, std::string>& labels, int ik_refine, double* ik_residual,
-                                        bool foot_lock) {
+                                        bool foot_lock, bool root_follow, const at::Tensor& contacts) {
     const int64_t N = features.size(0), F = features.size(1), J = skel.num_joints();
     std::vector<Motion> out;
     out.reserve(static_cast<size_t>(N));
@@ -165,7 +150,9 @@ std::vector<Motion> features_to_motions(const at::Tensor& features, Representati
             positions = d.positions;
         }
         if (foot_lock && F >= 2) {
-            auto locked = vmdm::foot_lock(poses, trans, skel, fps, kSampleFootLock);
+            const auto c = contacts.defined() ? contacts.narrow(0, start, n).to(at::kCPU) : at::Tensor();
+            if (root_follow) trans = root_follow_feet(poses, trans, skel, fps, kSampleFootLock.contact, c);
+            auto locked = vmdm::foot_lock(poses, trans, skel, fps, kSampleFootLock, c);
             poses = locked.poses;
             positions = locked.positions;
         }
@@ -228,24 +215,33 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
         }
         return at::cat(parts);
     };
-    at::Tensor known, mask;
+    at::Tensor known, mask, known_values;
+    const int64_t Drep = D - meta.contact_channels;  // the representation's own features
     if (config.known.defined() || config.known_mask.defined()) {
         if (!config.known.defined() || !config.known_mask.defined() || config.known.sizes() != config.known_mask.sizes() ||
-            config.known.dim() != 3 || config.known.size(1) != F || config.known.size(2) != D ||
+            config.known.dim() != 3 || config.known.size(1) != F || (config.known.size(2) != D && config.known.size(2) != Drep) ||
             (config.known.size(0) != 1 && config.known.size(0) != config.num))
             throw std::invalid_argument("sample: known values and their mask must both be (1 or " + std::to_string(config.num) + ", " +
-                                        std::to_string(F) + ", " + std::to_string(D) + ")");
+                                        std::to_string(F) + ", " + std::to_string(Drep) + ")");
+        known_values = config.known.to(options);
         mask = config.known_mask.to(options);
+        if (known_values.size(2) == Drep && Drep < D) {  // the contact channels are never known
+            known_values = at::constant_pad_nd(known_values, {0, D - Drep});
+            mask = at::constant_pad_nd(mask, {0, D - Drep});
+        }
         // unknown entries may hold anything (NaN included)
-        known = at::where(mask > 0.5, model.normalize(config.known.to(options)), at::zeros({}, options));
+        known = at::where(mask > 0.5, model.normalize(known_values), at::zeros({}, options));
     }
     auto x = run_reverse_process(model.schedule, meta.objective, denoise, {config.num, F, D}, config, options, progress, cancel,
                                  known, mask);
     SampleResult result;
-    result.features = gaussian_smooth(model.denormalize(x), config.smooth_sigma, 1);
+    auto features = gaussian_smooth(model.denormalize(x), config.smooth_sigma.value_or(meta.smooth_sigma), 1);
+    if (Drep < D) result.contacts = features.narrow(-1, Drep, D - Drep) > 0.5;
+    result.features = features.narrow(-1, 0, Drep);
     if (mask.defined()) {
         result.unimposed = result.features;
-        result.features = at::where(mask > 0.5, config.known.to(options).expand_as(result.features), result.features);
+        result.features = at::where(mask.narrow(-1, 0, Drep) > 0.5, known_values.narrow(-1, 0, Drep).expand_as(result.features),
+                                    result.features);
     }
     std::map<std::string, std::string> labels = config.labels;
     // The network's idle blocks go back now rather than when sample() returns: decoding allocates
@@ -253,7 +249,8 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
     x = at::Tensor();
     release_cached_memory();
     result.motions = features_to_motions(result.features, meta.representation, meta.skeleton_ref(), meta.fps, labels,
-                                         config.ik_refine_iterations, &result.ik_residual, config.foot_lock && !mask.defined());
+                                         config.ik_refine_iterations, &result.ik_residual, config.foot_lock && !mask.defined(),
+                                         config.root_follow, result.contacts);
     return result;
 }
 

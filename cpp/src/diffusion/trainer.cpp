@@ -31,7 +31,9 @@ nlohmann::json TrainConfig::to_json() const {
             {"heads", heads}, {"dropout", dropout}, {"steps", steps}, {"batch", batch}, {"lr", lr}, {"lr_final", lr_final}, {"seed", seed},
             {"checkpoint_every", checkpoint_every}, {"geo_loss", geo_loss}, {"lambda_pos", lambda_pos},
             {"lambda_vel", lambda_vel}, {"lambda_foot", lambda_foot}, {"cond_dropout", cond_dropout},
-            {"field_dropout", field_dropout}, {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}, {"precision", precision}};
+            {"field_dropout", field_dropout}, {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}, {"precision", precision},
+            {"ema_decay", ema_decay}, {"mirror", mirror},
+            {"contact_channels", contact_channels}};
 }
 
 EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& fields_in) {
@@ -157,6 +159,7 @@ std::map<std::string, at::Tensor> diffusion_loss(MotionModel& model, const at::T
     auto total = terms["diffusion"];
     if (config.geo_loss) {
         auto x0_hat = model.denormalize(s.predict_x0(objective, out, x_t, t));
+        x0_hat = x0_hat.narrow(-1, 0, x0_hat.size(-1) - model.meta.contact_channels);  // the representation's part
         auto p_hat = positions_from_features(model.meta.representation, x0_hat, model.meta.skeleton_ref());
         const int64_t W = p_hat.size(1);
         // With eps, x0_hat = (x_t - sqrt(1 - ab) eps_hat) / sqrt(ab): near t = T its error is the eps
@@ -230,7 +233,9 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     const int64_t global_batch = batch * world;
     const auto rep = representation_from_name(config.representation);
     auto data = load_training_data(config.data);
+    if (config.mirror) append_mirrored_training_windows(data);
     auto enc = encode_training_data(data, rep, config.label_fields);
+    if (config.contact_channels) enc.features = at::cat({enc.features, enc.contacts.to(enc.features.dtype())}, 2);
     const int64_t data_window = data.window;
     const double data_fps = data.fps;
     data = TrainingData{};  // encoded now; the raw arrays (~1 GB for the merged data) are not needed again
@@ -256,6 +261,8 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         return std::make_unique<torch::optim::Adam>(m.net->parameters(), torch::optim::AdamOptions(config.lr));
     };
     std::unique_ptr<torch::optim::Adam> optimizer;
+    // The optimizer's weights as saved beside the average (EMA on), read back on --resume.
+    std::vector<at::Tensor> resumed_train_weights;
     int64_t start = 0;
     // Distributed: every rank resumes from rank 0's checkpoint (sent over the group, no shared disk needed).
     auto resume_file = config.resume && group ? dist::share_file_from_rank0(*group, ckpt.string()) : nullptr;
@@ -265,12 +272,26 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         bool have_opt = false;
         model = MotionModel::load(resume_from, device, [&](torch::serialize::InputArchive& a) {
             have_opt = a.try_read("optimizer", opt_archive);
+            torch::serialize::InputArchive weights;
+            if (a.try_read("train_weights", weights)) {
+                for (size_t i = 0;; ++i) {
+                    at::Tensor w;
+                    if (!weights.try_read(std::to_string(i), w)) break;
+                    resumed_train_weights.push_back(w);
+                }
+            }
         });
-        if (model->meta.representation != rep || model->meta.objective != objective_from_name(config.objective))
-            throw std::invalid_argument(ckpt.string() + ": --resume with a different --rep or --objective than the run in that folder");
+        if (model->meta.representation != rep || model->meta.objective != objective_from_name(config.objective) ||
+            (model->meta.contact_channels > 0) != config.contact_channels)
+            throw std::invalid_argument(ckpt.string() +
+                                        ": --resume with a different --rep, --objective or --contact-channels than the run in that folder");
         optimizer = make_optimizer(*model);
         if (have_opt) optimizer->load(opt_archive);
         start = model->meta.step;
+        const auto params = model->net->parameters();
+        if (!resumed_train_weights.empty() && resumed_train_weights.size() != params.size())
+            throw CheckpointError(resume_from + ": train_weights holds " + std::to_string(resumed_train_weights.size()) +
+                                  " tensors, the network has " + std::to_string(params.size()));
         if (writer) truncate_log(log_path, start);
     } else {
         ModelMeta meta;
@@ -290,6 +311,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         if (config.heads > 0) meta.net.heads = config.heads;
         if (config.dropout >= 0) meta.net.dropout = config.dropout;
         meta.net.feature_dim = enc.features.size(2);
+        meta.contact_channels = config.contact_channels ? 4 : 0;
         for (const auto& v : enc.vocabularies) meta.net.label_sizes.push_back(static_cast<int64_t>(v.size()));
         meta.train_config = config.to_json();
         at::manual_seed(config.seed);  // initial weights
@@ -303,14 +325,41 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     // --resume truncates the log to the checkpoint and it still holds every step.
     std::ofstream log;
     if (writer) log.open(log_path, std::ios::app);
+    // The weight average (EMA): on resume the loaded "model" entry is the average and the optimizer's
+    // weights come from "train_weights"; a checkpoint without them (EMA was off) starts the average
+    // from the weights.
+    const bool ema_on = config.ema_decay > 0;
+    std::vector<at::Tensor> ema;
+    {
+        at::NoGradGuard no_grad;
+        auto params = model->net->parameters();
+        if (ema_on)
+            for (const auto& p : params) ema.push_back(p.detach().clone());
+        for (size_t i = 0; i < resumed_train_weights.size(); ++i) params[i].copy_(resumed_train_weights[i]);
+        resumed_train_weights.clear();
+    }
     auto save = [&](int64_t step) {
         log.flush();
         model->meta.step = step;
+        at::NoGradGuard no_grad;
+        auto params = model->net->parameters();
+        std::vector<at::Tensor> own;  // the optimizer's weights, while the average is in the network for saving
+        if (ema_on)
+            for (size_t i = 0; i < params.size(); ++i) {
+                own.push_back(params[i].detach().clone());
+                params[i].copy_(ema[i]);
+            }
         model->save(ckpt.string(), [&](torch::serialize::OutputArchive& a) {
             torch::serialize::OutputArchive opt;
             optimizer->save(opt);
             a.write("optimizer", opt);
+            if (ema_on) {
+                torch::serialize::OutputArchive weights;
+                for (size_t i = 0; i < own.size(); ++i) weights.write(std::to_string(i), own[i].cpu());
+                a.write("train_weights", weights);
+            }
         });
+        for (size_t i = 0; i < own.size(); ++i) params[i].copy_(own[i]);
     };
 
     // Training windows (optionally the first max_windows), on the device.
@@ -395,6 +444,12 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
             for (const auto& [k, v] : terms) values[k] = v.item<double>();
         }
         optimizer->step();
+        if (ema_on) {
+            at::NoGradGuard no_grad;
+            const double d = std::min(config.ema_decay, (1.0 + static_cast<double>(step)) / (10.0 + static_cast<double>(step)));
+            const auto params = model->net->parameters();
+            for (size_t i = 0; i < ema.size(); ++i) ema[i].mul_(d).add_(params[i].detach(), 1.0 - d);
+        }
         const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         const double rate = (step - start) / std::max(elapsed, 1e-9);
         nlohmann::json line = {{"step", step}, {"elapsed_s", elapsed}};

@@ -38,6 +38,7 @@ void score_alone(SetMetrics& m, const EvalSet& set, double fps, const EvalConfig
     m.skate_ratio = fs.ratio;
     m.contact_fraction = fs.contact_fraction;
     m.low_foot_speed = low_foot_speed(set.positions, fps, config.low_height).speed;
+    m.acceleration = set.positions.size(1) >= 3 ? mean_acceleration(set.positions, fps) : kNaN;
     m.accuracy = kNaN;
     for (size_t k = 0; k < set.logits.size(); ++k) {
         double acc = kNaN;
@@ -79,6 +80,31 @@ at::Tensor representation_features(const TrainingData& data, const at::Tensor& w
     auto trans = at::from_blob(const_cast<float*>(data.trans.data()), {N, W, 3}, at::kFloat).index_select(0, windows);
     return encode(rep, poses, trans, Skeleton::by_joint_count(static_cast<int>(J)));
 }
+
+// The per-label breakdown's numbers for some rows of a set: count, the head's accuracy (head < 0 or
+// no logits: null), foot skating, stance drift and pelvis speed percentiles.
+nlohmann::json label_row(const EvalSet& set, const at::Tensor& rows, int head, double fps, const EvalConfig& config) {
+    nlohmann::json j = {{"count", rows.size(0)}};
+    if (rows.size(0) == 0) return j;
+    auto positions = set.positions.index_select(0, rows);
+    double acc = kNaN;
+    if (head >= 0 && static_cast<size_t>(head) < set.logits.size() && set.logits[head].defined()) {
+        auto ids = set.class_ids[head].index_select(0, rows);
+        auto keep = (ids >= 0).nonzero().flatten();
+        if (keep.size(0) > 0)
+            acc = recognition_accuracy(set.logits[head].index_select(0, rows).index_select(0, keep), ids.index_select(0, keep));
+    }
+    j["accuracy"] = nan_null(acc);
+    if (positions.size(1) >= 2) {
+        j["foot_skating"] = foot_skating(positions, fps, config.contact).speed;
+        auto drift = stance_drift(positions, fps, config.contact);
+        j["stance_drift"] = drift.events > 0 ? nlohmann::json(drift.forward) : nlohmann::json();
+        auto speed = pelvis_speed(positions, fps);
+        j["pelvis_speed_p50"] = at::quantile(speed, 0.5).item<double>();
+        j["pelvis_speed_p90"] = at::quantile(speed, 0.9).item<double>();
+    }
+    return j;
+}
 }  // namespace
 
 nlohmann::json SetMetrics::to_json() const {
@@ -100,6 +126,7 @@ nlohmann::json SetMetrics::to_json() const {
             {"skate_ratio", nan_null(skate_ratio)},
             {"contact_fraction", nan_null(contact_fraction)},
             {"low_foot_speed", nan_null(low_foot_speed)},
+            {"acceleration", nan_null(acceleration)},
             {"accuracy", nan_null(accuracy)},
             {"accuracy_count", accuracy_count},
             {"accuracy_by_head", by_head},
@@ -162,22 +189,25 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
     // --- sampling, one chunk of equal labels at a time ---
     const auto t_sample = std::chrono::steady_clock::now();
     std::vector<at::Tensor> gen_positions, gen_features;
+    std::vector<std::map<std::string, std::string>> gen_labels;  // per generated motion
     std::vector<std::vector<int64_t>> gen_classes(evaluator.heads.size());
-    int64_t chunk = 0, done = 0;
+    int64_t done = 0;
     nlohmann::json label_counts = nlohmann::json::array();
     for (const auto& [labels, count] : groups) {
         label_counts.push_back({{"labels", labels}, {"count", count}});
         std::vector<int64_t> cls;
         for (const auto& head : evaluator.heads) cls.push_back(head.class_id(labels));
-        for (int64_t left = count; left > 0; ++chunk) {
+        for (int64_t left = count; left > 0;) {
             SampleConfig sc = config.sample;
             sc.num = std::min(left, std::max<int64_t>(1, config.batch));
             sc.labels = labels;
-            sc.seed = config.sample.seed + static_cast<uint64_t>(chunk);
+            sc.first_row = static_cast<uint64_t>(done);  // every generated motion its own noise stream
             sc.frames = data.window;
             auto r = sample(model, sc);
-            for (const auto& m : r.motions)
+            for (const auto& m : r.motions) {
                 gen_positions.push_back(at::tensor(m.positions, at::kDouble).view({m.num_frames, m.num_joints, 3}).to(at::kFloat));
+                gen_labels.push_back(labels);
+            }
             gen_features.push_back(r.features.to(at::kCPU).to(at::kFloat));
             for (size_t k = 0; k < cls.size(); ++k) gen_classes[k].insert(gen_classes[k].end(), sc.num, cls[k]);
             left -= sc.num;
@@ -234,6 +264,36 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
     real_m.head_accuracy = test_m.head_accuracy;
     real_m.head_accuracy_count = test_m.head_accuracy_count;
     for (auto* m : {&model_m, &real_m, &test_m}) name_heads(*m, evaluator);
+
+    // --- per label of one field ("content" where the model has it): generated against the test split ---
+    nlohmann::json by_label;
+    const auto has_field = [&](const std::string& f) {
+        return std::find(meta.label_fields.begin(), meta.label_fields.end(), f) != meta.label_fields.end() && data.labels.count(f);
+    };
+    std::string field = has_field("content") ? "content" : "";
+    for (const auto& f : meta.label_fields)
+        if (field.empty() && has_field(f)) field = f;
+    if (!field.empty()) {
+        int head = -1;
+        for (size_t k = 0; k < evaluator.heads.size(); ++k)
+            if (evaluator.heads[k].fields == std::vector<std::string>{field}) head = static_cast<int>(k);
+        std::map<std::string, std::pair<std::vector<int64_t>, std::vector<int64_t>>> rows;  // value -> (generated, test)
+        for (size_t i = 0; i < gen_labels.size(); ++i) rows[gen_labels[i].at(field)].first.push_back(static_cast<int64_t>(i));
+        const auto& ids = data.labels.at(field);
+        const auto& vocab = data.vocab.at(field);
+        for (size_t i = 0; i < test_idx.size(); ++i) rows[vocab.at(ids[test_idx[i]])].second.push_back(static_cast<int64_t>(i));
+        nlohmann::json list = nlohmann::json::array();
+        for (const auto& [value, r] : rows) {
+            if (value == "none") continue;
+            list.push_back({{"label", value},
+                            {"model", label_row(g, at::tensor(r.first, at::kLong), head, data.fps, config)},
+                            {"real", label_row(test, at::tensor(r.second, at::kLong), head, data.fps, config)}});
+        }
+        by_label = {{"field", field},
+                    {"real", "the test split's windows with that label"},
+                    {"stance_drift", "toe velocity along the pelvis's travel over toe contacts, m/s (metrics.h)"},
+                    {"labels", list}};
+    }
     const double metric_seconds = seconds_since(t_metrics);
 
     nlohmann::json settings = {
@@ -242,9 +302,11 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
         {"steps", config.sample.sampler == "ddpm" ? model.schedule.num_steps() : config.sample.steps},
         {"eta", config.sample.eta},
         {"guidance", config.sample.guidance},
-        {"smooth_sigma", config.sample.smooth_sigma},
+        {"smooth_sigma", config.sample.smooth_sigma.value_or(model.meta.smooth_sigma)},
+        {"foot_lock", config.sample.foot_lock},
+        {"root_follow", config.sample.foot_lock && config.sample.root_follow},
         {"sample_seed", config.sample.seed},
-        {"sample_seeds", "sample_seed + chunk index, chunks in the order of label_groups, at most " + std::to_string(config.batch) + " motions each"},
+        {"sample_rows", "motion i (in the order of label_groups, chunks of at most " + std::to_string(config.batch) + ") draws the noise stream (sample_seed, i)"},
         {"seed", config.seed},
         {"batch", config.batch},
         {"frames", data.window},
@@ -277,6 +339,7 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
             {"model", model_m.to_json()},
             {"real", real_m.to_json()},
             {"reference", test_m.to_json()},
+            {"by_label", by_label},
             {"evaluator", ev},
             {"timings", {{"sample_seconds", sample_seconds},
                          {"seconds_per_motion", sample_seconds / static_cast<double>(config.num)},
@@ -306,7 +369,8 @@ std::string format_eval_table(const nlohmann::json& r) {
                         {"foot_skating", "foot skating (m/s)", "%.4f"},
                         {"skate_ratio", "skate ratio", "%.3f"},
                         {"contact_fraction", "toe contact fraction", "%.3f"},
-                        {"low_foot_speed", "low-foot speed (m/s)", "%.4f"}};
+                        {"low_foot_speed", "low-foot speed (m/s)", "%.4f"},
+                        {"acceleration", "joint accel. (m/s^2)", "%.3f"}};
     std::ostringstream out;
     const auto& s = r.at("settings");
     char line[256];
@@ -334,10 +398,30 @@ std::string format_eval_table(const nlohmann::json& r) {
         out << line;
     }
     out << std::string(65, '-') << "\n";
+    if (r.contains("by_label") && r["by_label"].is_object()) {
+        const auto& b = r["by_label"];
+        std::snprintf(line, sizeof line, "%-14s %11s %13s %15s %15s %15s %15s\n", ("by " + b["field"].get<std::string>()).c_str(),
+                      "n", "accuracy", "skating m/s", "stance drift", "pelvis p50", "pelvis p90");
+        out << line << std::string(103, '-') << "\n";
+        auto pair = [&](const nlohmann::json& row, const char* key, const char* fmt) {
+            auto one = [&](const char* col) { return row[col].contains(key) ? cell(row[col][key], fmt) : std::string("-"); };
+            return one("model") + "/" + one("real");
+        };
+        for (const auto& row : b["labels"]) {
+            const std::string n = std::to_string(row["model"]["count"].get<int64_t>()) + "/" + std::to_string(row["real"]["count"].get<int64_t>());
+            std::snprintf(line, sizeof line, "%-14s %11s %13s %15s %15s %15s %15s\n", row["label"].get<std::string>().substr(0, 14).c_str(),
+                          n.c_str(), pair(row, "accuracy", "%.2f").c_str(), pair(row, "foot_skating", "%.3f").c_str(),
+                          pair(row, "stance_drift", "%.3f").c_str(), pair(row, "pelvis_speed_p50", "%.2f").c_str(),
+                          pair(row, "pelvis_speed_p90", "%.2f").c_str());
+            out << line;
+        }
+        out << "(model/real: generated motions with that label / the test split's windows with it)\n";
+        out << std::string(103, '-') << "\n";
+    }
     out << "model: " << s["num"] << " samples (" << s["model_representation"].get<std::string>() << ", "
         << s["model_objective"].get<std::string>() << ", step " << s["model_step"] << "), sampler "
         << s["sampler"].get<std::string>() << " " << s["steps"] << " steps, guidance " << s["guidance"] << ", smoothing sigma "
-        << s["smooth_sigma"] << ", seeds " << s["sample_seed"] << "+chunk; vs " << s["test_windows"] << " test windows\n";
+        << s["smooth_sigma"] << ", seed " << s["sample_seed"] << " (row i: motion i); vs " << s["test_windows"] << " test windows\n";
     out << "real floor: " << s["real_train_windows"] << " train windows vs the same test windows (accuracy: the test windows)\n";
     out << "KID over " << s["kid_subsets"] << " subsets of up to " << s["kid_subset_size"] << "; k = " << s["k"]
         << "; diversity S_d = " << s["diversity_size"] << "; smoothness alpha = " << s["smoothness_alpha"]

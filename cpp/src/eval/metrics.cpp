@@ -157,13 +157,10 @@ at::Tensor horizontal_speed(const at::Tensor& joints, double fps) {
 }  // namespace
 
 FootSkating foot_skating(const at::Tensor& positions, double fps, const FootContactRule& rule) {
-    auto [feet, height] = feet_and_height(positions, fps, "foot_skating");
+    auto feet = feet_and_height(positions, fps, "foot_skating").first;
     auto toes = feet.narrow(2, 2, 2);  // joints 10, 11
-    auto toe_height = height.narrow(2, 2, 2);
     const int64_t F = toes.size(1);
-    auto y = toes.select(3, 1);
-    auto vertical = (y.narrow(1, 1, F - 1) - y.narrow(1, 0, F - 1)).abs() * fps;
-    auto contact = (toe_height.narrow(1, 0, F - 1) < rule.max_height).logical_and(vertical < rule.max_vertical_speed);
+    auto contact = foot_contacts(positions, fps, rule, "foot_skating").narrow(2, 2, 2).narrow(1, 0, F - 1);
     auto speed = horizontal_speed(toes, fps);
     FootSkating r;
     const int64_t events = contact.sum().item<int64_t>();
@@ -191,6 +188,42 @@ LowFootSpeed low_foot_speed(const at::Tensor& positions, double fps, double cont
     r.low_fraction = static_cast<double>(events) / static_cast<double>(low.numel());
     r.speed = events > 0 ? speed.masked_select(low).mean().item<double>() : 0.0;
     return r;
+}
+
+StanceDrift stance_drift(const at::Tensor& positions, double fps, const FootContactRule& rule, double min_pelvis_speed) {
+    auto feet = feet_and_height(positions, fps, "stance_drift").first;
+    auto p = positions.detach().to(at::kCPU, at::kDouble);
+    const int64_t F = p.size(1);
+    auto toes = feet.narrow(2, 2, 2).index_select(3, at::tensor({0, 2}, at::kLong));    // (N, F, 2, 2) xz
+    auto pelvis = p.select(2, 0).index_select(2, at::tensor({0, 2}, at::kLong));        // (N, F, 2)
+    auto toe_v = (toes.narrow(1, 1, F - 1) - toes.narrow(1, 0, F - 1)) * fps;           // (N, F-1, 2, 2)
+    auto pel_v = (pelvis.narrow(1, 1, F - 1) - pelvis.narrow(1, 0, F - 1)) * fps;       // (N, F-1, 2)
+    auto pel_speed = pel_v.norm(2, -1, true);
+    auto dir = pel_v / pel_speed.clamp_min(1e-9);
+    auto forward = (toe_v * dir.unsqueeze(2)).sum(-1);                                  // (N, F-1, 2)
+    auto contact = foot_contacts(positions, fps, rule, "stance_drift").narrow(2, 2, 2).narrow(1, 0, F - 1);
+    auto counted = contact.logical_and((pel_speed >= min_pelvis_speed).expand_as(contact));
+    StanceDrift r;
+    r.events = counted.sum().item<int64_t>();
+    if (r.events > 0) r.forward = forward.masked_select(counted).mean().item<double>();
+    return r;
+}
+
+double mean_acceleration(const at::Tensor& positions, double fps) {
+    if (!positions.defined() || positions.dim() != 4 || positions.size(3) != 3 || positions.size(1) < 3)
+        throw std::invalid_argument("mean_acceleration: expected positions (N, F >= 3, J, 3)");
+    if (!(fps > 0) || !std::isfinite(fps)) throw std::invalid_argument("mean_acceleration: fps must be > 0");
+    auto p = positions.detach().to(at::kCPU, at::kDouble);
+    const int64_t F = p.size(1);
+    auto a = p.narrow(1, 2, F - 2) - 2 * p.narrow(1, 1, F - 2) + p.narrow(1, 0, F - 2);
+    return a.norm(2, -1).mean().item<double>() * fps * fps;
+}
+
+at::Tensor pelvis_speed(const at::Tensor& positions, double fps) {
+    (void)feet_and_height(positions, fps, "pelvis_speed");  // checks the shape and fps
+    auto pelvis = positions.detach().to(at::kCPU, at::kDouble).select(2, 0).index_select(2, at::tensor({0, 2}, at::kLong));
+    const int64_t F = pelvis.size(1);
+    return ((pelvis.narrow(1, 1, F - 1) - pelvis.narrow(1, 0, F - 1)).norm(2, -1) * fps).mean(1);
 }
 
 double recognition_accuracy(const at::Tensor& logits, const at::Tensor& labels) {

@@ -46,26 +46,28 @@ void check_inputs(const at::Tensor& poses, const at::Tensor& trans, const Skelet
     if (!smpl)
         throw std::invalid_argument("foot_lock: expected an SMPL-ordered skeleton (hips 1/2, knees 4/5, ankles 7/8, toes 10/11), got " +
                                     std::to_string(J) + " joints");
-    if (!(o.max_height > 0) || !(o.max_speed > 0) || o.min_frames < 1 || o.blend_frames < 0)
-        throw std::invalid_argument("foot_lock: expected max_height > 0, max_speed > 0, min_frames >= 1, blend_frames >= 0");
+    if (!(o.contact.max_height > 0) || !(o.contact.max_vertical_speed > 0) || !(o.max_speed > 0) || o.min_frames < 1 || o.blend_frames < 0)
+        throw std::invalid_argument(
+            "foot_lock: expected max_height > 0, max_vertical_speed > 0, max_speed > 0, min_frames >= 1, blend_frames >= 0");
     if (!at::isfinite(poses).all().item<bool>() || !at::isfinite(trans).all().item<bool>())
         throw std::invalid_argument("foot_lock: poses and trans must be finite");
 }
 
 // Contact segments of one toe track and the horizontal offsets (F, 2) that pin them. xz (F, 2),
-// height above the floor and horizontal speed (F). Returns the number of segments; marks `locked`.
-int64_t pin_offsets(at::TensorAccessor<double, 2> xz, at::TensorAccessor<double, 1> height, at::TensorAccessor<double, 1> speed,
+// contact flags and horizontal speed (F). Returns the number of segments; marks `locked`.
+int64_t pin_offsets(at::TensorAccessor<double, 2> xz, at::TensorAccessor<bool, 1> contact, at::TensorAccessor<double, 1> speed,
                     const FootLockOptions& o, at::TensorAccessor<double, 2> offset, at::TensorAccessor<bool, 1> locked) {
     const int64_t F = xz.size(0), B = o.blend_frames;
     std::vector<double> nx(F, 0.0), nz(F, 0.0), wsum(F, 0.0);
     int64_t segments = 0;
+    auto lockable = [&](int64_t t) { return contact[t] && speed[t] < o.max_speed; };
     for (int64_t s = 0; s < F;) {
-        if (!(height[s] < o.max_height && speed[s] < o.max_speed)) {
+        if (!lockable(s)) {
             ++s;
             continue;
         }
         int64_t e = s;
-        while (e + 1 < F && height[e + 1] < o.max_height && speed[e + 1] < o.max_speed) ++e;
+        while (e + 1 < F && lockable(e + 1)) ++e;
         if (e - s + 1 >= o.min_frames) {
             ++segments;
             // Pin at the weighted mean position, stiller frames counting more: the mean minimises the
@@ -114,9 +116,16 @@ double locked_slide(const at::Tensor& toes, const at::Tensor& locked, double fps
 }  // namespace
 
 FootLockResult foot_lock(const at::Tensor& poses_in, const at::Tensor& trans_in, const Skeleton& skeleton, double fps,
-                         const FootLockOptions& o) {
+                         const FootLockOptions& o, const at::Tensor& contacts_in) {
     check_inputs(poses_in, trans_in, skeleton, fps, o);
     const bool single = poses_in.dim() == 3;
+    if (contacts_in.defined()) {
+        auto want = poses_in.sizes().vec();
+        want.pop_back(), want.back() = 4;  // (..., F, 4)
+        if (contacts_in.sizes() != at::IntArrayRef(want))
+            throw std::invalid_argument("foot_lock(contacts): expected shape " + detail::shape_string(want) +
+                                        " (left/right ankle, left/right toe), got " + detail::shape_string(contacts_in.sizes()));
+    }
     auto poses = single ? poses_in.unsqueeze(0) : poses_in;
     auto trans = single ? trans_in.unsqueeze(0) : trans_in;
     const auto dtype = poses.scalar_type();
@@ -129,12 +138,13 @@ FootLockResult foot_lock(const at::Tensor& poses_in, const at::Tensor& trans_in,
     auto fk = forward_kinematics_axis_angle(P, T, skeleton);
     auto pos = fk.positions, G = fk.global_rotations;
 
-    // Contact detection and pins, per motion and foot.
-    auto feet = pos.index_select(2, at::tensor(std::vector<int64_t>(kFootJoints.begin(), kFootJoints.end()), at::kLong));
-    auto floor = std::get<0>(feet.select(-1, 1).flatten(1).min(1)).view({N, 1, 1});  // as eval foot_skating
+    // Contacts (the one rule, or the given ones) and pins, per motion and foot.
+    auto contact = (contacts_in.defined() ? (single ? contacts_in.unsqueeze(0) : contacts_in).to(at::kCPU).to(at::kBool)
+                                          : foot_contacts(pos, fps, o.contact, "foot_lock"))
+                       .narrow(2, 2, 2)
+                       .contiguous();                                                     // toes (N, F, 2)
     auto toes = pos.index_select(2, at::tensor({kLegs[0].toe, kLegs[1].toe}, at::kLong));  // (N, F, 2, 3)
     auto xz = toes.index_select(-1, at::tensor({0, 2}, at::kLong)).contiguous();         // (N, F, 2, 2)
-    auto height = (toes.select(-1, 1) - floor).contiguous();                              // (N, F, 2)
     // Central differences (one-sided at the ends): a frame's speed sees both its neighbours.
     auto padded = at::cat({xz.narrow(1, 0, 1), xz, xz.narrow(1, F - 1, 1)}, 1);
     auto step = at::full({F}, 2.0, at::kDouble);
@@ -146,10 +156,10 @@ FootLockResult foot_lock(const at::Tensor& poses_in, const at::Tensor& trans_in,
     for (int64_t n = 0; n < N; ++n)
         for (int side = 0; side < 2; ++side) {
             auto track = xz.select(0, n).select(1, side).contiguous();
-            auto h = height.select(0, n).select(1, side).contiguous(), v = speed.select(0, n).select(1, side).contiguous();
+            auto c = contact.select(0, n).select(1, side).contiguous(), v = speed.select(0, n).select(1, side).contiguous();
             auto off = at::zeros({F, 2}, at::kDouble);
             auto lk = at::zeros({F}, at::kBool);
-            r.contacts += pin_offsets(track.accessor<double, 2>(), h.accessor<double, 1>(), v.accessor<double, 1>(), o,
+            r.contacts += pin_offsets(track.accessor<double, 2>(), c.accessor<bool, 1>(), v.accessor<double, 1>(), o,
                                       off.accessor<double, 2>(), lk.accessor<bool, 1>());
             offset.select(0, n).select(1, side).copy_(off);
             locked.select(0, n).select(1, side).copy_(lk);
@@ -215,6 +225,49 @@ FootLockResult foot_lock(const at::Tensor& poses_in, const at::Tensor& trans_in,
         r.poses = r.poses.squeeze(0), r.trans = r.trans.squeeze(0), r.positions = r.positions.squeeze(0), r.contact = r.contact.squeeze(0);
     }
     return r;
+}
+
+at::Tensor root_follow_feet(const at::Tensor& poses_in, const at::Tensor& trans_in, const Skeleton& skeleton, double fps,
+                            const FootContactRule& rule, const at::Tensor& contacts_in, const at::Tensor& weight_in) {
+    FootLockOptions checked;
+    checked.contact = rule;
+    check_inputs(poses_in, trans_in, skeleton, fps, checked);
+    const bool single = poses_in.dim() == 3;
+    auto P = (single ? poses_in.unsqueeze(0) : poses_in).detach().to(at::kCPU, at::kDouble);
+    auto T = (single ? trans_in.unsqueeze(0) : trans_in).detach().to(at::kCPU, at::kDouble);
+    const int64_t N = P.size(0), F = P.size(1);
+    auto pos = forward_kinematics_axis_angle(P, T, skeleton).positions;
+    at::Tensor contact;
+    if (contacts_in.defined()) {
+        contact = (single ? contacts_in.unsqueeze(0) : contacts_in).to(at::kCPU).to(at::kBool);
+        if (contact.sizes() != at::IntArrayRef({N, F, 4}))
+            throw std::invalid_argument("root_follow_feet(contacts): expected shape " + detail::shape_string({N, F, 4}) +
+                                        " for these poses, got " + detail::shape_string(contacts_in.sizes()));
+    } else {
+        contact = foot_contacts(pos, fps, rule, "root_follow_feet");
+    }
+    auto w = at::ones({N, F}, at::kDouble);
+    if (weight_in.defined()) {
+        auto given = weight_in.to(at::kCPU, at::kDouble);
+        if (given.dim() == 1 && given.size(0) == F) given = given.unsqueeze(0).expand({N, F});
+        if (given.sizes() != at::IntArrayRef({N, F}))
+            throw std::invalid_argument("root_follow_feet(weight): expected shape (F) or (N, F) = " + detail::shape_string({N, F}) +
+                                        ", got " + detail::shape_string(weight_in.sizes()));
+        w = given.clamp(0.0, 1.0);
+    }
+    auto toes = pos.index_select(2, at::tensor({kLegs[0].toe, kLegs[1].toe}, at::kLong)).index_select(-1, at::tensor({0, 2}, at::kLong));
+    auto c = contact.narrow(2, 2, 2).to(at::kDouble);                  // (N, F, 2) toes
+    auto both = c.narrow(1, 1, F - 1) * c.narrow(1, 0, F - 1);           // planted over t-1 -> t
+    auto step = toes.narrow(1, 1, F - 1) - toes.narrow(1, 0, F - 1);     // (N, F-1, 2, 2)
+    auto count = both.sum(-1, true);                                     // (N, F-1, 1)
+    auto drift = (step * both.unsqueeze(-1)).sum(2) / count.clamp_min(1.0);  // mean over planted toes (N, F-1, 2)
+    drift = drift * w.narrow(1, 1, F - 1).unsqueeze(-1);
+    auto shift = at::cat({at::zeros({N, 1, 2}, at::kDouble), -drift.cumsum(1)}, 1);  // (N, F, 2)
+    auto out = T.clone();
+    out.select(-1, 0).add_(shift.select(-1, 0));
+    out.select(-1, 2).add_(shift.select(-1, 1));
+    out = out.to(trans_in.device(), trans_in.scalar_type());
+    return single ? out.squeeze(0) : out;
 }
 
 }  // namespace vmdm

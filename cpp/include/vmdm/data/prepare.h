@@ -10,10 +10,9 @@
 //  3. each window canonicalised with vmdm::canonicalize (SPEC §3: frame-0 pelvis at x = z = 0,
 //     frame 0 facing +Z, floor y = 0 at the lowest foot joint over the window); its joint
 //     positions by FK of the canonical poses. Position-only clips use canonicalize_positions.
-//  4. foot contacts for joints 7, 8, 10, 11 (left/right ankle, left/right foot) per window frame:
-//     in contact when the joint's speed < max_speed AND its height above the window floor <
-//     max_height for that joint (defaults in ContactThresholds below). Speed at frame t is
-//     |p[t+1] - p[t]| * fps (the last frame uses |p[t] - p[t-1]|).
+//  4. foot contacts for joints 7, 8, 10, 11 (left/right ankle, left/right foot) per window frame,
+//     by the project's one contact rule (geometry/contacts.h: low above the window floor and
+//     vertically still), the same rule as the foot-skating metric and foot locking.
 // Then over all clips:
 //  5. split by clip: the clips that gave windows are shuffled with `seed` (a fixed mt19937_64 and
 //     Fisher-Yates, so the split is the same on every platform) and round(test_fraction * clips)
@@ -49,16 +48,9 @@
 #include <vector>
 
 #include "vmdm/data/motion.h"
+#include "vmdm/geometry/contacts.h"
 
 namespace vmdm {
-
-struct ContactThresholds {
-    double max_speed = 0.4;          // m/s
-    // Heights above the window floor, metres. The ankle sits ~5.6 cm above the foot joint on the
-    // SMPL rest skeleton, so a flat foot has its ankle near 0.06 m and its foot joint near 0.
-    double max_ankle_height = 0.12;  // joints 7, 8
-    double max_foot_height = 0.06;   // joints 10, 11
-};
 
 struct PrepareOptions {
     double fps = 30.0;
@@ -66,7 +58,7 @@ struct PrepareOptions {
     int stride = 16;
     double test_fraction = 0.1;
     uint64_t seed = 0;
-    ContactThresholds contact;
+    FootContactRule contact;
     // Free text recorded in `meta` (the CLI stores its command line and the sources).
     std::string command;
     std::vector<std::string> sources;
@@ -122,9 +114,6 @@ struct TrainingData {
 Motion resample_motion(const Motion& m, double fps);
 // Window start frames for a clip of `frames` frames: 0, stride, ... while start + window <= frames.
 std::vector<int> window_starts(int frames, int window, int stride);
-// Contacts (W, 4) for one window of positions (W, J, 3) row-major, already canonical (floor y = 0).
-std::vector<uint8_t> foot_contacts(const float* positions, int frames, int joints, double fps,
-                                   const ContactThresholds& t = {});
 // Split flags (0 train, 1 test) for `clips` clips (step 5).
 std::vector<uint8_t> split_by_clip(int clips, double test_fraction, uint64_t seed);
 
@@ -186,6 +175,12 @@ TrainingData prepare_training_data(const std::vector<Motion>& clips, const Prepa
 // trainer reads "none" as "no label"). Windows, clips and each clip's split are kept in input order,
 // with the clip's provenance (clip_source / source_names). `names` label the parts in the meta.
 TrainingData merge_training_data(const std::vector<TrainingData>& parts, const std::vector<std::string>& names);
+
+// Left-right mirrored copies of the training windows (split 0), appended to `data` with the same
+// labels, clip and start (geometry/mirror.h): poses and trans mirrored and positions by FK of them
+// (rotation data), or positions mirrored (position-only data); contacts swapped left <-> right.
+// Test windows are not copied. Returns the number of windows added.
+int64_t append_mirrored_training_windows(TrainingData& data);
 
 // Writes the keys above (atomic; entries stored uncompressed: quick to write and to read back).
 void save_training_data(const std::string& path, const TrainingData& data);

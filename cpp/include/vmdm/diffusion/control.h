@@ -18,7 +18,8 @@
 //    join without a jump in the known frames.
 // Labels: each window is conditioned on the schedule entry in force at its first new frame; the
 // change between two entries happens inside the window that crosses it, continuing the overlap.
-// Seeds: row i of window w uses seed + i + w * 2^20, so a result is reproducible.
+// Seeds: row i of window w draws the noise stream (seed, first_row + i + w * 2^32), so a result is
+// reproducible and no two windows or rows share noise.
 #pragma once
 #include <ATen/ATen.h>
 

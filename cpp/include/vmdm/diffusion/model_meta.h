@@ -78,6 +78,13 @@ struct ModelMeta {
     DenoiserConfig net;
     nlohmann::json train_config;  // as given to the trainer
     int64_t step = 0;
+    // Sampling's default Gaussian filter sigma in frames (0 = none), chosen per model by evaluation
+    // (`vmdm export --smooth`); the paper's 1 is meant for the jitter of v models.
+    double smooth_sigma = 1.0;
+    // Foot-contact channels after the representation's features (0 or 4: left/right ankle and toe,
+    // 1 = in contact, as `vmdm prepare` stores them): the model predicts the contacts that foot
+    // locking and the root correction then use. net.feature_dim counts them.
+    int64_t contact_channels = 0;
 
     nlohmann::json to_json() const;
     // Throws std::invalid_argument naming the field that is missing, of the wrong type or out of

@@ -7,6 +7,7 @@
 #include <atomic>
 #include <functional>
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -22,16 +23,21 @@ struct SampleConfig {
     int64_t num = 1;
     int64_t frames = 0;            // 0 = the model's training window
     double guidance = 1.0;         // classifier-free guidance scale s: uncond + s (cond - uncond)
-    uint64_t seed = 0;             // row i of the batch draws all its noise from its own generator, seeded seed + i,
-                                   // so a motion does not depend on the batch it was sampled in
+    uint64_t seed = 0;             // row i of the batch draws all its noise from the stream (seed, first_row + i)
+    uint64_t first_row = 0;        // (diffusion/noise.h), so a motion does not depend on the batch it was sampled in
+                                   // and sample(num=1, first_row=i) remakes row i alone; seeds share no rows
     Precision precision = Precision::FP32;  // the network's matrix products (denoiser.h)
     std::map<std::string, std::string> labels;  // field -> value; fields left out are unconditioned
-    double smooth_sigma = 1.0;     // Gaussian filter on the features, frames (0 = off)
+    std::optional<double> smooth_sigma;  // Gaussian filter on the features, frames (0 = off); unset: the model's
+                                         // meta.smooth_sigma
     int ik_refine_iterations = 0;  // jp only: gradient steps after the closed-form IK
     // Foot locking after decoding (vmdm/geometry/foot_lock.h: toes low and slower than 1 m/s pinned,
     // two-bone leg IK); not with known values (inpainting keeps what it was given). Off here; the
     // CLI, the Python API and the add-on turn it on unless asked not to.
     bool foot_lock = false;
+    // With foot_lock: first move the root so that planted toes stay put (foot_lock.h root_follow_feet),
+    // leaving the leg IK only the residual. False: lock the legs alone.
+    bool root_follow = true;
     // Inpainting (sampling with known values): features (N or 1, F, D) in the model's representation
     // (not normalised) and a mask of the same shape, 1 where the value is known. At every step the
     // known part of x_t is replaced by the known values noised to that step (and by the values
@@ -52,7 +58,8 @@ struct SamplingCancelled : std::runtime_error {
 using DenoiseFn = std::function<at::Tensor(const at::Tensor& x_t, const at::Tensor& t)>;
 
 // The reverse process alone, on normalised features of `shape`, for any denoise function (used with
-// oracle denoisers in tests). Row i's initial and per-step noise come from a generator seeded config.seed + i.
+// oracle denoisers in tests). Row i's initial and per-step noise come from the stream (config.seed,
+// config.first_row + i) of diffusion/noise.h.
 // Inpainting: `known` and `mask` are normalised, broadcastable to `shape` (undefined: none). The
 // known part is imposed before every step but not after the last, so the result is the network's
 // own completion everywhere (sample() puts the known values back).
@@ -62,7 +69,8 @@ at::Tensor run_reverse_process(const CosineSchedule& schedule, Objective objecti
                                const at::Tensor& known = {}, const at::Tensor& mask = {});
 
 struct SampleResult {
-    at::Tensor features;          // (N, F, D) de-normalised, smoothed features
+    at::Tensor features;          // (N, F, D) de-normalised, smoothed features of the representation
+    at::Tensor contacts;          // (N, F, 4) bool, the contacts a model with contact channels predicted
     std::vector<Motion> motions;  // decoded, with labels
     double ik_residual = 0;       // jp: mean |FK(IK) - positions|, metres
     at::Tensor unimposed;         // with known values: the features before the known ones were put back
@@ -75,9 +83,11 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
 Motion motion_from_tensors(const at::Tensor& poses, const at::Tensor& trans, const at::Tensor& positions, double fps,
                            const std::map<std::string, std::string>& labels, const std::string& source);
 
-// Features (N, F, D) of a model's representation -> Motions (FK or IK), with the given labels.
+// Features (N, F, D) of a model's representation -> Motions (FK or IK), with the given labels. With
+// foot_lock, `contacts` (N, F, 4) (predicted) replace the detected ones for the root correction and the lock.
 std::vector<Motion> features_to_motions(const at::Tensor& features, Representation rep, const Skeleton& skeleton,
                                         double fps, const std::map<std::string, std::string>& labels,
-                                        int ik_refine_iterations = 0, double* ik_residual = nullptr, bool foot_lock = false);
+                                        int ik_refine_iterations = 0, double* ik_residual = nullptr, bool foot_lock = false,
+                                        bool root_follow = true, const at::Tensor& contacts = {});
 
 }  // namespace vmdm

@@ -57,6 +57,19 @@ struct TrainConfig {
     double dist_timeout_s = 180;        // a collective waiting longer fails the job
     double bucket_mb = 4;               // gradient all-reduce bucket size
     bool dist_overlap = true;           // all-reduce buckets during backward (autograd hooks)
+    // Exponential moving average of the weights, updated after every optimizer step with the decay
+    // min(ema_decay, (1 + step) / (10 + step)) (a warm-up, so the early average is not the random
+    // initialisation). The checkpoint's "model" entry holds the average, which sampling, `vmdm eval`
+    // and `vmdm export` use; the optimizer's own weights are kept beside it ("train_weights") for an
+    // exact --resume. 0: off ("model" holds the optimizer's weights).
+    double ema_decay = 0.9995;
+    // Left-right mirrored copies of the training windows join the training set (prepare.h
+    // append_mirrored_training_windows), so the feature statistics are those of the mirrored-
+    // symmetric set; the test split is left as it is.
+    bool mirror = false;
+    // The model also predicts the data's foot contacts, as 4 channels after the representation's
+    // features (model_meta.h contact_channels); sampling then locks the feet the model planted.
+    bool contact_channels = false;
     bool progress = true;                   // progress bar on stderr
     bool plot = true;                       // loss.png at the end (matplotlib via /usr/bin/python3)
 

@@ -62,6 +62,7 @@ struct SetMetrics {
     double smoothness_features = 0;  // eq. 16 on the model's representation features
     double foot_skating = 0, skate_ratio = 0, contact_fraction = 0;  // foot_skating() of metrics.h
     double low_foot_speed = 0;       // the earlier measure (low_foot_speed() of metrics.h)
+    double acceleration = 0;         // mean joint acceleration, m/s^2 (mean_acceleration() of metrics.h)
     double accuracy = 0;             // recognition accuracy of the first evaluator head
     int64_t accuracy_count = 0;      // rows the accuracy was computed on
     std::vector<std::pair<std::string, double>> head_accuracy;  // per head (name, accuracy); NaN: not applicable

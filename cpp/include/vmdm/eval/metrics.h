@@ -6,6 +6,8 @@
 #pragma once
 #include <ATen/ATen.h>
 
+#include "vmdm/geometry/contacts.h"
+
 #include <cstdint>
 
 namespace vmdm {
@@ -48,17 +50,11 @@ PrecisionRecall precision_recall(const at::Tensor& real, const at::Tensor& gen, 
 double diversity(const at::Tensor& features, int64_t subset_size = 200, uint64_t seed = 0);
 
 // Foot skating, after GMD's skate ratio (Karunratanakul et al. 2023) and PhysDiff's contact
-// velocity (Yuan et al. 2023): a toe (SMPL foot joints 10 and 11) is in CONTACT at frame t when it is
-// low (height above the window floor < max_height) AND vertically still (|y[t+1] - y[t]| * fps <
-// max_vertical_speed). A foot that merely passes low over the floor in a stride is moving
-// vertically, so it is not counted, and a real stance foot is. positions (N, F, J, 3), J >= 12,
-// canonical windows (Y up); the floor of each window is its lowest foot-joint height over all frames
-// (as `vmdm prepare` defines it). Horizontal speed at t is |p[t+1] - p[t]|_xz * fps, t < F - 1.
-struct FootContactRule {
-    double max_height = 0.05;          // m above the window floor
-    double max_vertical_speed = 0.10;  // m/s
-    double skate_speed = 0.50;         // m/s: a contact frame sliding faster skates (GMD: 2.5 cm per frame at 20 fps)
-};
+// velocity (Yuan et al. 2023): the mean horizontal speed of the toes (SMPL foot joints 10 and 11)
+// over the frames where they are in contact by the project's one rule (geometry/contacts.h: low
+// above the window floor AND vertically still), so a foot merely passing low over the floor in a
+// stride is not counted, and a real stance foot is. positions (N, F, J, 3), J >= 12, canonical
+// windows (Y up). Horizontal speed at t is |p[t+1] - p[t]|_xz * fps, t < F - 1.
 struct FootSkating {
     double speed = 0;             // m/s, mean horizontal toe speed over contact events (0 when there are none)
     double ratio = 0;             // share of contact events sliding faster than skate_speed
@@ -76,6 +72,25 @@ struct LowFootSpeed {
     double low_fraction = 0;      // share of (window, frame, joint) events that are low
 };
 LowFootSpeed low_foot_speed(const at::Tensor& positions, double fps, double contact_height = 0.05);
+
+// Stance drift: how far a planted foot travels with the body. Over the toe contact events of
+// foot_skating (the one rule of geometry/contacts.h, frames t -> t+1), the toe's horizontal velocity
+// projected on the pelvis's horizontal direction of travel at t (frames where the pelvis moves
+// slower than min_pelvis_speed have no direction and are left out). Positive: the foot slides
+// forward, the legs step less than the body travels (real walks: ~0.1 m/s).
+struct StanceDrift {
+    double forward = 0;      // m/s, mean over the events (0 when there are none)
+    int64_t events = 0;      // (window, frame, toe) events counted
+};
+StanceDrift stance_drift(const at::Tensor& positions, double fps, const FootContactRule& rule = {},
+                         double min_pelvis_speed = 0.2);
+
+// Mean joint acceleration |p[t+1] - 2 p[t] + p[t-1]| * fps^2 over windows, frames and joints (m/s^2):
+// over-smoothed motion has too little of it, jittery motion too much. positions (N, F >= 3, J, 3).
+double mean_acceleration(const at::Tensor& positions, double fps);
+
+// Mean horizontal pelvis speed of each window (m/s): positions (N, F, J, 3) -> (N) float64.
+at::Tensor pelvis_speed(const at::Tensor& positions, double fps);
 
 // Share of rows whose argmax over logits (N, K) equals labels (N) (int64 class ids).
 double recognition_accuracy(const at::Tensor& logits, const at::Tensor& labels);
