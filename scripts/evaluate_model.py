@@ -16,13 +16,14 @@ p90 within 15% of real for every content label; diversity >= 90% of real; recall
 """
 import argparse
 import json
+import os
 import pathlib
 import statistics
 import subprocess
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-VMDM = ROOT / "build" / "bin" / "vmdm"
+VMDM = pathlib.Path(os.environ.get("VMDM_CLI", ROOT / "build" / "bin" / "vmdm"))  # VMDM_CLI: a snapshot of the binaries
 METRICS = ["fid", "kid", "precision", "recall", "diversity", "smoothness", "acceleration", "foot_skating", "skate_ratio",
            "contact_fraction", "low_foot_speed"]
 LABEL_METRICS = ["accuracy", "foot_skating", "stance_drift", "pelvis_speed_p50", "pelvis_speed_p90"]

@@ -4,6 +4,8 @@ A thin layer over the pybind11 module ``vmdm._core``: numpy arrays in and out, o
 of every conversion (the C++ one). Conventions (SPEC §2): metres, Y up, facing +Z; quaternions
 (w, x, y, z); 6D = first two matrix rows; Euler = Blender 'XYZ' (R = Rz Ry Rx).
 """
+import numpy as np
+
 from . import _core
 from ._core import (  # noqa: F401  (re-exported API)
     Skeleton,
@@ -97,7 +99,7 @@ def foot_lock(poses, trans, fps, skeleton="smpl24", max_height=0.05, max_speed=0
     Returns dict(poses, trans, positions, contact (..., F, 2) bool, contacts, clamped_frames,
     slide_before, slide_after)."""
     return _core.foot_lock(poses, trans, fps, skeleton, max_height, max_speed, min_frames, blend_frames,
-                           max_vertical_speed, contacts)
+                           max_vertical_speed, _flags(contacts))
 
 
 def foot_contacts(positions, fps, max_height=0.05, max_vertical_speed=0.10):
@@ -111,7 +113,12 @@ def root_follow_feet(poses, trans, fps, skeleton="smpl24", contacts=None, weight
     """The trans (..., F, 3) with the root's horizontal path moved so that toes planted on two
     consecutive frames do not move (the step before foot locking; foot_lock.h). ``weight`` (F) or
     (N, F) in [0, 1] scales the correction per frame (0 keeps the root as it is)."""
-    return _core.root_follow_feet(poses, trans, fps, skeleton, contacts, weight)
+    return _core.root_follow_feet(poses, trans, fps, skeleton, _flags(contacts), weight)
+
+
+def _flags(contacts):
+    """Contact flags (bool or 0/1) as the float array the core reads, or None."""
+    return None if contacts is None else np.asarray(contacts, dtype=np.float32)
 
 
 def mirror(motion):
