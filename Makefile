@@ -8,7 +8,7 @@ export OMP_WAIT_POLICY ?= PASSIVE
 # ccache hits across clones in other folders (CI builds a fresh clone).
 export CCACHE_BASEDIR ?= $(CURDIR)
 
-.PHONY: all deps configure build test test-cpp test-python test-sanitize fuzz fuzz-build fuzz-smoke bench demo clean
+.PHONY: all deps configure build bpy test test-cpp test-python test-sanitize fuzz fuzz-build fuzz-smoke bench demo clean
 
 all: build
 
@@ -25,7 +25,15 @@ configure: $(BUILD)/CMakeCache.txt
 build: deps configure
 	cmake --build $(BUILD) -j $(JOBS)
 
-test: build
+# PyPI's bpy (Blender 4.5 LTS and 5.0 as Python modules) in .cache/venv-bpy-*, for the add-on tests
+# (scripts/setup_bpy.sh: ~1 min each the first time, instant after). Without PyPI the tests skip
+# those Blenders and say why.
+BPY_SERIES ?= 4.5 5.0
+bpy:
+	@for s in $(BPY_SERIES); do sh scripts/setup_bpy.sh $$s >/dev/null || \
+	    echo "bpy $$s not installed: its add-on tests will be skipped"; done
+
+test: build bpy
 	cd $(BUILD) && ctest --output-on-failure -j $(JOBS) --timeout 900
 	@$(MAKE) --no-print-directory fuzz-smoke
 	$(PYTHON) -m pytest -q tests/python

@@ -41,6 +41,8 @@ def parse_args(argv):
     p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance scale")
     p.add_argument("--smooth", type=float, default=1.0, help="Gaussian smoothing sigma in frames (0 = off)")
     p.add_argument("--frames", type=int, default=0, help="frames per motion (0: the model's window)")
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
+                   help="network products: auto = bf16 where the CPU has native bf16, else fp32 (default)")
     p.add_argument("--mannequin", action=argparse.BooleanOptionalAction, default=None,
                    help="give the rig a mannequin body and write it (default: in .blend files, not in FBX)")
     return p.parse_args(argv)
@@ -86,7 +88,8 @@ def main(argv):
         try:
             t0 = time.perf_counter()
             motion = api.generate(args.model, labels, num=1, seed=seed, frames=args.frames, sampler=args.sampler,
-                                  steps=args.steps, guidance=args.guidance, smooth=args.smooth)[0]
+                                  steps=args.steps, guidance=args.guidance, smooth=args.smooth,
+                                  precision=args.precision)[0]
             t1 = time.perf_counter()
             action = bake.bake(motion, rig)
             t2 = time.perf_counter()

@@ -96,7 +96,7 @@ def parse_schedule(text, fps, frames=None, labels=None):
 
 
 def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddim", steps=50, eta=0.0,
-             guidance=1.0, smooth=1.0, progress=None, cancel=None, precision="fp32", schedule=None, overlap=OVERLAP,
+             guidance=1.0, smooth=1.0, progress=None, cancel=None, precision="auto", schedule=None, overlap=OVERLAP,
              foot_lock=True):
     """Samples ``num`` motions in one batched call; motion i uses seed ``seed + i`` (so any one of
     them can be made again alone) and gets a ``.seed`` attribute.  labels: {field: value}; fields
@@ -104,12 +104,14 @@ def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddi
     and any with a ``schedule`` ([(frame, {field: value})], see :func:`parse_schedule`), are made
     by ``Model.generate_long`` in windows overlapping by ``overlap`` frames.  progress(done, total)
     counts denoising steps (windows for long motions); cancel is a vmdm.CancelToken; precision
-    "fp32" or "bf16"; foot_lock pins feet in contact (``vmdm.foot_lock``).  Runs without Blender
+    "auto" (bf16 where the CPU has native bf16, else fp32: runtime.resolve_precision), "fp32" or
+    "bf16"; foot_lock pins feet in contact (``vmdm.foot_lock``).  Runs without Blender
     data: safe to call from a worker thread."""
     model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
     labels = check_labels(model, labels)
     sampling = dict(num=num, sampler=sampler, steps=steps, eta=eta, guidance=guidance, seed=seed, smooth=smooth,
-                    progress=progress, cancel=cancel, precision=precision, foot_lock=foot_lock)
+                    progress=progress, cancel=cancel, precision=runtime.resolve_precision(precision),
+                    foot_lock=foot_lock)
     if schedule or frames > model.meta["window"]:
         schedule = [(int(f), check_labels(model, lab)) for f, lab in schedule] if schedule else None
         motions = model.generate_long(frames or model.meta["window"], schedule=schedule, labels=labels,
@@ -170,8 +172,8 @@ def retarget_to_rig(source_rig, target_rig, bone_map="auto", twist=False):
 # uses numpy only (no bpy: safe in a thread); its ``bake`` writes a new Action (main thread).
 # ``inbetween`` / ``follow_path`` / ``edit`` are the sampling steps alone (arrays in, motions out),
 # and ``inbetween_keys`` / ``follow_curve`` / ``regenerate_upper_body`` do all three for scripts.
-# ``sampling`` keywords everywhere: sampler, steps, eta, guidance, seed, smooth, precision, foot_lock,
-# overlap, resample (as vmdm.Model.generate_long).
+# ``sampling`` keywords everywhere: sampler, steps, eta, guidance, seed, smooth, precision (default
+# "auto", as in generate), foot_lock, overlap, resample (as vmdm.Model.generate_long).
 
 def scene_fps(scene=None):
     scene = scene or bpy.context.scene
@@ -212,6 +214,7 @@ class ControlTask:
 
 def _controlled(method, model_path, labels, sampling, *args, **kw):
     model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
+    sampling = dict(sampling, precision=runtime.resolve_precision(sampling.get("precision", "auto")))
     motions = getattr(model, method)(*args, labels=check_labels(model, labels), **kw, **sampling)
     for m in motions:
         m.seed = sampling.get("seed", 0)

@@ -42,18 +42,18 @@ def write_keys(fcurve, frames, values):
 def key_bones(obj, action, bone_quats, root=None, frames=None):
     """Writes rotation_quaternion keys for {bone name: (n, 4) wxyz}, and location keys (n, 3) for
     ``root`` = (bone name, locations).  ``action`` gets assigned to ``obj``."""
-    fcurves = compat.fcurves_for(action, obj)
+    channels = compat.fcurves_for(action, obj)
     for name, q in bone_quats.items():
         pb = obj.pose.bones[name]
         pb.rotation_mode = "QUATERNION"
         path = pb.path_from_id("rotation_quaternion")
         for i in range(4):
-            write_keys(compat.new_fcurve(fcurves, path, i, name), frames, q[:, i])
+            write_keys(compat.new_fcurve(channels, path, i, name), frames, q[:, i])
     if root is not None:
         name, loc = root
         path = obj.pose.bones[name].path_from_id("location")
         for i in range(3):
-            write_keys(compat.new_fcurve(fcurves, path, i, name), frames, loc[:, i])
+            write_keys(compat.new_fcurve(channels, path, i, name), frames, loc[:, i])
 
 
 def set_scene_fps(scene, fps):

@@ -80,7 +80,8 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
     steps: IntProperty(name="Steps", default=50, min=1, max=1000, description="DDIM denoising steps")
     guidance: FloatProperty(name="Guidance", default=1.0, min=0.0, soft_max=10.0,
                             description="Classifier-free guidance scale (1 = conditional only)")
-    precision: EnumProperty(name="Precision", default="fp32", items=[
+    precision: EnumProperty(name="Precision", default="auto", items=[
+        ("auto", "Auto", "BF16 where this CPU multiplies bfloat16 natively (AVX-512-BF16 or AMX), FP32 elsewhere"),
         ("fp32", "FP32", "Full precision"),
         ("bf16", "BF16", "Network products in bfloat16: about twice as fast on CPUs with AVX-512-BF16 or AMX"),
     ])

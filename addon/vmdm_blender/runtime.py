@@ -83,6 +83,15 @@ def vmdm_status():
 
 # --- models ------------------------------------------------------------------------------------
 
+def resolve_precision(precision="auto"):
+    """The precision to sample at: "auto" is "bf16" where the CPU multiplies bfloat16 natively
+    (AVX-512-BF16 or AMX, as ``vmdm.has_fast_bf16()`` finds; about twice as fast there) and "fp32"
+    elsewhere, where bf16 would be refused; "fp32" and "bf16" are kept as asked."""
+    if precision != "auto":
+        return precision
+    return "bf16" if get_vmdm().has_fast_bf16() else "fp32"
+
+
 def _file_key(path):
     st = os.stat(path)
     return (os.path.realpath(path), st.st_mtime_ns, st.st_size)

@@ -1,12 +1,14 @@
-"""What the Blender test scripts share. They run as `blender -b --python SCRIPT -- ARGS` (which puts
-nothing on sys.path), so each starts with
+"""What the Blender test scripts share. They run as `blender -b --python SCRIPT -- ARGS` in Debian's
+Blender, or as `python SCRIPT -- ARGS` with PyPI's bpy (Blender as a Python module, 4.5 and 5.0;
+tests/python/conftest.py: Blender), so they import bpy before Blender's own modules (addon_utils)
+and read their arguments after "--".  Blender puts nothing on sys.path, so each starts with
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
 
 Headless scripts (addon_operators, addon_control, addon_reliability): `results` is the script's
 checks, {key: {"ok": bool, ...}}, filled by expect_error / expect_ok and by the script itself and
-written with write_results; call / call_traced run an operator; select, cancelling, undo_step and
-draw_panels are the scene-side helpers. Scripts with a window (addon_modal_ui,
+written with write_results; call / call_traced run an operator; select, cancelling, undo_step,
+fcurves and draw_panels are the scene-side helpers. Scripts with a window (addon_modal_ui,
 addon_control_modal, under Xvfb): ModalHarness.
 """
 import contextlib
@@ -27,6 +29,14 @@ def write_results(out_path):
     json.dump(results, open(out_path, "w"), indent=1)
     for k, r in results.items():
         print(f"{'ok  ' if r['ok'] else 'FAIL'} {k}: {r.get('message') or ''}")
+
+
+def fcurves(action):
+    """Every F-curve of ``action``, through the add-on's compat module (Blender 5.0 has no
+    Action.fcurves; 4.4+ keeps them in the slots' channelbags)."""
+    from vmdm_blender import compat
+
+    return compat.all_fcurves(action)
 
 
 def select(active, *others):

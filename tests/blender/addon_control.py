@@ -17,7 +17,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
 import vmdm_blender  # noqa: E402
-from _support import (call, cancelling, draw_panels, expect_error, results, select, undo_step,  # noqa: E402
+from _support import (call, cancelling, draw_panels, expect_error, fcurves, results, select, undo_step,  # noqa: E402
                       write_results)
 from vmdm_blender import api, bake, operators, rig as rigmod  # noqa: E402
 
@@ -52,7 +52,7 @@ def snapshot(rig_name):
     """What an operator may change: the actions and their keys, the rig's action, the scene's range and rate."""
     scene = bpy.context.scene
     rig = bpy.data.objects.get(rig_name)
-    return dict(actions={a.name: [tuple(k.co) for fc in a.fcurves for k in fc.keyframe_points] for a in bpy.data.actions},
+    return dict(actions={a.name: [tuple(k.co) for fc in fcurves(a) for k in fc.keyframe_points] for a in bpy.data.actions},
                 rig_action=rig.animation_data.action.name if rig and rig.animation_data and rig.animation_data.action else None,
                 scene=[scene.frame_start, scene.frame_end, scene.render.fps, scene.render.fps_base, scene.frame_current],
                 objects=sorted(bpy.data.objects.keys()))
@@ -176,25 +176,25 @@ action = keyed.animation_data.action
 err = np.linalg.norm(track(keyed, key_frames) - keyed_world, axis=-1)  # (keys, joints), metres
 filled = track(keyed, range(1, 82))
 step = np.linalg.norm(np.diff(filled, axis=0), axis=-1)  # joint travel per frame
-counts = {len(fc.keyframe_points) for fc in action.fcurves}
+counts = {len(fc.keyframe_points) for fc in fcurves(action)}
 results["inbetween"] = dict(
     ok=status == "FINISHED" and action.name != keyed_action and keyed_action in bpy.data.actions
-    and tuple(action.frame_range) == (1.0, 81.0) and counts == {81} and len(action.fcurves) == 24 * 4 + 3
+    and tuple(action.frame_range) == (1.0, 81.0) and counts == {81} and len(fcurves(action)) == 24 * 4 + 3
     and float(err.mean(axis=1).max()) <= 0.02 and float(err.max()) <= 0.02 and float(step.max()) < 0.25,
     status=status, message=msg, action=action.name, keys_per_curve=sorted(counts),
     key_error_mean_m=[float(e) for e in err.mean(axis=1)], key_error_max_m=float(err.max()),
     max_joint_step_m=float(step.max()), pelvis_travel_m=float(np.linalg.norm(filled[-1, 0] - filled[0, 0])))
 kept = bpy.data.actions[keyed_action]
 results["inbetween_keeps_keyed_action"] = dict(
-    ok=sorted({int(k.co[0]) for fc in kept.fcurves for k in fc.keyframe_points}) == key_frames)
+    ok=sorted({int(k.co[0]) for fc in fcurves(kept) for k in fc.keyframe_points}) == key_frames)
 # From a script: the function the operator uses, with the same settings, makes the same action.
-op_keys = [tuple(k.co) for fc in action.fcurves for k in fc.keyframe_points]
+op_keys = [tuple(k.co) for fc in fcurves(action) for k in fc.keyframe_points]
 OP_ACTION = action.name
 keyed.animation_data.action = kept
 scripted = api.inbetween_keys(keyed, model, {"content": "walk"}, steps=10, seed=0)
 results["inbetween_api_is_the_operator"] = dict(
     ok=scripted.name not in (OP_ACTION, keyed_action) and keyed.animation_data.action == scripted
-    and np.allclose([tuple(k.co) for fc in scripted.fcurves for k in fc.keyframe_points], op_keys, atol=1e-6),
+    and np.allclose([tuple(k.co) for fc in fcurves(scripted) for k in fc.keyframe_points], op_keys, atol=1e-6),
     action=scripted.name)
 
 # --- follow path ----------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ import bpy
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
 import vmdm_blender  # noqa: E402
-from _support import ModalHarness, press_esc, view3d_override  # noqa: E402
+from _support import ModalHarness, fcurves, press_esc, view3d_override  # noqa: E402
 from vmdm_blender import api, operators, rig as rigmod  # noqa: E402
 
 model, out_path = sys.argv[sys.argv.index("--") + 1:][:2]
@@ -26,7 +26,7 @@ state, result, ui_ran, finish = harness.state, harness.result, harness.ui_ran, h
 
 def snapshot():
     rig = bpy.data.objects["Keyed"]
-    return dict(actions={a.name: [tuple(k.co) for fc in a.fcurves for k in fc.keyframe_points] for a in bpy.data.actions},
+    return dict(actions={a.name: [tuple(k.co) for fc in fcurves(a) for k in fc.keyframe_points] for a in bpy.data.actions},
                 rig_action=rig.animation_data.action.name, scene=[bpy.context.scene.frame_start, bpy.context.scene.frame_end])
 
 
@@ -67,7 +67,7 @@ def step():
         action = keyed.animation_data.action
         result.update(ticks_while_sampling=s["ticks"], max_fraction=s["max_fraction"], ui_ran=ui_ran.is_set(),
                       new_action=action.name, keyed_action=s["keyed_action"], frame_range=list(action.frame_range),
-                      keys_per_curve=sorted({len(fc.keyframe_points) for fc in action.fcurves}))
+                      keys_per_curve=sorted({len(fc.keyframe_points) for fc in fcurves(action)}))
         keyed.animation_data.action = bpy.data.actions[s["keyed_action"]]
         s["before_cancel"] = snapshot()
         with bpy.context.temp_override(**view3d_override(), active_object=keyed, selected_objects=[keyed]):

@@ -8,8 +8,8 @@ With a preference given (a wrong folder), vmdm must not import and the operators
 import json
 import sys
 
+import bpy  # first: bpy as a Python module puts Blender's own modules (addon_utils) on sys.path
 import addon_utils
-import bpy
 
 args = sys.argv[sys.argv.index("--") + 1:]
 out_path, pref = args[0], (args[1] if len(args) > 1 else None)

@@ -8,12 +8,12 @@ import os
 import sys
 import time
 
+import bpy  # first: bpy as a Python module puts Blender's own modules (addon_utils) on sys.path
 import addon_utils
-import bpy
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
 import vmdm_blender  # noqa: E402
-from _support import call, draw_panels, expect_error, expect_ok, results, select, write_results  # noqa: E402
+from _support import call, draw_panels, expect_error, expect_ok, fcurves, results, select, write_results  # noqa: E402
 from vmdm_blender import operators, props, rig as rigmod  # noqa: E402
 
 model, clip, tmp, out_path = sys.argv[sys.argv.index("--") + 1:][:4]
@@ -54,11 +54,11 @@ results["generate_actions"] = dict(ok=len(new) == 2 and rig is not None and rig.
 # Existing actions and keys are never changed; the previous action is kept (fake user).
 keep_name = rig.animation_data.action.name
 keep = bpy.data.actions[keep_name]
-snapshot = [tuple(k.co) for fc in keep.fcurves for k in fc.keyframe_points]
+snapshot = [tuple(k.co) for fc in fcurves(keep) for k in fc.keyframe_points]
 select(rig)
 expect_ok("generate_onto_selected_rig", "generate_motion", "INVOKE_DEFAULT")  # background: runs synchronously
 results["existing_action_untouched"] = dict(
-    ok=keep_name in bpy.data.actions and [tuple(k.co) for fc in keep.fcurves for k in fc.keyframe_points] == snapshot
+    ok=keep_name in bpy.data.actions and [tuple(k.co) for fc in fcurves(keep) for k in fc.keyframe_points] == snapshot
     and keep.use_fake_user and rig.animation_data.action != keep
     and sum(1 for o in bpy.data.objects if o.type == "ARMATURE") == 1)
 
@@ -134,6 +134,33 @@ job.thread.join(60)
 results["thread_run"] = dict(ok=job.error is None and len(job.motions) == 2 and job.motions[0].num_frames == 40
                              and job.fraction == 1.0, error=str(job.error))
 
+# Precision "Auto", the panel's and the API's default: bf16 where the CPU multiplies bf16 natively,
+# fp32 elsewhere (both answers of vmdm.has_fast_bf16 tried); explicit fp32 / bf16 stay as asked.
+import numpy as np  # noqa: E402
+
+import vmdm  # noqa: E402  (the add-on put it on sys.path)
+from vmdm_blender import runtime  # noqa: E402
+
+native, has_fast_bf16 = vmdm.has_fast_bf16(), vmdm.has_fast_bf16
+resolved = {}
+try:
+    for fake in (True, False):
+        vmdm.has_fast_bf16 = lambda fake=fake: fake
+        resolved[str(fake)] = [runtime.resolve_precision(p) for p in ("auto", "fp32", "bf16")]
+finally:
+    vmdm.has_fast_bf16 = has_fast_bf16
+auto = api.generate(model, num=1, seed=3, steps=3)[0]
+explicit = api.generate(model, num=1, seed=3, steps=3, precision="bf16" if native else "fp32")[0]
+results["precision_auto"] = dict(
+    ok=settings.bl_rna.properties["precision"].default == "auto" and settings.precision == "auto"
+    and resolved == {"True": ["bf16", "fp32", "bf16"], "False": ["fp32", "fp32", "bf16"]}
+    and np.array_equal(auto.poses, explicit.poses), native_bf16=native, resolved=resolved,
+    message=f"auto is {runtime.resolve_precision('auto')} on this CPU")
+if not native:  # explicit bf16 where the CPU lacks it: reported, not raised
+    settings.precision = "bf16"
+    expect_error("generate_bf16_without_native_bf16", "generate_motion", "no native bf16")
+    settings.precision = "auto"
+
 # The panels' draw code, run against a layout stand-in that checks every property, operator and
 # icon it is given (headless Blender cannot draw a real panel).
 try:
@@ -149,7 +176,7 @@ try:
         ok=("operator", "vmdm.generate_motion") in log_ok and ("prop", "label_0") in log_ok
         and ("prop", "label_1") in log_ok and ("prop", "label_2") not in log_ok
         and any("No model file" in t for k, t in log_missing if k == "label")
-        and ("operator", "vmdm.cancel_generation") in log_running,
+        and ("operator", "vmdm.cancel_generation") in log_running and ("prop", "precision") in log_ok,
         missing_message=[t for k, t in log_missing if k == "label"][:3])
 except AssertionError as e:
     results["panel_draw"] = dict(ok=False, message=f"bad layout call: {e}")

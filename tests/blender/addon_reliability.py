@@ -13,12 +13,12 @@ Usage: blender -b --python addon_reliability.py -- MODEL TMPDIR OUT.json
 import os
 import sys
 
+import bpy  # first: bpy as a Python module puts Blender's own modules (addon_utils) on sys.path
 import addon_utils
-import bpy
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
 import _support  # noqa: E402
-from _support import call_traced, cancelling, diff, results, select, undo_step, write_results  # noqa: E402
+from _support import call_traced, cancelling, diff, fcurves, results, select, undo_step, write_results  # noqa: E402
 
 model, tmp, out_path = sys.argv[sys.argv.index("--") + 1:][:3]
 bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -66,7 +66,7 @@ def snapshot():
     return dict(
         objects=sorted(bpy.data.objects.keys()),
         data=sorted(bpy.data.armatures.keys()) + sorted(bpy.data.meshes.keys()),
-        actions={a.name: [sum(len(fc.keyframe_points) for fc in a.fcurves), a.use_fake_user] for a in bpy.data.actions},
+        actions={a.name: [sum(len(fc.keyframe_points) for fc in fcurves(a)), a.use_fake_user] for a in bpy.data.actions},
         object_actions={o.name: o.animation_data.action.name if o.animation_data and o.animation_data.action else None
                         for o in bpy.data.objects},
         active=active.name if active else None,

@@ -11,8 +11,8 @@ import json
 import math
 import sys
 
+import bpy  # first: bpy as a Python module puts Blender's own modules (addon_utils) on sys.path
 import addon_utils
-import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 

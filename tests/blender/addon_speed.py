@@ -13,7 +13,7 @@ import numpy as np
 
 import vmdm
 
-from vmdm_blender import bake, rig as rigmod
+from vmdm_blender import bake, compat, rig as rigmod
 
 out_path = sys.argv[sys.argv.index("--") + 1]
 bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -26,7 +26,7 @@ for _ in range(20):
     t = time.perf_counter()
     bake.bake(motion, rig)
     times.append((time.perf_counter() - t) * 1000.0)
-keys = sum(len(fc.keyframe_points) for fc in rig.animation_data.action.fcurves)
+keys = sum(len(fc.keyframe_points) for fc in compat.all_fcurves(rig.animation_data.action))
 result = dict(median_ms=float(np.median(times)), best_ms=float(min(times)), repeats=len(times), keys_per_bake=keys)
 json.dump(result, open(out_path, "w"))
 print(f"bake speed: 64 frames x 24 bones ({keys} keys): median {result['median_ms']:.2f} ms, best {result['best_ms']:.2f} ms")

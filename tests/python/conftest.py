@@ -1,8 +1,11 @@
 """Shared pytest fixtures: the build's python dir on sys.path and the ../shared data."""
+import atexit
 import os
 import pathlib
+import re
 import shutil
 import sys
+import tempfile
 
 import pytest
 
@@ -29,25 +32,104 @@ def shared_dir():
     return d
 
 
+class Blender:
+    """One Blender that the add-on checks (tests/blender/*.py) run in: Debian's, as
+    `blender -b --python SCRIPT -- ARGS`, or PyPI's bpy (Blender as a Python module) in a venv that
+    scripts/setup_bpy.sh makes, as `VENV/bin/python tests/blender/bpy_main.py SCRIPT -- ARGS`.  `name` is the test id
+    (blender-3.4.1, bpy-4.5.18); `skip` says why this one is not there (then it is not run)."""
+
+    def __init__(self, name, exe, module, skip=None):
+        self.name, self.exe, self.module, self.skip = name, exe, module, skip
+        self.version = tuple(int(x) for x in re.findall(r"\d+", name)[:3])
+        self._user = None
+
+    def __repr__(self):
+        return self.name
+
+    def command(self, script, *args):
+        if self.module:  # bpy_main.py: as `python SCRIPT`, without bpy's exit (which can hang)
+            return [self.exe, str(ROOT / "tests" / "blender" / "bpy_main.py"), str(script), "--", *map(str, args)]
+        return [self.exe, "-b", "--factory-startup", "-noaudio", "--python-exit-code", "1",
+                "--python", str(script), "--", *map(str, args)]
+
+    def env(self, base=None, pythonpath=(BUILD_PY, ROOT / "addon")):
+        """The environment of a run: `pythonpath` before PYTHONPATH; for bpy, a fresh user folder
+        (BLENDER_USER_RESOURCES: config, scripts, extensions), which is what --factory-startup gives
+        Debian's Blender."""
+        env = dict(os.environ if base is None else base)
+        env["PYTHONPATH"] = os.pathsep.join([*map(str, pythonpath), env.get("PYTHONPATH", "")])
+        if self.module and "BLENDER_USER_RESOURCES" not in env:
+            if self._user is None:  # one per session, removed at its end
+                self._user = tempfile.mkdtemp(prefix=f"vmdm-{self.name}-user-")
+                atexit.register(shutil.rmtree, self._user, True)
+            env["BLENDER_USER_RESOURCES"] = self._user
+        return env
+
+
+BPY_SERIES = ("4.5", "5.0")  # scripts/setup_bpy.sh pins the exact versions
+
+
+def _find_blenders():
+    """Debian's Blender and the bpy venvs, each a Blender (with `skip` set when it is missing)."""
+    import subprocess
+
+    out = []
+    exe = shutil.which("blender")
+    if exe is None:
+        out.append(Blender("blender", None, False, "blender not installed (make deps installs it)"))
+    else:
+        first = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=60).stdout.split("\n")[0]
+        out.append(Blender("blender-" + first.split()[-1], exe, False))  # "Blender 3.4.1"
+    for series in BPY_SERIES:
+        venv = ROOT / ".cache" / f"venv-bpy-{series}"
+        stamps = sorted(venv.glob(".bpy-*"))
+        if stamps:
+            out.append(Blender("bpy-" + stamps[-1].name[len(".bpy-"):], str(venv / "bin" / "python"), True))
+        else:
+            failed = ROOT / ".cache" / f"setup-bpy-{series}.failed"  # the set-up's error (no network?)
+            why = " ".join(failed.read_text().split())[-400:] if failed.is_file() else "not set up"
+            out.append(Blender(f"bpy-{series}", None, True,
+                               f"bpy {series} unavailable ({why}); `sh scripts/setup_bpy.sh {series}` installs it"))
+    return out
+
+
+_blenders = None
+
+
+def pytest_generate_tests(metafunc):
+    """Tests taking `any_blender` run once in each Blender (ids [blender-3.4.1], [bpy-4.5.18], ...)."""
+    global _blenders
+    if "any_blender" in metafunc.fixturenames:
+        if _blenders is None:
+            _blenders = _find_blenders()
+        metafunc.parametrize("any_blender", _blenders, ids=[b.name for b in _blenders], indirect=True, scope="session")
+
+
+@pytest.fixture(scope="session")
+def any_blender(request):
+    b = request.param
+    if b.skip:
+        pytest.skip(f"SKIPPED in {b.name}: {b.skip}")
+    return b
+
+
 @pytest.fixture(scope="session")
 def blender():
+    """Debian's Blender (the checks that stay on one Blender)."""
     exe = shutil.which("blender")
     if exe is None:
         pytest.skip("SKIPPED: blender not installed (make deps installs it)")
-    return exe
+    return Blender("blender", exe, False)
 
 
-def run_blender(blender_exe, script, *args, timeout=600):
-    """Runs a Python script in headless Blender with the build's package importable."""
+def run_blender(blender, script, *args, timeout=600):
+    """Runs a check script in ``blender`` (a Blender) with the build's package and the add-on importable."""
     import subprocess
 
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])
-    cmd = [blender_exe, "-b", "--factory-startup", "-noaudio", "--python-exit-code", "1",
-           "--python", str(script), "--", *map(str, args)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    proc = subprocess.run(blender.command(script, *args), capture_output=True, text=True, timeout=timeout,
+                          env=blender.env())
     if proc.returncode != 0:
-        raise AssertionError(f"blender failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
+        raise AssertionError(f"{blender.name} failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
     return proc
 
 

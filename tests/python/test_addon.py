@@ -30,9 +30,9 @@ def clip(bandai):
     return bandai / "data" / CLIP
 
 
-def test_bake_matches_fk_and_survives_fbx(blender, tiny_model, clip, tmp_path):
+def test_bake_matches_fk_and_survives_fbx(any_blender, tiny_model, clip, tmp_path):
     out = tmp_path / "fk.json"
-    run_blender(blender, BLENDER_TESTS / "addon_bake_fk.py", tiny_model, clip, out, tmp_path)
+    run_blender(any_blender, BLENDER_TESTS / "addon_bake_fk.py", tiny_model, clip, out, tmp_path)
     results = json.loads(out.read_text())
     assert len(results) == 3
     for r in results:
@@ -45,11 +45,11 @@ def test_bake_matches_fk_and_survives_fbx(blender, tiny_model, clip, tmp_path):
         assert r["fps"] == [30, 1.0]
 
 
-def test_retarget_onto_rigify_metarig_and_mixamo_rig(blender, clip, tmp_path):
+def test_retarget_onto_rigify_metarig_and_mixamo_rig(any_blender, clip, tmp_path):
     """Direction matching as Blender evaluates both rigs, for the swing (default) and with twist.
     The Mixamo rig is A-posed, scaled 1.15, Y-up centimetres under a rotated object."""
     out = tmp_path / "retarget.json"
-    run_blender(blender, BLENDER_TESTS / "addon_retarget.py", clip, out)
+    run_blender(any_blender, BLENDER_TESTS / "addon_retarget.py", clip, out)
     results = json.loads(out.read_text())
     assert set(results) == {"rigify_metarig", "rigify_metarig_twist", "mixamo", "mixamo_twist"}
     for name, r in results.items():
@@ -68,9 +68,9 @@ def test_retarget_onto_rigify_metarig_and_mixamo_rig(blender, clip, tmp_path):
     assert results["mixamo"]["scale"] == pytest.approx(1.15, rel=1e-3)  # the test rig is SMPL scaled by 1.15
 
 
-def test_operators_succeed_and_report_errors(blender, tiny_model, clip, tmp_path):
+def test_operators_succeed_and_report_errors(any_blender, tiny_model, clip, tmp_path):
     out = tmp_path / "ops.json"
-    run_blender(blender, BLENDER_TESTS / "addon_operators.py", tiny_model, clip, tmp_path, out)
+    run_blender(any_blender, BLENDER_TESTS / "addon_operators.py", tiny_model, clip, tmp_path, out)
     results = json.loads(out.read_text())
     failed = {k: r for k, r in results.items() if not r["ok"]}
     assert not failed, json.dumps(failed, indent=1)
@@ -80,7 +80,7 @@ def test_operators_succeed_and_report_errors(blender, tiny_model, clip, tmp_path
 
 
 @pytest.mark.parametrize("vmdm_path", [None, "/nonexistent/vmdm/python"])
-def test_addon_installs_and_finds_vmdm(blender, tmp_path, vmdm_path):
+def test_addon_installs_and_finds_vmdm(any_blender, tmp_path, vmdm_path):
     """Enabled as Preferences does it, from a user scripts folder where the add-on is a symlink,
     with vmdm NOT on PYTHONPATH: the default preference (<repo>/build/python) finds it; a wrong
     preference gives the panel's message and the operators report it."""
@@ -89,11 +89,11 @@ def test_addon_installs_and_finds_vmdm(blender, tmp_path, vmdm_path):
     (addons / "vmdm_blender").symlink_to(ROOT / "addon" / "vmdm_blender")
     out = tmp_path / "find.json"
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VMDM_PYTHON_PATH")}
+    env = any_blender.env(env, pythonpath=[])
     env["BLENDER_USER_SCRIPTS"] = str(tmp_path / "scripts")
     if BUILD_PY.resolve() != (ROOT / "build" / "python").resolve():
         env["VMDM_PYTHON_PATH"] = str(BUILD_PY)  # VMDM_BUILD elsewhere: the default would not be it
-    cmd = [blender, "-b", "--factory-startup", "-noaudio", "--python-exit-code", "1",
-           "--python", str(BLENDER_TESTS / "addon_find_vmdm.py"), "--", str(out)] + ([vmdm_path] if vmdm_path else [])
+    cmd = any_blender.command(BLENDER_TESTS / "addon_find_vmdm.py", out, *([vmdm_path] if vmdm_path else []))
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     r = json.loads(out.read_text())
@@ -108,19 +108,26 @@ def test_addon_installs_and_finds_vmdm(blender, tmp_path, vmdm_path):
         assert r["create_rig"].startswith("Error:") and "Traceback" not in r["create_rig"]
 
 
-def test_generate_modal_in_ui(blender, tiny_model, tmp_path):
+def _need_window(blender):
+    if blender.module:
+        pytest.skip(f"SKIPPED in {blender.name}: bpy as a Python module opens no window and runs no event loop, "
+                    "so the modal path (timers between events, Esc) runs in Debian's Blender only")
+
+
+def test_generate_modal_in_ui(any_blender, tiny_model, tmp_path):
     """The Generate button's path in Blender with a window: the modal operator samples in a thread
     while the UI runs (timer ticks on the main thread), shows progress, bakes at the end, and Esc
     cancels without baking.  Needs a display: runs under xvfb-run (Debian package xvfb)."""
     import shutil
 
+    _need_window(any_blender)
     xvfb = shutil.which("xvfb-run")
     if xvfb is None:
         pytest.skip("SKIPPED: xvfb-run not installed (apt-get install xvfb) - the modal UI path is not tested")
     out = tmp_path / "modal.json"
     env = dict(os.environ, TEMP=str(tmp_path), TMPDIR=str(tmp_path))
     env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])
-    cmd = [xvfb, "-a", blender, "--factory-startup", "-noaudio", "--enable-event-simulate",
+    cmd = [xvfb, "-a", any_blender.exe, "--factory-startup", "-noaudio", "--enable-event-simulate",
            "--python", str(BLENDER_TESTS / "addon_modal_ui.py"), "--", str(tiny_model), str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert out.exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -134,9 +141,9 @@ def test_generate_modal_in_ui(blender, tiny_model, tmp_path):
     assert r["fraction_at_esc"] < 1.0 and r["actions_after_cancel"] == r["actions_after_first"]
 
 
-def test_bake_speed(blender, tmp_path):
+def test_bake_speed(any_blender, tmp_path):
     out = tmp_path / "speed.json"
-    run_blender(blender, BLENDER_TESTS / "addon_speed.py", out)
+    run_blender(any_blender, BLENDER_TESTS / "addon_speed.py", out)
     r = json.loads(out.read_text())
     print(f"bake speed, 64 frames x 24 bones ({r['keys_per_bake']} keys): median {r['median_ms']:.2f} ms, "
           f"best {r['best_ms']:.2f} ms over {r['repeats']} bakes (target < 50 ms)")
@@ -145,19 +152,16 @@ def test_bake_speed(blender, tmp_path):
 
 
 def _batch(blender, *args):
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), env.get("PYTHONPATH", "")])
-    cmd = [blender, "-b", "--factory-startup", "-noaudio", "--python", str(ROOT / "scripts" / "batch_bake.py"), "--",
-           *map(str, args)]
     t = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    proc = subprocess.run(blender.command(ROOT / "scripts" / "batch_bake.py", *args), capture_output=True, text=True,
+                          timeout=600, env=blender.env(pythonpath=[BUILD_PY]))
     summary = [line for line in proc.stdout.splitlines() if line.startswith("batch_bake summary")]
     return proc, time.perf_counter() - t, summary[0] if summary else ""
 
 
-def test_batch_bake_20_fbx_then_skip_then_overwrite(blender, tiny_model, tmp_path):
+def test_batch_bake_20_fbx_then_skip_then_overwrite(any_blender, tiny_model, tmp_path):
     out = tmp_path / "batch"
-    proc, seconds, summary = _batch(blender, "--model", tiny_model, "--label", "content=walk", "--num", 20,
+    proc, seconds, summary = _batch(any_blender, "--model", tiny_model, "--label", "content=walk", "--num", 20,
                                     "--out", out, "--format", "fbx", "--steps", 50)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     print(f"batch of 20 motions to FBX (tiny model, DDIM 50 steps): {seconds:.2f} s wall including Blender start-up; "
@@ -168,31 +172,31 @@ def test_batch_bake_20_fbx_then_skip_then_overwrite(blender, tiny_model, tmp_pat
     assert "20 written, 0 skipped" in summary
     mtimes = {f: f.stat().st_mtime_ns for f in files}
 
-    proc, _, summary = _batch(blender, "--model", tiny_model, "--label", "content=walk", "--num", 21, "--out", out,
+    proc, _, summary = _batch(any_blender, "--model", tiny_model, "--label", "content=walk", "--num", 21, "--out", out,
                               "--format", "fbx", "--steps", 5)
     assert proc.returncode == 0 and "1 written, 20 skipped" in summary, summary
     assert all(f.stat().st_mtime_ns == m for f, m in mtimes.items())  # existing files untouched
 
-    proc, _, summary = _batch(blender, "--model", tiny_model, "--label", "content=walk", "--num", 2, "--out", out,
+    proc, _, summary = _batch(any_blender, "--model", tiny_model, "--label", "content=walk", "--num", 2, "--out", out,
                               "--format", "blend", "--steps", 5, "--overwrite", "--seed", 3)
     assert proc.returncode == 0 and "2 written, 0 skipped" in summary, summary
     assert sorted(f.name for f in out.glob("*.blend")) == ["walk_seed3.blend", "walk_seed4.blend"]
 
 
-def test_batch_bake_reports_bad_labels_and_has_help(blender, tiny_model, tmp_path):
-    proc, _, _ = _batch(blender, "--model", tiny_model, "--label", "content=flying", "--out", tmp_path)
+def test_batch_bake_reports_bad_labels_and_has_help(any_blender, tiny_model, tmp_path):
+    proc, _, _ = _batch(any_blender, "--model", tiny_model, "--label", "content=flying", "--out", tmp_path)
     assert proc.returncode == 2
     assert "content=flying" in proc.stderr and "walk" in proc.stderr
-    proc, _, _ = _batch(blender, "--help")
+    proc, _, _ = _batch(any_blender, "--help")
     assert proc.returncode == 0 and "--overwrite" in proc.stdout and "--format" in proc.stdout
 
 
-def test_blend_samples_open_and_are_small(blender, tmp_path):
+def test_blend_samples_open_and_are_small(any_blender, tmp_path):
     samples = sorted((ROOT / "blend_samples").glob("*.blend"))
     if not samples:
         pytest.skip("SKIPPED: no blend_samples yet (scripts/make_blend_samples.py makes them)")
     out = tmp_path / "samples.json"
-    run_blender(blender, BLENDER_TESTS / "addon_blend_samples.py", out, *samples)
+    run_blender(any_blender, BLENDER_TESTS / "addon_blend_samples.py", out, *samples)
     r = json.loads(out.read_text())
     readme = (ROOT / "blend_samples" / "README.md").read_text()
     for path in samples:
@@ -203,7 +207,7 @@ def test_blend_samples_open_and_are_small(blender, tmp_path):
         assert path.name in readme
 
 
-def test_control_operators(blender, tmp_path):
+def test_control_operators(any_blender, tmp_path):
     """Issue 12 in Blender, with the bundled model (DDIM 10 steps): the panel's length and label
     schedule; In-between Keyed Poses on three poses keyed on a rig (keys kept within 2 cm, every
     frame between filled); Follow Path along a Bezier curve (the pelvis within 10 cm of it on
@@ -214,7 +218,7 @@ def test_control_operators(blender, tmp_path):
         pytest.skip(f"SKIPPED: {model} not found")
     out = tmp_path / "control.json"
     t = time.perf_counter()
-    run_blender(blender, BLENDER_TESTS / "addon_control.py", model, out, timeout=300)
+    run_blender(any_blender, BLENDER_TESTS / "addon_control.py", model, out, timeout=300)
     seconds = time.perf_counter() - t
     r = json.loads(out.read_text())
     failed = {k: v for k, v in r.items() if not v["ok"]}
@@ -235,11 +239,12 @@ def test_control_operators(blender, tmp_path):
     assert len(r) >= 30
 
 
-def test_control_modal_in_ui(blender, tmp_path):
+def test_control_modal_in_ui(any_blender, tmp_path):
     """In-between Keyed Poses from its button (INVOKE_DEFAULT, Blender with a window under Xvfb):
     modal with progress while the UI runs, baked at the end; Esc cancels and the scene is unchanged."""
     import shutil
 
+    _need_window(any_blender)
     xvfb = shutil.which("xvfb-run")
     if xvfb is None:
         pytest.skip("SKIPPED: xvfb-run not installed (apt-get install xvfb) - the modal UI path is not tested")
@@ -249,7 +254,7 @@ def test_control_modal_in_ui(blender, tmp_path):
     out = tmp_path / "control_modal.json"
     env = dict(os.environ, TEMP=str(tmp_path), TMPDIR=str(tmp_path))
     env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])
-    cmd = [xvfb, "-a", blender, "--factory-startup", "-noaudio", "--enable-event-simulate",
+    cmd = [xvfb, "-a", any_blender.exe, "--factory-startup", "-noaudio", "--enable-event-simulate",
            "--python", str(BLENDER_TESTS / "addon_control_modal.py"), "--", str(model), str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert out.exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -275,7 +280,7 @@ def _assimp_animations(assimp, path):
     return count, names
 
 
-def test_addon_reliability(blender, tmp_path):
+def test_addon_reliability(any_blender, tmp_path):
     """Issue 13, "Work is never lost", in Blender (bundled model, DDIM 2 steps): enable / disable /
     re-enable twice; every operator on the wrong object, with a missing, garbage or truncated model
     reports an error, prints no traceback and changes nothing; so does Reload Model, naming the
@@ -290,7 +295,7 @@ def test_addon_reliability(blender, tmp_path):
         pytest.skip(f"SKIPPED: {model} not found")
     out = tmp_path / "reliability.json"
     t = time.perf_counter()
-    run_blender(blender, BLENDER_TESTS / "addon_reliability.py", model, tmp_path, out, timeout=300)
+    run_blender(any_blender, BLENDER_TESTS / "addon_reliability.py", model, tmp_path, out, timeout=300)
     seconds = time.perf_counter() - t
     r = json.loads(out.read_text())
     failed = {k: v for k, v in r.items() if not v["ok"]}

@@ -6,9 +6,9 @@ import numpy as np
 from conftest import ROOT, run_blender
 
 
-def test_vmdm_imports_inside_blender_and_fk_matches(blender, tmp_path):
+def test_vmdm_imports_inside_blender_and_fk_matches(any_blender, tmp_path):
     out = tmp_path / "fk.json"
-    run_blender(blender, ROOT / "tests" / "blender" / "fk_reference.py", out)
+    run_blender(any_blender, ROOT / "tests" / "blender" / "fk_reference.py", out)
     data = json.loads(out.read_text())
     assert "build/python/vmdm" in data["module"]
     b = np.array(data["blender"])

@@ -4,7 +4,6 @@ mesh, vertex groups are the SMPL bones, the skip options, the ground made once p
 rig the add-on makes (Generate, Import BVH, batch bake) has one.  Uses the bundled model (a few
 DDIM steps) and, when ../shared is there, a Bandai-Namco clip."""
 import json
-import os
 import subprocess
 
 import pytest
@@ -16,24 +15,21 @@ CLIP = _shared_dir() / "data" / "bandai-namco" / "dataset-1" / "data" / "dataset
 
 
 def _batch(blender, *args):
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), env.get("PYTHONPATH", "")])
-    cmd = [blender, "-b", "--factory-startup", "-noaudio", "--python", str(ROOT / "scripts" / "batch_bake.py"), "--",
-           "--model", str(MODEL), "--num", "1", "--steps", "3", *map(str, args)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    cmd = blender.command(ROOT / "scripts" / "batch_bake.py", "--model", MODEL, "--num", 1, "--steps", 3, *args)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=blender.env(pythonpath=[BUILD_PY]))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
 
 
-def test_mannequin_follows_bones_and_options(blender, tmp_path):
+def test_mannequin_follows_bones_and_options(any_blender, tmp_path):
     if not MODEL.is_file():
         pytest.skip(f"SKIPPED: no bundled model at {MODEL}")
-    _batch(blender, "--out", tmp_path / "blend", "--format", "blend")
-    _batch(blender, "--out", tmp_path / "fbx", "--format", "fbx", "--mannequin")
+    _batch(any_blender, "--out", tmp_path / "blend", "--format", "blend")
+    _batch(any_blender, "--out", tmp_path / "fbx", "--format", "fbx", "--mannequin")
     batch_files = [tmp_path / "blend" / "vmdm_seed0.blend", tmp_path / "fbx" / "vmdm_seed0.fbx"]
     if not CLIP.is_file():
         print(f"SKIPPED part: the Import BVH rig (no clip at {CLIP})")
     out = tmp_path / "mannequin.json"
-    run_blender(blender, ROOT / "tests" / "blender" / "addon_mannequin.py", MODEL, out, tmp_path,
+    run_blender(any_blender, ROOT / "tests" / "blender" / "addon_mannequin.py", MODEL, out, tmp_path,
                 CLIP if CLIP.is_file() else "-", *batch_files)
     r = json.loads(out.read_text())
     failed = {k: v for k, v in r.items() if not v["ok"]}

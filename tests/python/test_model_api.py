@@ -12,6 +12,19 @@ from conftest import TINY_MODEL_STEPS, run_vmdm
 run = run_vmdm
 
 
+def test_has_fast_bf16_answers_on_any_cpu():
+    """A bool, also where oneDNN has no bf16 kernel at all (no AVX-512: it used to raise there),
+    and never True without the CPU flags."""
+    flags = set()
+    for line in open("/proc/cpuinfo"):
+        if line.startswith("flags"):
+            flags.update(line.split(":", 1)[1].split())
+    fast = vmdm.has_fast_bf16()
+    assert isinstance(fast, bool)
+    if not flags & {"avx512_bf16", "amx_bf16"}:
+        assert not fast
+
+
 def test_train_writes_checkpoint_log_and_plot(tiny_model):
     run_dir = tiny_model.parent
     rows = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]

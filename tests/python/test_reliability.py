@@ -137,8 +137,7 @@ def _blender_env():
 
 
 def _batch_bake(blender, out, *args, check=True, timeout=600):
-    cmd = [blender, "-b", "--factory-startup", "-noaudio", "--python-exit-code", "1", "--python", str(BATCH_BAKE),
-           "--", "--model", str(MODEL), "--out", str(out), "--format", "fbx", "--steps", "2", *map(str, args)]
+    cmd = blender.command(BATCH_BAKE, "--model", MODEL, "--out", out, "--format", "fbx", "--steps", 2, *args)
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=_blender_env())
     if check and proc.returncode != 0:
         raise AssertionError(f"batch_bake failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
@@ -181,8 +180,7 @@ def test_batch_bake_killed_midway_resumes_without_redoing(tmp_path, blender):
     user_file = out / user_name
     user_file.write_bytes(b"my own file, not a vMDM bake\n")
 
-    cmd = [blender, "-b", "--factory-startup", "-noaudio", "--python-exit-code", "1", "--python", str(BATCH_BAKE),
-           "--", "--model", str(MODEL), "--out", str(out), "--format", "fbx", "--steps", "2", "--num", str(num)]
+    cmd = blender.command(BATCH_BAKE, "--model", MODEL, "--out", out, "--format", "fbx", "--steps", 2, "--num", num)
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=_blender_env(),
                             start_new_session=True)
     deadline = time.monotonic() + 300

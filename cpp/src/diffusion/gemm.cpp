@@ -164,8 +164,12 @@ std::string kernel_name(int64_t m, int64_t k, int64_t n, at::ScalarType type) {
 
 bool has_fast_bf16() {
     static const bool fast = [] {
-        const auto kernel = kernel_name(64, 64, 64, at::kBFloat16);
-        return kernel.find("bf16") != std::string::npos || kernel.find("amx") != std::string::npos;
+        try {
+            const auto kernel = kernel_name(64, 64, 64, at::kBFloat16);
+            return kernel.find("bf16") != std::string::npos || kernel.find("amx") != std::string::npos;
+        } catch (const std::exception&) {  // CPUs without AVX-512 have no bf16 kernel at all: oneDNN refuses
+            return false;
+        }
     }();
     return fast;
 }
