@@ -325,3 +325,26 @@ def test_addon_reliability(any_blender, tmp_path):
         print(f"{os.path.basename(path)}: {count} take(s) {names}")
         assert count == 1 and names == [fbx["action"]], (path, count, names)
     assert fbx["action"] != fbx["other_action"] and fbx["action"].startswith("walk_seed")
+
+
+def test_manifest_passes_blenders_extension_builder(tmp_path):
+    """addon/vmdm_blender builds into an extension zip with Blender's own builder and the zip
+    validates (bl_pkg's blender_ext.py from the bpy 5.0 wheel, which runs without Blender): 4.2+
+    refuses a manifest it cannot parse, e.g. a tagline over 64 characters."""
+    import zipfile
+
+    tools = sorted((ROOT / ".cache").glob("venv-bpy-5.0/lib/python3.11/site-packages/bpy/5.*/scripts/addons_core/"
+                                          "bl_pkg/cli/blender_ext.py"))
+    if not tools:
+        pytest.skip("SKIPPED: no bpy 5.0 venv (scripts/setup_bpy.sh 5.0) for Blender's extension builder")
+    python = str(ROOT / ".cache" / "venv-bpy-5.0" / "bin" / "python")
+    build = subprocess.run([python, str(tools[-1]), "build", "--source-dir", str(ROOT / "addon" / "vmdm_blender"),
+                            "--output-dir", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
+    [zip_path] = tmp_path.glob("vmdm_blender-*.zip")
+    check = subprocess.run([python, str(tools[-1]), "validate", str(zip_path)], capture_output=True, text=True,
+                           timeout=120)
+    assert check.returncode == 0 and "Success" in check.stdout, check.stdout[-2000:] + check.stderr[-2000:]
+    names = zipfile.ZipFile(zip_path).namelist()
+    assert {"blender_manifest.toml", "__init__.py", "compat.py"} <= set(names)
+    assert not [n for n in names if "__pycache__" in n]
