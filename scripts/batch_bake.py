@@ -43,6 +43,8 @@ def parse_args(argv):
     p.add_argument("--smooth", type=float, default=None,
                    help="Gaussian smoothing sigma in frames (0 = off; default: the model's own)")
     p.add_argument("--frames", type=int, default=0, help="frames per motion (0: the model's window)")
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
+                   help="network products: auto = bf16 where the CPU has native bf16, else fp32 (default)")
     p.add_argument("--mannequin", action=argparse.BooleanOptionalAction, default=None,
                    help="give the rig a mannequin body and write it (default: in .blend files, not in FBX)")
     return p.parse_args(argv)
@@ -86,8 +88,9 @@ def main(argv):
     for row, path in todo:
         try:
             t0 = time.perf_counter()
-            motion = api.generate(args.model, labels, num=1, seed=args.seed, first_row=row, frames=args.frames, sampler=args.sampler,
-                                  steps=args.steps, guidance=args.guidance, smooth=args.smooth)[0]
+            motion = api.generate(args.model, labels, num=1, seed=args.seed, first_row=row, frames=args.frames,
+                                  sampler=args.sampler, steps=args.steps, guidance=args.guidance, smooth=args.smooth,
+                                  precision=args.precision)[0]
             t1 = time.perf_counter()
             action = bake.bake(motion, rig)
             t2 = time.perf_counter()
