@@ -95,6 +95,7 @@ def main():
     ap.add_argument("--threads", type=int, default=0, help="VMDM_NUM_THREADS for each process (0: the default)")
     ap.add_argument("--cells", nargs="+", default=list(CELLS), choices=list(CELLS))
     ap.add_argument("--table", help="write the Markdown table here")
+    ap.add_argument("--model", help="only the sampling switches (root correction, filter sigma) of this trained model")
     args = ap.parse_args()
     env = dict(os.environ, VMDM_SERVER="off")
     if args.threads:
@@ -103,6 +104,14 @@ def main():
     models.mkdir(parents=True, exist_ok=True)
 
     rows, results = [], {}
+    if args.model:  # the sampling switches alone, on a model already trained
+        tag = pathlib.Path(args.model).stem
+        for name, flags, what in ((f"{tag}_legs", ["--no-root-follow"], "legs locked alone (before this issue)"),
+                                  (f"{tag}_root", [], "root follows the feet, then the legs"),
+                                  (f"{tag}_sigma0_legs", ["--smooth", "0", "--no-root-follow"], "no filter, legs alone"),
+                                  (f"{tag}_sigma0", ["--smooth", "0"], "no filter, root follows the feet")):
+            rows.append((what, f"`{tag}`, {' '.join(flags) or 'as sampling gives'}", evaluate(args, args.model, name, env, *flags)))
+        return write_table(args, rows)
     for name in args.cells:
         ckpt = train(args, name, CELLS[name], env)
         if name == "ema":
@@ -122,6 +131,10 @@ def main():
         s = evaluate(args, model, f"{last}_{tag}", env, *flags)
         rows.append((f"{last}: {what}", f"sampling switch on `{last}`", s))
 
+    return write_table(args, rows)
+
+
+def write_table(args, rows):
     head = "| row | what | " + " | ".join(c[1] for c in COLUMNS) + " | acc. content | acc. style | walk stance drift | targets met |"
     lines = [head, "|---" * (len(COLUMNS) + 6) + "|"]
     first = rows[0][2]
