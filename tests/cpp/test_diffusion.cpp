@@ -653,6 +653,7 @@ TEST(Trainer, TinyModelOverfitsEightRealWindows) {
     c.checkpoint_every = 0;
     c.progress = false;
     c.plot = false;
+    c.ema_decay = 0;  // the optimizer's own weights: this is about what the network can memorise
     train(c);
     auto model = MotionModel::load((dir / "run" / "checkpoint.pt").string());
     auto d = load_training_data(data);
