@@ -61,38 +61,15 @@ def check_labels(model, labels):
 def parse_schedule(text, fps, frames=None, labels=None):
     """The panel's label schedule, ``"SECONDS:field=value[;field=value],..."`` (the CLI's
     ``--schedule`` syntax with times in seconds, e.g. ``"0:content=walk,4:content=run,7:content=kick"``)
-    -> [(frame, {field: value})] at ``fps``.  It must start at 0, with increasing times before
-    ``frames`` (the motion's length) when given.  A schedule entry's labels override ``labels``
-    (the panel's choices) for the fields it names.  Raises ValueError with the entry at fault."""
-    example = "e.g. 0:content=walk,4:content=run"
-    out = []
-    for entry in (e.strip() for e in str(text).split(",")):
-        if not entry:
-            continue
-        time, colon, rest = entry.partition(":")
-        try:
-            seconds = float(time)
-            if not colon or not np.isfinite(seconds) or seconds < 0:
-                raise ValueError
-        except ValueError:
-            raise ValueError(f"label schedule entry '{entry}': expected SECONDS:field=value[;field=value], {example}") from None
-        entry_labels = dict(labels or {})
-        for kv in rest.split(";"):
-            field, eq, value = (x.strip() for x in kv.partition("="))
-            if not eq or not field or not value:
-                raise ValueError(f"label schedule entry '{entry}': '{kv.strip()}' is not field=value ({example})")
-            entry_labels[field] = value
-        frame = int(round(seconds * fps))
-        if out and frame <= out[-1][0]:
-            raise ValueError(f"label schedule entry '{entry}': times must increase (and be at least one frame apart)")
-        if frames is not None and out and frame >= frames:
-            raise ValueError(f"label schedule entry '{entry}': {seconds:g} s is past the motion's end ({frames / fps:g} s)")
-        out.append((frame, entry_labels))
-    if not out:
-        raise ValueError(f"the label schedule is empty ({example})")
-    if out[0][0] != 0:
-        raise ValueError(f"the label schedule must start at 0 s (its first entry is at {out[0][0] / fps:g} s; {example})")
-    return out
+    -> [(frame, {field: value})] at ``fps``, read by the core's parser (``vmdm.parse_label_schedule``,
+    the rules of ``vmdm sample --schedule``): it must start at 0, with increasing times at least one
+    frame apart, each before ``frames`` (the motion's length) when given.  A schedule entry's labels
+    override ``labels`` (the panel's choices) for the fields it names.  Raises ValueError with the
+    entry at fault."""
+    if not fps or fps <= 0:
+        raise ValueError(f"the label schedule needs the model's frame rate, got fps={fps!r}")
+    segments = runtime.get_vmdm().parse_label_schedule(str(text), int(frames or 0), float(fps))
+    return [(frame, {**(labels or {}), **entry_labels}) for frame, entry_labels in segments]
 
 
 def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddim", steps=50, eta=0.0,

@@ -144,7 +144,13 @@ std::vector<int64_t> parse_frames(const std::string& text) {
         } catch (const std::exception&) {
             throw std::invalid_argument("--key-frames '" + text + "': expected frame numbers like 0,45,90");
         }
+        const int64_t f = out.back();
+        if (f < 0 || (out.size() > 1 && f <= out[out.size() - 2]))
+            throw std::invalid_argument("--key-frames '" + text + "': frame numbers must be >= 0 and strictly increasing (" +
+                                        (f < 0 ? std::to_string(f) + " is negative"
+                                               : std::to_string(f) + " follows " + std::to_string(out[out.size() - 2])) + ")");
     }
+    if (out.empty()) throw std::invalid_argument("--key-frames '" + text + "': expected frame numbers like 0,45,90");
     return out;
 }
 
@@ -259,11 +265,19 @@ void add_sample_command(CLI::App& app) {
             cc.overlap = a->overlap;
             cc.foot_lock = !a->no_foot_lock;
             cc.sample.inpaint_resample = a->resample;
-            if (!a->schedule.empty()) cc.schedule = parse_label_schedule(a->schedule);
+            if (!a->schedule.empty()) {
+                try {
+                    cc.schedule = parse_label_schedule(a->schedule, a->config.frames);
+                } catch (const std::invalid_argument& e) {
+                    throw std::invalid_argument(std::string("--schedule: ") + e.what());
+                }
+            }
             if (!a->keyframes.empty()) {
                 Motion keys = load_control_motion(a->keyframes, "--keyframes");
-                cc.key_frames = a->key_frames.empty() ? std::vector<int64_t>{0, keys.num_frames - 1} : parse_frames(a->key_frames);
-                if (cc.key_frames.front() == cc.key_frames.back()) cc.key_frames.resize(1);
+                // default: the first and last frame (one key when the motion has one frame)
+                if (!a->key_frames.empty()) cc.key_frames = parse_frames(a->key_frames);
+                else if (keys.num_frames > 1) cc.key_frames = {0, keys.num_frames - 1};
+                else cc.key_frames = {0};
                 auto poses = at::tensor(keys.poses, at::kDouble).view({keys.num_frames, keys.num_joints, 3});
                 auto trans = at::tensor(keys.trans, at::kDouble).view({keys.num_frames, 3});
                 for (int64_t f : cc.key_frames)

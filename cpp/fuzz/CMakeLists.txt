@@ -19,7 +19,8 @@ endif()
 
 find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(nlohmann_json REQUIRED)
-find_package(ZLIB REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)  # npz.cpp's zip container
 
 get_filename_component(VMDM_ROOT ${CMAKE_CURRENT_SOURCE_DIR}/../.. ABSOLUTE)
 set(SAN -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
@@ -35,7 +36,7 @@ add_library(vmdm_parsers STATIC
   ${VMDM_ROOT}/cpp/src/data/retarget_preset.cpp
   ${VMDM_ROOT}/cpp/src/diffusion/model_meta.cpp)
 target_include_directories(vmdm_parsers PUBLIC ${VMDM_ROOT}/cpp/include)
-target_link_libraries(vmdm_parsers PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json ZLIB::ZLIB)
+target_link_libraries(vmdm_parsers PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json PkgConfig::LIBZIP)
 target_compile_options(vmdm_parsers PUBLIC ${SAN} -fsanitize=fuzzer-no-link)
 target_link_options(vmdm_parsers PUBLIC ${SAN})
 

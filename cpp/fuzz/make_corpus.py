@@ -155,6 +155,13 @@ with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True
     with z.open("big.npy", "w", force_zip64=True) as f:
         f.write(npy(np.zeros(8, dtype=np.uint8)))
 put("npz", "zip64.npz", buf.getvalue())
+# numpy's savez with every ZIP64 record an archive over 4 GiB has (64-bit sizes and offsets in the
+# central directory, the ZIP64 end record and its locator), forced on a small file by lowering
+# zipfile's limits; tests/cpp/test_npz.cpp reads it too
+limits = zipfile.ZIP64_LIMIT, zipfile.ZIP_FILECOUNT_LIMIT
+zipfile.ZIP64_LIMIT, zipfile.ZIP_FILECOUNT_LIMIT = 0, 0
+put("npz", "zip64_full.npz", npz({"poses": np.arange(6, dtype=np.float32).reshape(2, 3), "name": np.array("walk")}, compressed=True))
+zipfile.ZIP64_LIMIT, zipfile.ZIP_FILECOUNT_LIMIT = limits
 
 # ---- retarget presets ----
 put("retarget_preset", "generic.json", json.dumps({

@@ -143,7 +143,7 @@ void bind_diffusion(py::module_& m) {
                 c.frames = frames;
                 c.overlap = overlap;
                 c.foot_lock = foot_lock;
-                if (!schedule.empty()) c.schedule = parse_label_schedule(schedule);
+                if (!schedule.empty()) c.schedule = parse_label_schedule(schedule, frames);
                 c.key_frames = key_frames;
                 if (!key_poses.is_none()) c.key_poses = to_tensor(key_poses, "key_poses").to(at::kDouble);
                 if (!key_trans.is_none()) c.key_trans = to_tensor(key_trans, "key_trans").to(at::kDouble);
@@ -183,6 +183,21 @@ void bind_diffusion(py::module_& m) {
             py::arg("key_frames"), py::arg("key_poses"), py::arg("key_trans"), py::arg("path"), py::arg("keep_joints"),
             py::arg("source_poses"), py::arg("source_trans"), py::arg("source_fps") = 0.0, py::arg("resample") = 1, py::arg("foot_lock") = true, py::arg("progress") = nullptr,
             py::arg("cancel") = nullptr);
+    m.def(
+        "parse_label_schedule",
+        [](const std::string& text, int64_t frames, double fps) {
+            py::list out;
+            for (const auto& seg : parse_label_schedule(text, frames, fps)) {
+                py::dict labels;
+                for (const auto& [field, value] : seg.labels) labels[py::str(field)] = value;
+                out.append(py::make_tuple(seg.start_frame, labels));
+            }
+            return out;
+        },
+        py::arg("text"), py::arg("frames") = 0, py::arg("fps") = 0.0,
+        "A label schedule 'FRAME:field=value[;field=value],...' -> [(frame, {field: value})], as `vmdm sample "
+        "--schedule` reads it: strictly increasing frames from 0, each before `frames` when it is > 0. fps > 0: "
+        "the times are seconds (the Blender panel's form), rounded to frames at fps. ValueError names the entry.");
     m.def("joints_from_names", &joints_from_names, py::arg("names"),
           "SMPL-24 joint names or groups (legs, upper_body, arms, spine, head), comma-separated -> joint indices.");
     py::register_exception<SamplingCancelled>(m, "SamplingCancelled", PyExc_RuntimeError);

@@ -79,7 +79,7 @@ void bind_npz(py::module_& m) {
         "Entries it cannot read (object arrays, ...) are left out; list_npz says why.");
     m.def(
         "write_npz",
-        [](const std::string& path, const py::dict& arrays, bool compress, uint64_t zip64_threshold) {
+        [](const std::string& path, const py::dict& arrays, bool compress) {
             NpzFile f(path);
             for (auto item : arrays) {
                 if (!py::isinstance<py::str>(item.first))
@@ -89,12 +89,10 @@ void bind_npz(py::module_& m) {
                 f.set(name, from_numpy_array(item.second, name));
             }
             py::gil_scoped_release release;
-            if (zip64_threshold == 0xFFFFFFFFull) write_npz(path, f, NpzWriteOptions{compress});
-            else write_file_atomic(path, npz_to_bytes(f, NpzWriteOptions{compress}, zip64_threshold));
+            write_npz(path, f, NpzWriteOptions{compress});
         },
-        py::arg("path"), py::arg("arrays"), py::arg("compress") = false, py::arg("zip64_threshold") = 0xFFFFFFFFull,
-        "Writes a dict of arrays as .npz with vMDM's C++ writer (atomic; stored, or deflated with compress=True). "
-        "zip64_threshold (tests only) lowers the size from which ZIP64 records are written.");
+        py::arg("path"), py::arg("arrays"), py::arg("compress") = false,
+        "Writes a dict of arrays as .npz with vMDM's C++ writer (atomic; stored, or deflated with compress=True).");
     m.def(
         "list_npz",
         [](const std::string& path) {

@@ -43,6 +43,7 @@ from ._core import (  # noqa: F401  (re-exported API)
     encode,
     gaussian_smooth,
     smoothness,
+    parse_label_schedule,
 )
 
 from ._core import CancelToken, CheckpointError, MotionFileError, SamplingCancelled  # noqa: F401

@@ -180,15 +180,18 @@ TEST(Npy, MalformedHeadersAreClearErrors) {
 }
 
 TEST(Npz, Zip64RecordsAreReadBack) {
-    TempDir dir;
-    NpzFile f = sample_file();
-    // a threshold of 0 puts every entry and the directory in ZIP64 form, as files over 4 GiB would have
-    for (bool compress : {false, true}) {
-        std::string bytes = npz_to_bytes(f, {compress}, 0);
-        EXPECT_NE(bytes.find(std::string("PK\x06\x06", 4)), std::string::npos);
-        write_bytes(dir.file("z.npz"), bytes);
-        expect_same(f, read_npz(dir.file("z.npz")));
-    }
+    // numpy's files (ZIP64 local headers), and one with every ZIP64 record a file over 4 GiB has
+    // (64-bit directory fields, ZIP64 end record and locator): seeds of the fuzz corpus, written by
+    // cpp/fuzz/make_corpus.py with Python's zipfile
+    const std::string corpus = std::string(VMDM_SOURCE_DIR) + "/cpp/fuzz/corpus/npz/";
+    const std::string full = read_bytes(corpus + "zip64_full.npz");
+    ASSERT_NE(full.find(std::string("PK\x06\x06", 4)), std::string::npos) << "the seed lacks a ZIP64 end record";
+    const NpzFile f = read_npz(corpus + "zip64_full.npz");
+    EXPECT_EQ(f.at("poses").shape, (std::vector<int64_t>{2, 3}));
+    EXPECT_EQ(f.at("poses").to_doubles(), (std::vector<double>{0, 1, 2, 3, 4, 5}));
+    EXPECT_EQ(f.at("name").string_value(), "walk");
+    EXPECT_EQ(list_npz(corpus + "zip64_full.npz").size(), 2u);
+    EXPECT_EQ(read_npz(corpus + "zip64.npz").at("big").size(), 8);
 }
 
 TEST(Npz, CorruptDataFailsTheCrcCheck) {

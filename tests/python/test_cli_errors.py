@@ -128,8 +128,22 @@ CASES = [
                                 "--no-progress"], ["walk"], ("model",)),
     ("sample-bad-schedule", ["sample", "--model", "{model}", "--out", "{out_npz}", "--schedule", "x:content=walk",
                              "--no-progress"], ["x:content=walk"], ("model",)),
+    # schedules: entries strictly increasing and inside the motion (the parser once sorted them and
+    # took entries past the end)
+    ("sample-schedule-not-increasing", ["sample", "--model", "{model}", "--out", "{out_npz}", "--frames", "200", "--schedule",
+                                        "0:content=walk,100:content=run,50:content=walk", "--no-progress"],
+     ["--schedule", "'50:content=walk'", "frames must increase", "frame 50 follows frame 100"], ("model",)),
+    ("sample-schedule-past-end", ["sample", "--model", "{model}", "--out", "{out_npz}", "--frames", "200", "--schedule",
+                                  "0:content=walk,500:content=run", "--no-progress"],
+     ["--schedule", "'500:content=run'", "past the motion's end (200 frames)"], ("model",)),
     ("sample-bad-key-frames", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keyframes", "{bvh}",
                                "--key-frames", "a,b", "--no-progress"], ["--key-frames", "a,b"], ("model",)),
+    # 0,45,0 once collapsed to the single key {0} (the first and last frame compared equal)
+    ("sample-key-frames-not-increasing", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keyframes", "{bvh}",
+                                          "--key-frames", "0,45,0", "--no-progress"],
+     ["--key-frames", "0,45,0", "increasing", "0 follows 45"], ("model",)),
+    ("sample-key-frames-negative", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keyframes", "{bvh}",
+                                    "--key-frames=-5,10", "--no-progress"], ["--key-frames", "-5 is negative"], ("model",)),
     ("sample-keyframes-missing", ["sample", "--model", "{model}", "--out", "{out_npz}", "--keyframes", "{missing}",
                                   "--no-progress"], ["{missing}"], ("model",)),
     ("sample-path-missing", ["sample", "--model", "{model}", "--out", "{out_npz}", "--path", "{missing}",

@@ -94,6 +94,36 @@ def test_schedule_and_control_arguments_give_clear_errors(tiny_model, tmp_path):
     assert _core.joints_from_names("left_knee,right_knee") == [4, 5]
 
 
+def test_label_schedules_follow_one_set_of_rules(root_dir):
+    """One parser (C++, vmdm.parse_label_schedule) for `vmdm sample --schedule`, Model.generate_long and
+    the Blender panel (seconds): entries strictly increasing from 0, each inside the motion. (The C++
+    parser once sorted the entries and took ones past the end; the add-on had rules of its own.)"""
+    assert vmdm.parse_label_schedule("0:content=walk, 120:content=run;style=tired,") == [
+        (0, {"content": "walk"}), (120, {"content": "run", "style": "tired"})]
+    assert vmdm.parse_label_schedule("0:content=walk,1.5:content=run", frames=90, fps=30) == [
+        (0, {"content": "walk"}), (45, {"content": "run"})]
+    refused = [
+        ("0:content=walk,120:content=run,60:content=kick", 0, 0,
+         "label schedule entry '60:content=kick': frames must increase (frame 60 follows frame 120)"),
+        ("0:content=walk,120:content=run", 100, 0,
+         "label schedule entry '120:content=run': frame 120 is past the motion's end (100 frames)"),
+        ("0:content=walk,4:content=run", 90, 30, "'4:content=run': 4 s (frame 120) is past the motion's end (3 s)"),
+        ("0:content=walk,0.01:content=run", 0, 30, "times must increase, at least one frame apart"),
+        ("5:content=walk", 0, 0, "must start at frame 0"),
+        ("0:content=", 0, 0, "'content=' is not field=value"),
+        ("0.5:content=walk", 0, 0, "expected FRAME:field=value"),
+    ]
+    for text, frames, fps, message in refused:
+        with pytest.raises(ValueError) as info:
+            vmdm.parse_label_schedule(text, frames=frames, fps=fps)
+        assert message in str(info.value), (text, str(info.value))
+    model = vmdm.load_model(root_dir / "models" / "default.pt")  # fails before sampling: fast
+    with pytest.raises(ValueError, match="frames must increase"):
+        model.generate_long(200, schedule=[(0, {"content": "walk"}), (120, {"content": "run"}), (60, {"content": "walk"})])
+    with pytest.raises(ValueError, match=r"'150:content=run': frame 150 is past the motion's end \(100 frames\)"):
+        model.generate_long(100, schedule=[(0, {"content": "walk"}), (150, {"content": "run"})])
+
+
 def test_inbetweening_passes_through_the_keys(model, source):
     frames = [0, 50, 110]
     out = model.inbetween(source.poses[frames], source.trans[frames], frames, steps=4, seed=3)[0]

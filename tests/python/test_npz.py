@@ -48,15 +48,15 @@ def test_numpy_reads_what_cpp_writes(tmp_path, compress):
         assert sorted(z.namelist()) == sorted(k + ".npy" for k in _arrays())
 
 
-@pytest.mark.parametrize("compress", [False, True])
-def test_numpy_reads_cpp_zip64(tmp_path, compress):
-    # ZIP64 records (written for entries or offsets past 4 GiB) forced on small entries
+@pytest.mark.parametrize("writer", [np.savez, np.savez_compressed])
+def test_cpp_reads_full_zip64(tmp_path, monkeypatch, writer):
+    # every ZIP64 record a file over 4 GiB has (64-bit directory fields, ZIP64 end record and
+    # locator), forced on a small file by lowering zipfile's limits
+    monkeypatch.setattr(zipfile, "ZIP64_LIMIT", 0)
+    monkeypatch.setattr(zipfile, "ZIP_FILECOUNT_LIMIT", 0)
     path = tmp_path / "zip64.npz"
-    _core.write_npz(str(path), _arrays(), compress=compress, zip64_threshold=0)
-    with zipfile.ZipFile(path) as z:
-        assert z.testzip() is None
-    with np.load(path) as f:
-        _check_equal({k: f[k] for k in f.files}, _arrays())
+    writer(path, **_arrays())
+    assert b"PK\x06\x06" in path.read_bytes()
     _check_equal(_core.read_npz(str(path)), _arrays())
 
 

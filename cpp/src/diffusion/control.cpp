@@ -186,35 +186,80 @@ std::vector<int64_t> joints_from_names(const std::string& text) {
     return {out.begin(), out.end()};
 }
 
-std::vector<LabelSegment> parse_label_schedule(const std::string& text) {
+namespace {
+
+std::string format_seconds(double seconds) {
+    std::ostringstream out;
+    out << seconds;
+    return out.str();
+}
+
+// The order and range rules of a label schedule (control.h). `entries`: the text of each entry,
+// quoted in messages when the schedule was parsed; `fps` > 0: the text gave times in seconds.
+void check_schedule_order(const std::vector<LabelSegment>& schedule, int64_t frames, double fps,
+                          const std::vector<std::string>* entries) {
+    auto entry = [&](size_t i) {
+        return entries ? "label schedule entry '" + (*entries)[i] + "'"
+                       : "label schedule entry at frame " + std::to_string(schedule[i].start_frame);
+    };
+    auto when = [&](int64_t frame) {
+        return fps > 0 ? format_seconds(frame / fps) + " s (frame " + std::to_string(frame) + ")" : "frame " + std::to_string(frame);
+    };
+    if (schedule.empty()) throw std::invalid_argument("empty label schedule; expected e.g. 0:content=walk,120:content=run");
+    if (schedule[0].start_frame != 0)
+        throw std::invalid_argument(entry(0) + ": the schedule must start at " + (fps > 0 ? "0 s" : "frame 0") +
+                                    " (its first entry is at " + when(schedule[0].start_frame) + ")");
+    for (size_t i = 0; i < schedule.size(); ++i) {
+        if (i > 0 && schedule[i].start_frame <= schedule[i - 1].start_frame)
+            throw std::invalid_argument(entry(i) + ": " + (fps > 0 ? "times must increase, at least one frame apart" : "frames must increase") +
+                                        " (" + when(schedule[i].start_frame) + " follows " + when(schedule[i - 1].start_frame) + ")");
+        if (frames > 0 && schedule[i].start_frame >= frames)
+            throw std::invalid_argument(entry(i) + ": " + when(schedule[i].start_frame) + " is past the motion's end (" +
+                                        (fps > 0 ? format_seconds(frames / fps) + " s" : std::to_string(frames) + " frames") + ")");
+    }
+}
+
+}  // namespace
+
+std::vector<LabelSegment> parse_label_schedule(const std::string& text, int64_t frames, double fps) {
+    const std::string unit = fps > 0 ? "SECONDS" : "FRAME";
+    const std::string example = fps > 0 ? "e.g. 0:content=walk,4:content=run" : "e.g. 0:content=walk,120:content=run";
     std::vector<LabelSegment> out;
-    for (const auto& entry : split(text, ',')) {
+    const std::vector<std::string> entries = split(text, ',');
+    for (const auto& entry : entries) {
         const auto colon = entry.find(':');
         LabelSegment seg;
         try {
             if (colon == std::string::npos) throw std::invalid_argument("");
+            const std::string time = trim(entry.substr(0, colon));
             size_t used = 0;
-            seg.start_frame = std::stoll(entry.substr(0, colon), &used);
-            if (used != trim(entry.substr(0, colon)).size() || seg.start_frame < 0) throw std::invalid_argument("");
+            if (fps > 0) {
+                const double seconds = std::stod(time, &used);
+                if (!(seconds >= 0 && seconds * fps < 1e15)) throw std::invalid_argument("");  // finite, and a frame llround can hold
+                seg.start_frame = std::llround(seconds * fps);
+            } else {
+                seg.start_frame = std::stoll(time, &used);
+            }
+            if (used != time.size() || seg.start_frame < 0) throw std::invalid_argument("");
         } catch (const std::exception&) {
-            throw std::invalid_argument("schedule entry '" + entry + "': expected FRAME:field=value[;field=value], e.g. 0:content=walk");
+            throw std::invalid_argument("label schedule entry '" + entry + "': expected " + unit + ":field=value[;field=value], " + example);
         }
         for (const auto& kv : split(entry.substr(colon + 1), ';')) {
             const auto eq = kv.find('=');
-            if (eq == std::string::npos || trim(kv.substr(0, eq)).empty())
-                throw std::invalid_argument("schedule entry '" + entry + "': label '" + kv + "' is not field=value");
+            if (eq == std::string::npos || trim(kv.substr(0, eq)).empty() || trim(kv.substr(eq + 1)).empty())
+                throw std::invalid_argument("label schedule entry '" + entry + "': '" + kv + "' is not field=value (" + example + ")");
             seg.labels[trim(kv.substr(0, eq))] = trim(kv.substr(eq + 1));
         }
+        if (seg.labels.empty())
+            throw std::invalid_argument("label schedule entry '" + entry + "': no labels (" + example + ")");
         out.push_back(seg);
     }
-    if (out.empty()) throw std::invalid_argument("empty label schedule; expected e.g. 0:content=walk,120:content=run");
-    std::stable_sort(out.begin(), out.end(), [](const LabelSegment& a, const LabelSegment& b) { return a.start_frame < b.start_frame; });
-    if (out[0].start_frame != 0) throw std::invalid_argument("the label schedule must start at frame 0 (its first entry is at " +
-                                                             std::to_string(out[0].start_frame) + ")");
-    for (size_t i = 1; i < out.size(); ++i)
-        if (out[i].start_frame == out[i - 1].start_frame)
-            throw std::invalid_argument("the label schedule has two entries at frame " + std::to_string(out[i].start_frame));
+    check_schedule_order(out, frames, fps, &entries);
     return out;
+}
+
+void check_label_schedule(const std::vector<LabelSegment>& schedule, int64_t frames) {
+    check_schedule_order(schedule, frames, 0, nullptr);
 }
 
 ControlResult sample_controlled(MotionModel& model, const ControlConfig& config, const SampleProgress& progress,
@@ -269,6 +314,7 @@ ControlResult sample_controlled(MotionModel& model, const ControlConfig& config,
     if (K > 0 && config.key_frames.back() >= F)
         throw std::invalid_argument("keyframes: frame " + std::to_string(config.key_frames.back()) + " is past the motion's " +
                                     std::to_string(F) + " frames");
+    if (!config.schedule.empty()) check_label_schedule(config.schedule, F);
     for (const auto& seg : config.schedule)
         for (const auto& [field, value] : seg.labels) meta.label_id(field, value);  // unknown labels fail before any work
 

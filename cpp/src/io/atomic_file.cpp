@@ -36,6 +36,17 @@ void AtomicFile::write(const char* data, std::size_t n) {
     }
 }
 
+void AtomicFile::write_at(unsigned long long offset, const char* data, std::size_t n) {
+    while (n > 0) {
+        const ssize_t w = ::pwrite(fd_, data, n, static_cast<off_t>(offset));
+        if (w < 0 && errno == EINTR) continue;
+        if (w <= 0) fail("write failed");
+        data += w;
+        offset += static_cast<unsigned long long>(w);
+        n -= static_cast<std::size_t>(w);
+    }
+}
+
 void AtomicFile::commit() {
     if (::fsync(fd_) != 0) fail("fsync failed");
     const int fd = fd_;

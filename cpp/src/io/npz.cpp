@@ -3,15 +3,14 @@
 
 #include "vmdm/io/atomic_file.h"
 
-#include <fcntl.h>
 #include <sys/stat.h>
-#include <unistd.h>
-#include <zlib.h>
+#include <zip.h>
 
 #include <algorithm>
-#include <atomic>
 #include <cerrno>
 #include <cmath>
+#include <cstdio>
+#include <exception>
 #include <functional>
 #include <fstream>
 #include <limits>
@@ -340,7 +339,17 @@ std::string npy_header(const NpyArray& a, size_t* unicode_width) {
 
 }  // namespace
 
-std::string npy_to_bytes(const NpyArray& a) {
+namespace {
+
+// An array's .npy form in two parts, so an archive writer can stream it without copying the data:
+// the header, then `data` (the array's own bytes, or its strings as UTF-32 in `*unicode_data`).
+struct NpyEncoding {
+    std::string header;
+    const char* data = nullptr;
+    uint64_t data_size = 0;
+};
+
+NpyEncoding npy_encode(const NpyArray& a, std::string* unicode_data) {
     if (a.dtype != DType::Unicode && static_cast<int64_t>(a.bytes.size()) != a.size() * static_cast<int64_t>(dtype_itemsize(a.dtype)))
         throw std::invalid_argument("npy: array of shape " + a.shape_string() + " and dtype " + dtype_name(a.dtype) +
                                     " holds " + std::to_string(a.bytes.size()) + " bytes");
@@ -348,18 +357,36 @@ std::string npy_to_bytes(const NpyArray& a) {
         throw std::invalid_argument("npy: string array of shape " + a.shape_string() + " holds " +
                                     std::to_string(a.strings.size()) + " strings");
     size_t width = 0;
-    std::string out = npy_header(a, &width);
+    NpyEncoding out;
+    out.header = npy_header(a, &width);
     if (a.dtype != DType::Unicode) {
-        out.append(reinterpret_cast<const char*>(a.bytes.data()), a.bytes.size());
+        out.data = reinterpret_cast<const char*>(a.bytes.data());
+        out.data_size = a.bytes.size();
         return out;
     }
-    out.reserve(out.size() + a.strings.size() * width * 4);
+    std::string& u32 = *unicode_data;
+    u32.clear();
+    u32.reserve(a.strings.size() * width * 4);
     for (const auto& s : a.strings) {
         auto u = utf8_to_utf32(s);
         u.resize(width, U'\0');
         for (char32_t cp : u)
-            for (int k = 0; k < 4; ++k) out.push_back(static_cast<char>((cp >> (8 * k)) & 0xFF));
+            for (int k = 0; k < 4; ++k) u32.push_back(static_cast<char>((cp >> (8 * k)) & 0xFF));
     }
+    out.data = u32.data();
+    out.data_size = u32.size();
+    return out;
+}
+
+}  // namespace
+
+std::string npy_to_bytes(const NpyArray& a) {
+    std::string unicode_data;
+    const NpyEncoding e = npy_encode(a, &unicode_data);
+    std::string out;
+    out.reserve(e.header.size() + e.data_size);
+    out += e.header;
+    out.append(e.data, e.data_size);
     return out;
 }
 
@@ -670,180 +697,122 @@ NpyArray npy_from_bytes(const std::string& bytes, const std::string& file, const
 }
 
 // ---------------------------------------------------------------------------------------------
-// Files
+// Files: the zip container is libzip's; only the limits, the names and the .npy layer are ours.
 // ---------------------------------------------------------------------------------------------
 
 namespace {
 
-using Sink = std::function<void(const char*, size_t)>;
-
-// --- little-endian field writers ---
-void put16(std::string& s, uint32_t v) { s.push_back(char(v & 0xFF)); s.push_back(char((v >> 8) & 0xFF)); }
-void put32(std::string& s, uint32_t v) { put16(s, v & 0xFFFF); put16(s, v >> 16); }
-void put64(std::string& s, uint64_t v) { put32(s, static_cast<uint32_t>(v)); put32(s, static_cast<uint32_t>(v >> 32)); }
-
-uint32_t crc32_of(const std::string& data) {
-    uLong crc = crc32(0L, Z_NULL, 0);
-    const auto* p = reinterpret_cast<const Bytef*>(data.data());
-    size_t left = data.size();
-    while (left > 0) {  // zlib takes uInt lengths
-        uInt chunk = static_cast<uInt>(std::min<size_t>(left, 1u << 30));
-        crc = crc32(crc, p, chunk);
-        p += chunk;
-        left -= chunk;
+// A libzip error in the reader's words, with libzip's own text (and errno's) in parentheses.
+std::string zip_error_phrase(zip_error_t* error) {
+    const int code = zip_error_code_zip(error);
+    const std::string detail = std::string(" (libzip: ") + zip_error_strerror(error) + ")";
+    switch (code) {
+        case ZIP_ER_CRC: return "CRC-32 mismatch: the file is corrupt" + detail;
+        case ZIP_ER_NOZIP: return "not an .npz (zip) archive: no end-of-central-directory record (truncated, or not a zip)" + detail;
+        case ZIP_ER_EOF: return "unexpected end of file (truncated archive?)" + detail;
+        case ZIP_ER_READ: case ZIP_ER_SEEK: return "cannot read the file" + detail;
+        case ZIP_ER_INCONS: return "the archive is inconsistent (corrupt or truncated)" + detail;
+        case ZIP_ER_ZLIB: case ZIP_ER_COMPRESSED_DATA: return "deflate data is corrupt" + detail;
+        default: return std::string(zip_error_strerror(error));
     }
-    return static_cast<uint32_t>(crc);
 }
 
-std::string deflate_raw(const std::string& data, const std::string& name) {
-    z_stream zs{};
-    if (deflateInit2(&zs, Z_DEFAULT_COMPRESSION, Z_DEFLATED, -MAX_WBITS, 8, Z_DEFAULT_STRATEGY) != Z_OK)
-        throw std::runtime_error("npz: deflateInit2 failed for " + name);
-    std::string out;
-    out.resize(deflateBound(&zs, data.size()) + 64);
-    zs.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(data.data()));
-    zs.next_out = reinterpret_cast<Bytef*>(&out[0]);
-    size_t in_left = data.size(), out_left = out.size();
-    int rc;
-    do {  // feed in chunks that fit zlib's uInt counters
-        uInt in_chunk = static_cast<uInt>(std::min<size_t>(in_left, 1u << 30));
-        uInt out_chunk = static_cast<uInt>(std::min<size_t>(out_left, 1u << 30));
-        zs.avail_in = in_chunk;
-        zs.avail_out = out_chunk;
-        rc = deflate(&zs, in_left == in_chunk ? Z_FINISH : Z_NO_FLUSH);
-        in_left -= in_chunk - zs.avail_in;
-        out_left -= out_chunk - zs.avail_out;
-    } while (rc == Z_OK || (rc == Z_BUF_ERROR && out_left > 0));
-    deflateEnd(&zs);
-    if (rc != Z_STREAM_END) throw std::runtime_error("npz: deflate failed for " + name);
-    out.resize(out.size() - out_left);
-    return out;
-}
-
-// Writes a zip archive entry by entry; the central directory at the end.
-class ZipWriter {
-public:
-    ZipWriter(Sink sink, uint64_t zip64_threshold) : sink_(std::move(sink)), limit_(zip64_threshold) {}
-
-    void add(const std::string& name, const std::string& data, bool compress) {
-        Entry e;
-        e.name = name;
-        e.crc = crc32_of(data);
-        e.usize = data.size();
-        e.offset = pos_;
-        e.method = compress ? 8 : 0;
-        std::string packed;
-        if (compress) packed = deflate_raw(data, name);
-        const std::string& payload = compress ? packed : data;
-        e.csize = payload.size();
-        e.zip64 = e.usize >= limit_ || e.csize >= limit_ || e.offset >= limit_;
-        e.utf8 = std::any_of(name.begin(), name.end(), [](char c) { return static_cast<unsigned char>(c) >= 0x80; });
-
-        std::string h;
-        put32(h, 0x04034b50);
-        put16(h, e.zip64 ? 45 : 20);             // version needed: 4.5 for ZIP64, 2.0 for deflate
-        put16(h, e.utf8 ? 0x0800 : 0);           // bit 11: UTF-8 name
-        put16(h, e.method);
-        put16(h, 0);                             // time 00:00:00
-        put16(h, 0x21);                          // date 1980-01-01: fixed, so output is reproducible
-        put32(h, e.crc);
-        put32(h, e.zip64 ? 0xFFFFFFFFu : static_cast<uint32_t>(e.csize));
-        put32(h, e.zip64 ? 0xFFFFFFFFu : static_cast<uint32_t>(e.usize));
-        put16(h, static_cast<uint32_t>(name.size()));
-        put16(h, e.zip64 ? 20 : 0);
-        h += name;
-        if (e.zip64) {
-            put16(h, 0x0001);
-            put16(h, 16);
-            put64(h, e.usize);
-            put64(h, e.csize);
-        }
-        emit(h);
-        emit(payload);
-        entries_.push_back(std::move(e));
-    }
-
-    void finish() {
-        uint64_t cd_offset = pos_;
-        for (const auto& e : entries_) {
-            std::string c;
-            put32(c, 0x02014b50);
-            put16(c, (3 << 8) | 45);             // made by: Unix, spec 4.5
-            put16(c, e.zip64 ? 45 : 20);
-            put16(c, e.utf8 ? 0x0800 : 0);
-            put16(c, e.method);
-            put16(c, 0);
-            put16(c, 0x21);
-            put32(c, e.crc);
-            put32(c, e.zip64 ? 0xFFFFFFFFu : static_cast<uint32_t>(e.csize));
-            put32(c, e.zip64 ? 0xFFFFFFFFu : static_cast<uint32_t>(e.usize));
-            put16(c, static_cast<uint32_t>(e.name.size()));
-            put16(c, e.zip64 ? 28 : 0);
-            put16(c, 0);                         // comment
-            put16(c, 0);                         // disk
-            put16(c, 0);                         // internal attributes
-            put32(c, 0644u << 16);               // external: Unix mode rw-r--r--
-            put32(c, e.zip64 ? 0xFFFFFFFFu : static_cast<uint32_t>(e.offset));
-            c += e.name;
-            if (e.zip64) {
-                put16(c, 0x0001);
-                put16(c, 24);
-                put64(c, e.usize);
-                put64(c, e.csize);
-                put64(c, e.offset);
-            }
-            emit(c);
-        }
-        uint64_t cd_size = pos_ - cd_offset;
-        uint64_t n = entries_.size();
-        bool zip64 = n >= 0xFFFF || cd_offset >= limit_ || cd_size >= limit_ ||
-                     std::any_of(entries_.begin(), entries_.end(), [](const Entry& e) { return e.zip64; });
-        std::string t;
-        if (zip64) {
-            uint64_t z_offset = pos_;
-            put32(t, 0x06064b50);                // ZIP64 end of central directory record
-            put64(t, 44);
-            put16(t, (3 << 8) | 45);
-            put16(t, 45);
-            put32(t, 0);
-            put32(t, 0);
-            put64(t, n);
-            put64(t, n);
-            put64(t, cd_size);
-            put64(t, cd_offset);
-            put32(t, 0x07064b50);                // its locator
-            put32(t, 0);
-            put64(t, z_offset);
-            put32(t, 1);
-        }
-        put32(t, 0x06054b50);
-        put16(t, 0);
-        put16(t, 0);
-        put16(t, zip64 ? 0xFFFF : static_cast<uint32_t>(n));
-        put16(t, zip64 ? 0xFFFF : static_cast<uint32_t>(n));
-        put32(t, zip64 ? 0xFFFFFFFFu : static_cast<uint32_t>(cd_size));
-        put32(t, zip64 ? 0xFFFFFFFFu : static_cast<uint32_t>(cd_offset));
-        put16(t, 0);
-        emit(t);
-    }
-
-private:
-    struct Entry {
-        std::string name;
-        uint32_t crc = 0;
-        uint64_t usize = 0, csize = 0, offset = 0;
-        uint32_t method = 0;
-        bool zip64 = false, utf8 = false;
-    };
-    void emit(const std::string& s) {
-        sink_(s.data(), s.size());
-        pos_ += s.size();
-    }
-    Sink sink_;
-    uint64_t limit_;
-    uint64_t pos_ = 0;
-    std::vector<Entry> entries_;
+struct ZipDiscard {
+    void operator()(zip_t* za) const { zip_discard(za); }
 };
+using ZipArchive = std::unique_ptr<zip_t, ZipDiscard>;
+
+// --- writing ---
+
+// Where an archive's bytes go. libzip writes each local header twice (before the data, then again
+// with its size and CRC), so the output takes positioned writes.
+struct ArchiveOutput {
+    std::function<void(uint64_t offset, const char* data, size_t n)> write_at;
+    uint64_t position = 0, end = 0;
+    std::exception_ptr failure;   // what the output threw (a full disk), rethrown after zip_close
+    zip_error_t error{};
+};
+
+// libzip's callback for the output: a new, write-only archive.
+zip_int64_t archive_output_callback(void* user, void* data, zip_uint64_t len, zip_source_cmd_t cmd) {
+    auto* out = static_cast<ArchiveOutput*>(user);
+    switch (cmd) {
+        case ZIP_SOURCE_SUPPORTS: return ZIP_SOURCE_SUPPORTS_WRITABLE;
+        case ZIP_SOURCE_STAT:   // no previous archive to update: zip_open starts an empty one
+            zip_error_set(&out->error, ZIP_ER_READ, ENOENT);
+            return -1;
+        case ZIP_SOURCE_ERROR: return zip_error_to_data(&out->error, data, len);
+        case ZIP_SOURCE_BEGIN_WRITE: out->position = out->end = 0; return 0;
+        case ZIP_SOURCE_WRITE:
+            try {
+                out->write_at(out->position, static_cast<const char*>(data), static_cast<size_t>(len));
+            } catch (...) {
+                out->failure = std::current_exception();
+                zip_error_set(&out->error, ZIP_ER_WRITE, errno);
+                return -1;
+            }
+            out->position += len;
+            out->end = std::max(out->end, out->position);
+            return static_cast<zip_int64_t>(len);
+        case ZIP_SOURCE_SEEK_WRITE: {
+            const zip_int64_t to = zip_source_seek_compute_offset(out->position, out->end, data, len, &out->error);
+            if (to < 0) return -1;
+            out->position = static_cast<uint64_t>(to);
+            return 0;
+        }
+        case ZIP_SOURCE_TELL_WRITE: return static_cast<zip_int64_t>(out->position);
+        case ZIP_SOURCE_COMMIT_WRITE: case ZIP_SOURCE_ROLLBACK_WRITE: case ZIP_SOURCE_REMOVE:
+        case ZIP_SOURCE_CLOSE: case ZIP_SOURCE_FREE: return 0;   // the caller commits or drops the output
+        default: zip_error_set(&out->error, ZIP_ER_OPNOTSUPP, 0); return -1;
+    }
+}
+
+// One entry's .npy bytes served to libzip as it writes: the header, then the array's own bytes
+// (strings converted to UTF-32 here), so a numeric entry is never copied.
+struct EntrySource {
+    explicit EntrySource(const NpyArray& a) { encoded = npy_encode(a, &unicode_data); }
+    NpyEncoding encoded;
+    std::string unicode_data;
+    uint64_t position = 0;
+    zip_error_t error{};
+
+    uint64_t size() const { return encoded.header.size() + encoded.data_size; }
+    size_t read(char* dst, size_t n) {
+        size_t done = 0;
+        const uint64_t header = encoded.header.size();
+        if (position < header) {
+            done = static_cast<size_t>(std::min<uint64_t>(n, header - position));
+            std::memcpy(dst, encoded.header.data() + position, done);
+            position += done;
+        }
+        const uint64_t at = position - header;
+        const size_t more = static_cast<size_t>(std::min<uint64_t>(n - done, encoded.data_size - at));
+        if (more > 0) std::memcpy(dst + done, encoded.data + at, more);
+        position += more;
+        return done + more;
+    }
+};
+
+zip_int64_t entry_source_callback(void* user, void* data, zip_uint64_t len, zip_source_cmd_t cmd) {
+    auto* e = static_cast<EntrySource*>(user);
+    switch (cmd) {
+        case ZIP_SOURCE_SUPPORTS:
+            return zip_source_make_command_bitmap(ZIP_SOURCE_OPEN, ZIP_SOURCE_READ, ZIP_SOURCE_CLOSE, ZIP_SOURCE_STAT,
+                                                  ZIP_SOURCE_ERROR, ZIP_SOURCE_FREE, -1);
+        case ZIP_SOURCE_OPEN: e->position = 0; return 0;
+        case ZIP_SOURCE_READ: return static_cast<zip_int64_t>(e->read(static_cast<char*>(data), static_cast<size_t>(len)));
+        case ZIP_SOURCE_STAT: {
+            auto* st = ZIP_SOURCE_GET_ARGS(zip_stat_t, data, len, &e->error);
+            if (!st) return -1;
+            st->size = e->size();
+            st->valid |= ZIP_STAT_SIZE;
+            return sizeof(*st);
+        }
+        case ZIP_SOURCE_ERROR: return zip_error_to_data(&e->error, data, len);
+        case ZIP_SOURCE_CLOSE: case ZIP_SOURCE_FREE: return 0;   // owned by write_archive
+        default: zip_error_set(&e->error, ZIP_ER_OPNOTSUPP, 0); return -1;
+    }
+}
 
 // Entry names become file names when an archive is unpacked (unzip, numpy users' scripts), so they
 // must be plain names: nothing that could climb out of the folder or name another one.
@@ -864,38 +833,92 @@ void check_member_name(const std::string& name) {
                                     "names (no '/', '\\', ':', '..' or control characters)");
 }
 
-void write_archive(const NpzFile& file, const NpzWriteOptions& options, uint64_t zip64_threshold, Sink sink) {
+// Writes the archive through `write_at`, entry by entry (memory: the headers and string arrays,
+// never a copy of the numeric data). Throws std::invalid_argument for a bad name or array, what
+// `write_at` threw, or std::runtime_error for a libzip failure.
+void write_archive(const NpzFile& file, const NpzWriteOptions& options,
+                   const std::function<void(uint64_t, const char*, size_t)>& write_at) {
     for (const auto& name : file.names()) check_member_name(name);  // before anything is written
-    ZipWriter zip(std::move(sink), zip64_threshold);
-    for (const auto& name : file.names()) zip.add(name + ".npy", npy_to_bytes(file.at(name)), options.compress);
-    zip.finish();
+    if (file.names().empty()) {
+        // libzip does not write archives without entries; numpy does: an end record alone
+        static const char kEmptyZip[22] = {'P', 'K', 5, 6};
+        write_at(0, kEmptyZip, sizeof(kEmptyZip));
+        return;
+    }
+    std::vector<std::unique_ptr<EntrySource>> entries;  // outlive the archive, which reads them in zip_close
+    for (const auto& name : file.names()) entries.push_back(std::make_unique<EntrySource>(file.at(name)));
+
+    ArchiveOutput out;
+    out.write_at = write_at;
+    zip_error_t error;
+    zip_error_init(&error);
+    zip_source_t* sink = zip_source_function_create(archive_output_callback, &out, &error);
+    ZipArchive za(sink ? zip_open_from_source(sink, ZIP_CREATE | ZIP_TRUNCATE, &error) : nullptr);
+    if (!za) {
+        if (sink) zip_source_free(sink);
+        const std::string why = zip_error_strerror(&error);
+        zip_error_fini(&error);
+        throw std::runtime_error("npz: cannot start the archive (" + why + ")");
+    }
+    zip_error_fini(&error);
+    auto fail = [&](const std::string& what) {
+        throw std::runtime_error("npz: " + what + " (" + zip_strerror(za.get()) + ")");
+    };
+    for (size_t i = 0; i < entries.size(); ++i) {
+        const std::string member = file.names()[i] + ".npy";
+        zip_source_t* src = zip_source_function(za.get(), entry_source_callback, entries[i].get());
+        if (!src) fail("cannot add entry '" + member + "'");
+        const zip_int64_t index = zip_file_add(za.get(), member.c_str(), src, ZIP_FL_ENC_UTF_8);
+        if (index < 0) {
+            zip_source_free(src);
+            fail("cannot add entry '" + member + "'");
+        }
+        const auto at = static_cast<zip_uint64_t>(index);
+        // deflate at zlib's default level 6, as numpy.savez_compressed (libzip's own default is 9: slower)
+        if (zip_set_file_compression(za.get(), at, options.compress ? ZIP_CM_DEFLATE : ZIP_CM_STORE, 6) != 0 ||
+            zip_file_set_dostime(za.get(), at, 0, 0x21, 0) != 0 ||   // 1980-01-01 00:00: output is reproducible
+            zip_file_set_external_attributes(za.get(), at, 0, ZIP_OPSYS_UNIX, 0100644u << 16) != 0)
+            fail("cannot set the attributes of entry '" + member + "'");
+    }
+    if (zip_close(za.get()) != 0) {
+        if (out.failure) std::rethrow_exception(out.failure);
+        fail("cannot write the archive");
+    }
+    za.release();  // zip_close freed it
 }
 
 // --- reading ---
 
 struct ZipEntry {
     std::string name;
-    uint32_t flags = 0, method = 0, crc = 0;
-    uint64_t csize = 0, usize = 0, offset = 0;
+    zip_uint64_t index = 0;
+    uint16_t method = 0;
+    bool encrypted = false;
+    uint64_t csize = 0, usize = 0;
 };
-
-uint16_t get16(const uint8_t* p) { return static_cast<uint16_t>(p[0] | (p[1] << 8)); }
-uint32_t get32(const uint8_t* p) { return static_cast<uint32_t>(get16(p)) | (static_cast<uint32_t>(get16(p + 2)) << 16); }
-uint64_t get64(const uint8_t* p) { return static_cast<uint64_t>(get32(p)) | (static_cast<uint64_t>(get32(p + 4)) << 32); }
 
 class ZipReader {
 public:
-    explicit ZipReader(const std::string& path) : path_(path), in_(path, std::ios::binary) {
-        if (!in_) throw NpzError(path, "", std::string("cannot open the file (") + std::strerror(errno) + ")");
-        in_.seekg(0, std::ios::end);
-        const std::streamoff end = in_.tellg();
-        if (end < 0) throw NpzError(path, "", "cannot read the file");
-        size_ = static_cast<uint64_t>(end);
-        read_directory();
+    explicit ZipReader(const std::string& path) : path_(path) {
+        std::FILE* f = std::fopen(path.c_str(), "rb");
+        struct stat st {};
+        if (!f || ::fstat(::fileno(f), &st) != 0 || !S_ISREG(st.st_mode)) {
+            const int err = !f ? errno : S_ISDIR(st.st_mode) ? EISDIR : errno;
+            if (f) std::fclose(f);
+            throw NpzError(path, "", std::string("cannot open the file (") + std::strerror(err) + ")");
+        }
+        size_ = static_cast<uint64_t>(st.st_size);
+        zip_error_t error;
+        zip_error_init(&error);
+        zip_source_t* src = size_ >= 22 ? zip_source_filep_create(f, 0, -1, &error) : nullptr;
+        if (!src) std::fclose(f);
+        open(src, &error);
     }
     // An archive in memory; `name` stands for the file in messages. `bytes` must outlive the reader.
-    ZipReader(const std::string& name, const std::string& bytes) : path_(name), mem_(&bytes), size_(bytes.size()) {
-        read_directory();
+    ZipReader(const std::string& name, const std::string& bytes) : path_(name), size_(bytes.size()) {
+        zip_error_t error;
+        zip_error_init(&error);
+        open(size_ >= 22 ? zip_source_buffer_create(bytes.data(), bytes.size(), 0, &error) : nullptr, &error);
     }
 
     uint64_t archive_size() const { return size_; }
@@ -904,183 +927,93 @@ public:
 
     // The uncompressed bytes of an entry; `limit` stops early (no CRC check then) for header peeks.
     std::string data(const ZipEntry& e, uint64_t limit = std::numeric_limits<uint64_t>::max()) {
-        if (e.flags & 0x1) throw NpzError(path_, e.name, "entry is encrypted");
-        if (e.method != 0 && e.method != 8)
+        if (e.encrypted) throw NpzError(path_, e.name, "entry is encrypted");
+        if (e.method != ZIP_CM_STORE && e.method != ZIP_CM_DEFLATE)
             throw NpzError(path_, e.name, "compression method " + std::to_string(e.method) +
                                               " is not supported (stored and deflate only, as numpy writes)");
         if (limit >= e.usize) check_sizes(e);
-        uint8_t lh[30];
-        read_at(e.offset, lh, 30, e.name);
-        if (get32(lh) != 0x04034b50) throw NpzError(path_, e.name, "bad local file header (archive corrupt)");
-        uint64_t start = e.offset + 30 + get16(lh + 26) + get16(lh + 28);
-        if (start > size_ || e.csize > size_ - start)
-            throw NpzError(path_, e.name, "entry data runs past the end of the file (truncated archive?)");
-        if (e.method == 0 && e.csize != e.usize)
+        if (e.method == ZIP_CM_STORE && e.csize != e.usize)
             throw NpzError(path_, e.name, "stored entry with different compressed and uncompressed sizes");
-        uint64_t want = std::min(limit, e.usize);
-        if (e.method == 0) {
-            std::string out(static_cast<size_t>(want), '\0');
-            read_at(start, &out[0], want, e.name);
-            if (want == e.usize) check_crc(e, out);
-            return out;
+        zip_file_t* zf = zip_fopen_index(za_.get(), e.index, 0);
+        if (!zf) throw NpzError(path_, e.name, zip_error_phrase(zip_get_error(za_.get())));
+        auto fail = [&](const std::string& what) {
+            zip_fclose(zf);
+            throw NpzError(path_, e.name, what);
+        };
+        // Stored data cannot be longer than the file, so it is allocated at once; inflated output
+        // grows with the data actually produced (doubling, up to `want`), so a header that claims
+        // a large size for a small stream allocates little.
+        const uint64_t want = std::min(limit, e.usize);
+        if (e.method == ZIP_CM_STORE && want > size_) fail("entry data runs past the end of the file (truncated archive?)");
+        std::string out(e.method == ZIP_CM_STORE ? static_cast<size_t>(want) : 0, '\0');
+        uint64_t produced = 0;
+        while (produced < want) {
+            if (produced == out.size())
+                out.resize(static_cast<size_t>(std::min<uint64_t>(want, std::max<uint64_t>(uint64_t{1} << 16, 2 * out.size()))));
+            const zip_int64_t n = zip_fread(zf, &out[produced], out.size() - produced);
+            if (n < 0) fail(zip_error_phrase(zip_file_get_error(zf)));
+            if (n == 0) fail("the data is shorter than the recorded size (archive corrupt)");
+            produced += static_cast<uint64_t>(n);
         }
-        uint64_t read_len = limit < e.usize ? std::min<uint64_t>(e.csize, limit + 65536) : e.csize;
-        std::string packed(static_cast<size_t>(read_len), '\0');
-        read_at(start, &packed[0], read_len, e.name);
-        std::string out = inflate_raw(packed, e, want);
-        if (want == e.usize) check_crc(e, out);
+        if (want == e.usize) {  // reading to the end makes libzip check the CRC and the size
+            char extra;
+            const zip_int64_t n = zip_fread(zf, &extra, 1);
+            if (n < 0) fail(zip_error_phrase(zip_file_get_error(zf)));
+            if (n > 0) fail("the data is longer than the recorded size (archive corrupt)");
+        }
+        zip_fclose(zf);
         return out;
     }
 
     // The per-entry size rules, checked before an entry is unpacked in full.
     void check_sizes(const ZipEntry& e) const {
-        if (e.method == 0 && e.csize != e.usize)
+        if (e.method == ZIP_CM_STORE && e.csize != e.usize)
             throw NpzError(path_, e.name, "stored entry with different compressed and uncompressed sizes");
         // deflate cannot expand data more than ~1032:1, so a larger claimed size is a corrupt or hostile header
-        if (e.method == 8 && e.usize > e.csize * 1032 + 1024)
+        if (e.method == ZIP_CM_DEFLATE && e.usize > e.csize * 1032 + 1024)
             throw NpzError(path_, e.name, "implausible uncompressed size " + std::to_string(e.usize));
-        if (e.method == 8 && e.usize > kNpzRatioAllowanceBytes && e.usize / kNpzMaxCompressionRatio > e.csize)
+        if (e.method == ZIP_CM_DEFLATE && e.usize > kNpzRatioAllowanceBytes && e.usize / kNpzMaxCompressionRatio > e.csize)
             throw NpzError(path_, e.name, "refusing a possible zip bomb: " + std::to_string(e.csize) + " compressed bytes claim to unpack to " +
                                               std::to_string(e.usize) + " (a ratio above " + std::to_string(kNpzMaxCompressionRatio) +
                                               ":1 for an entry over " + std::to_string(kNpzRatioAllowanceBytes >> 20) + " MiB)");
     }
 
 private:
-    void read_at(uint64_t offset, void* dst, uint64_t n, const std::string& entry) {
-        if (offset > size_ || n > size_ - offset)
-            throw NpzError(path_, entry, "unexpected end of file (truncated archive?)");
-        if (mem_) {
-            if (n > 0) std::memcpy(dst, mem_->data() + offset, static_cast<size_t>(n));
-            return;
+    // Opens the archive from `src` (null when the file is too short to hold an end record or the
+    // source could not be made) and reads the directory.
+    void open(zip_source_t* src, zip_error_t* error) {
+        if (size_ < 22) {
+            zip_error_fini(error);
+            throw NpzError(path_, "", "not an .npz (zip) archive: the file is only " + std::to_string(size_) + " bytes");
         }
-        in_.clear();
-        in_.seekg(static_cast<std::streamoff>(offset));
-        in_.read(static_cast<char*>(dst), static_cast<std::streamsize>(n));
-        if (static_cast<uint64_t>(in_.gcount()) != n) throw NpzError(path_, entry, "read failed");
-    }
-
-    void check_crc(const ZipEntry& e, const std::string& data) {
-        if (crc32_of(data) != e.crc) throw NpzError(path_, e.name, "CRC-32 mismatch (the file is corrupt)");
-    }
-
-    // Inflates up to `want` bytes. The output grows with the data actually produced (doubling, up
-    // to `want`), so a header that claims a large size for a small stream allocates little.
-    std::string inflate_raw(const std::string& packed, const ZipEntry& e, uint64_t want) {
-        std::string out;
-        size_t produced = 0;
-        z_stream zs{};
-        if (inflateInit2(&zs, -MAX_WBITS) != Z_OK) throw NpzError(path_, e.name, "inflateInit2 failed");
-        zs.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(packed.data()));
-        size_t in_left = packed.size();
-        bool prefix_only = want < e.usize;
-        auto fail = [&](const std::string& what) {
-            inflateEnd(&zs);
-            throw NpzError(path_, e.name, what);
-        };
-        while (true) {
-            if (produced == out.size() && out.size() < want) {
-                const uint64_t grown = std::max<uint64_t>(uint64_t{1} << 16, 2 * static_cast<uint64_t>(out.size()));
-                out.resize(static_cast<size_t>(std::min<uint64_t>(want, grown)));
-            }
-            size_t out_left = out.size() - produced;
-            zs.next_out = reinterpret_cast<Bytef*>(out.empty() ? nullptr : &out[produced]);
-            uInt in_chunk = static_cast<uInt>(std::min<size_t>(in_left, 1u << 30));
-            uInt out_chunk = static_cast<uInt>(std::min<size_t>(out_left, 1u << 30));
-            zs.avail_in = in_chunk;
-            zs.avail_out = out_chunk;
-            int rc = inflate(&zs, Z_NO_FLUSH);
-            in_left -= in_chunk - zs.avail_in;
-            produced += out_chunk - zs.avail_out;
-            const uint64_t missing = want - produced;
-            if (prefix_only && missing == 0 && (rc == Z_OK || rc == Z_BUF_ERROR || rc == Z_STREAM_END)) break;
-            if (rc == Z_STREAM_END) {
-                if (missing != 0) fail("deflate data is shorter than the recorded size (archive corrupt)");
-                break;
-            }
-            if (rc == Z_OK) continue;
-            if (rc == Z_BUF_ERROR) {  // no progress possible
-                if (missing == 0) fail("deflate data is longer than the recorded size (archive corrupt)");
-                if (produced < out.size() || in_left == 0) fail("deflate data ends early (truncated archive?)");
-                continue;  // the output buffer was full: it grows on the next round
-            }
-            fail(std::string("deflate data is corrupt (") + (zs.msg ? zs.msg : "zlib error") + ")");
+        if (src) za_.reset(zip_open_from_source(src, ZIP_RDONLY, error));
+        if (!za_) {
+            if (src) zip_source_free(src);
+            const std::string why = zip_error_phrase(error);
+            zip_error_fini(error);
+            throw NpzError(path_, "", why);
         }
-        inflateEnd(&zs);
-        return out;
-    }
-
-    void read_directory() {
-        // End of central directory: 22 bytes plus a comment of up to 65535 bytes at the end of the file.
-        if (size_ < 22) throw NpzError(path_, "", "not an .npz (zip) archive: the file is only " + std::to_string(size_) + " bytes");
-        uint64_t tail = std::min<uint64_t>(size_, 22 + 65535);
-        std::vector<uint8_t> buf(tail);
-        read_at(size_ - tail, buf.data(), tail, "");
-        int64_t at = -1;
-        for (int64_t i = static_cast<int64_t>(tail) - 22; i >= 0; --i)
-            if (get32(&buf[i]) == 0x06054b50) { at = i; break; }
-        if (at < 0) throw NpzError(path_, "", "not an .npz (zip) archive: no end-of-central-directory record (truncated, or not a zip)");
-        const uint8_t* eocd = &buf[at];
-        uint64_t eocd_pos = size_ - tail + at;
-        uint64_t n = get16(eocd + 10), cd_size = get32(eocd + 12), cd_offset = get32(eocd + 16);
-        if (n == 0xFFFF || cd_size == 0xFFFFFFFFu || cd_offset == 0xFFFFFFFFu) {
-            // ZIP64: the locator sits just before the classic record
-            if (eocd_pos < 20) throw NpzError(path_, "", "ZIP64 locator missing (archive corrupt)");
-            uint8_t loc[20];
-            read_at(eocd_pos - 20, loc, 20, "");
-            if (get32(loc) != 0x07064b50) throw NpzError(path_, "", "ZIP64 locator missing (archive corrupt)");
-            uint8_t z[56];
-            read_at(get64(loc + 8), z, 56, "");
-            if (get32(z) != 0x06064b50) throw NpzError(path_, "", "bad ZIP64 end-of-central-directory record");
-            n = get64(z + 32);
-            cd_size = get64(z + 40);
-            cd_offset = get64(z + 48);
-        }
-        if (cd_offset > size_ || cd_size > size_ - cd_offset)
-            throw NpzError(path_, "", "central directory lies outside the file (truncated archive?)");
-        if (n > cd_size / 46 + 1) throw NpzError(path_, "", "entry count does not fit the central directory (archive corrupt)");
-        std::vector<uint8_t> cd(static_cast<size_t>(cd_size));
-        read_at(cd_offset, cd.data(), cd_size, "");
-        size_t p = 0;
-        for (uint64_t i = 0; i < n; ++i) {
-            if (p + 46 > cd.size() || get32(&cd[p]) != 0x02014b50)
-                throw NpzError(path_, "", "bad central directory entry " + std::to_string(i) + " (archive corrupt)");
+        zip_error_fini(error);
+        const zip_int64_t n = zip_get_num_entries(za_.get(), 0);
+        for (zip_int64_t i = 0; i < n; ++i) {
+            zip_stat_t st;
+            if (zip_stat_index(za_.get(), static_cast<zip_uint64_t>(i), ZIP_FL_ENC_RAW, &st) != 0)
+                throw NpzError(path_, "", "bad central directory entry " + std::to_string(i) + ": " +
+                                              zip_error_phrase(zip_get_error(za_.get())));
             ZipEntry e;
-            e.flags = get16(&cd[p + 8]);
-            e.method = get16(&cd[p + 10]);
-            e.crc = get32(&cd[p + 16]);
-            e.csize = get32(&cd[p + 20]);
-            e.usize = get32(&cd[p + 24]);
-            size_t name_len = get16(&cd[p + 28]), extra_len = get16(&cd[p + 30]), comment_len = get16(&cd[p + 32]);
-            e.offset = get32(&cd[p + 42]);
-            if (p + 46 + name_len + extra_len + comment_len > cd.size())
-                throw NpzError(path_, "", "bad central directory entry " + std::to_string(i) + " (archive corrupt)");
-            e.name.assign(reinterpret_cast<const char*>(&cd[p + 46]), name_len);
-            // ZIP64 extra field: the 64-bit values of the fields saturated at 0xFFFFFFFF, in this order
-            const uint8_t* x = &cd[p + 46 + name_len];
-            for (size_t q = 0; q + 4 <= extra_len;) {
-                uint16_t id = get16(x + q), len = get16(x + q + 2);
-                if (q + 4 + len > extra_len) break;
-                if (id == 0x0001) {
-                    const uint8_t* v = x + q + 4;
-                    size_t k = 0;
-                    auto take = [&](uint64_t& field) {
-                        if (field == 0xFFFFFFFFu && k + 8 <= len) { field = get64(v + k); k += 8; }
-                    };
-                    take(e.usize);
-                    take(e.csize);
-                    take(e.offset);
-                }
-                q += 4 + len;
-            }
-            p += 46 + name_len + extra_len + comment_len;
+            e.index = static_cast<zip_uint64_t>(i);
+            e.name = (st.valid & ZIP_STAT_NAME) && st.name ? st.name : "";
+            e.method = st.comp_method;
+            e.encrypted = st.encryption_method != ZIP_EM_NONE;
+            e.csize = st.comp_size;
+            e.usize = st.size;
             entries_.push_back(std::move(e));
         }
     }
 
     std::string path_;
-    std::ifstream in_;
-    const std::string* mem_ = nullptr;  // the archive's bytes when reading from memory
     uint64_t size_ = 0;
+    ZipArchive za_;
     std::vector<ZipEntry> entries_;
 };
 
@@ -1111,17 +1044,20 @@ NpyArray read_npy(const std::string& path) {
 
 void write_npy(const std::string& path, const NpyArray& array) { write_file_atomic(path, npy_to_bytes(array)); }
 
-std::string npz_to_bytes(const NpzFile& file, const NpzWriteOptions& options, uint64_t zip64_threshold) {
+std::string npz_to_bytes(const NpzFile& file, const NpzWriteOptions& options) {
     std::string out;
-    write_archive(file, options, zip64_threshold, [&](const char* d, size_t n) { out.append(d, n); });
+    write_archive(file, options, [&](uint64_t offset, const char* d, size_t n) {
+        if (offset + n > out.size()) out.resize(offset + n);
+        std::memcpy(&out[offset], d, n);
+    });
     return out;
 }
 
 void write_npz(const std::string& path, const NpzFile& file, const NpzWriteOptions& options) {
     try {
         AtomicFile f(path);
-        // entries stream to disk one at a time: memory stays at one entry's bytes, not the archive's
-        write_archive(file, options, 0xFFFFFFFFull, [&](const char* d, size_t n) { f.write(d, n); });
+        // entries stream to disk one at a time: memory stays at the headers, not the archive's bytes
+        write_archive(file, options, [&](uint64_t offset, const char* d, size_t n) { f.write_at(offset, d, n); });
         f.commit();
     } catch (const NpzError&) {
         throw;

@@ -38,9 +38,16 @@ struct LabelSegment {
     int64_t start_frame = 0;
     std::map<std::string, std::string> labels;  // fields left out are unconditioned
 };
-// "0:content=walk,120:content=run;style=tired" -> segments (sorted; the first must start at 0).
-// Throws std::invalid_argument naming the bad entry.
-std::vector<LabelSegment> parse_label_schedule(const std::string& text);
+// A label schedule, "FRAME:field=value[;field=value],...", e.g. "0:content=walk,120:content=run;style=tired"
+// -> segments. The rules (the CLI's --schedule, Python and the Blender panel alike): entries in
+// strictly increasing order of frame, the first at frame 0, and, when `frames` > 0 (the motion's
+// length), each before the motion's end; every entry names at least one field=value. With `fps` > 0
+// the times are seconds (decimals allowed, as the Blender panel takes them), each rounded to the
+// nearest frame at `fps`. Blank entries are skipped. Throws std::invalid_argument quoting the entry
+// at fault and what was expected.
+std::vector<LabelSegment> parse_label_schedule(const std::string& text, int64_t frames = 0, double fps = 0);
+// The order and range rules above for a schedule made in code (`frames`: the motion's length).
+void check_label_schedule(const std::vector<LabelSegment>& schedule, int64_t frames);
 
 struct ControlConfig {
     SampleConfig sample;          // sampler, steps, guidance, seed, precision, smoothing; num = motions;

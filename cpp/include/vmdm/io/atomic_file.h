@@ -19,6 +19,8 @@ public:
     AtomicFile& operator=(const AtomicFile&) = delete;
 
     void write(const char* data, std::size_t n);  // appends through the open descriptor
+    // Writes at `offset` (for writers that go back to fill in a header: libzip's .npz writer).
+    void write_at(unsigned long long offset, const char* data, std::size_t n);
     // For writers that open files by name (LibTorch archives): write here, then commit().
     const std::string& temp_path() const { return tmp_; }
     void commit();

@@ -7,12 +7,14 @@
 // and unicode strings '<U{n}' (UTF-32 on disk, UTF-8 in memory). Byte strings '|S{n}' are read
 // as strings too. Fortran-ordered arrays are read and turned into C order.
 //
-// .npz: a zip archive of "<name>.npy" entries, as numpy.savez / savez_compressed write it. Entries
-// stored or deflate-compressed are read, ZIP64 included (numpy always writes ZIP64 local headers).
-// Writing stores entries uncompressed by default (or deflates them with `compress`), with correct
-// CRC-32 checksums, ZIP64 records when an entry or offset reaches 4 GiB, and atomically: the
-// archive goes to a temporary file beside `path` which is renamed over it, so readers never see
-// a partial file and a failed write leaves an existing file untouched.
+// .npz: a zip archive of "<name>.npy" entries, as numpy.savez / savez_compressed write it. The zip
+// container is libzip's (reading, writing, CRC-32, deflate, ZIP64); the .npy layer, the limits
+// below and the member-name rules are ours. Entries stored or deflate-compressed are read, ZIP64
+// included (numpy always writes ZIP64 local headers). Writing stores entries uncompressed by
+// default (or deflates them with `compress`, zlib level 6 as numpy), with ZIP64 records where
+// libzip needs them (an entry or offset reaching 4 GiB), and atomically: the archive streams to a
+// temporary file beside `path` (vmdm/io/atomic_file.h: fsync, rename) which is renamed over it, so
+// readers never see a partial file and a failed write leaves an existing file untouched.
 //
 // Entries numpy can hold but vMDM cannot read (object arrays, which need pickle; structured or
 // complex dtypes; zip members that are not .npy) do not stop the archive from opening: they are
@@ -199,10 +201,8 @@ NpzFile read_npz_bytes(const std::string& bytes, const std::string& name = "<npz
 std::vector<NpzEntryInfo> list_npz_bytes(const std::string& bytes, const std::string& name = "<npz>");
 // Atomic write of every entry of `file` as "<name>.npy". Throws NpzError when the file cannot be written.
 void write_npz(const std::string& path, const NpzFile& file, const NpzWriteOptions& options = {});
-// Same layout as bytes in memory (used by write_npz and the tests). Entries and offsets at or above
-// `zip64_threshold` get ZIP64 records (4 GiB - 1 in real files; tests lower it to exercise ZIP64).
-std::string npz_to_bytes(const NpzFile& file, const NpzWriteOptions& options = {},
-                         uint64_t zip64_threshold = 0xFFFFFFFFull);
+// The same archive as bytes in memory (the tests and the fuzz target).
+std::string npz_to_bytes(const NpzFile& file, const NpzWriteOptions& options = {});
 
 // Writes `bytes` to `path` through a temporary file in the same folder and a rename (atomic on
 // POSIX). Throws std::runtime_error naming the path when any step fails.
