@@ -176,6 +176,49 @@ TEST(Sampler, InpaintingFeedsTheKnownValuesToTheDenoiser) {
     EXPECT_GT((free.select(1, 0) - known.select(1, 0)).abs().max().item<double>(), 0.1);
 }
 
+TEST(Sampler, InpaintedKnownValuesCarryTheNoiseOfTheirStep) {
+    // The test above would pass with the known values pasted in clean (the last steps, at almost no
+    // noise, pull the result there anyway). What the denoiser must see at step t is the known part
+    // noised to t: x_t = sqrt(ab_t) known + sqrt(1 - ab_t) eps, so (x_t - sqrt(ab_t) known) / sqrt(1 - ab_t)
+    // is standard normal, per channel, at every intermediate step. A clean paste gives a residual
+    // of the sign of `known` (mean ~1.5 here, spread far below 1).
+    CosineSchedule s(1000);
+    at::manual_seed(4);
+    const int64_t B = 16;
+    auto known_frame = at::tensor({3.0, -3.0, 1.5}, at::kDouble);
+    auto known = at::zeros({B, 8, 3});
+    known.select(1, 0).copy_(known_frame.to(at::kFloat).expand({B, 3}));
+    auto mask = at::zeros({B, 8, 3});
+    mask.select(1, 0).fill_(1.0);
+    std::vector<at::Tensor> residuals;  // (B, 3) per denoiser call at an intermediate noise level
+    DenoiseFn recording = [&](const at::Tensor& xt, const at::Tensor& t) {
+        const double ab = s.alpha_bar()[t[0].item<int64_t>()];
+        if (ab > 0.05 && ab < 0.95)
+            residuals.push_back((xt.select(1, 0).to(at::kDouble) - std::sqrt(ab) * known_frame) / std::sqrt(1 - ab));
+        auto ab_t = s.alpha_bar_at(t, xt);
+        return (xt.select(1, 0) / at::sqrt(ab_t.select(1, 0))).unsqueeze(1).expand_as(xt).contiguous();  // x0 objective
+    };
+    for (const char* name : {"ddpm", "ddim"}) {
+        for (int64_t resample : {1, 3}) {
+            residuals.clear();
+            SampleConfig c;
+            c.sampler = name;
+            c.steps = 25;
+            c.inpaint_resample = resample;
+            run_reverse_process(s, Objective::X0, recording, {B, 8, 3}, c, at::TensorOptions().dtype(at::kFloat), {}, nullptr,
+                                known, mask);
+            ASSERT_GE(residuals.size(), 10u) << name;
+            auto r = at::cat(residuals, 0);  // (calls x B, 3)
+            for (int64_t ch = 0; ch < 3; ++ch) {
+                const double mean = r.select(1, ch).mean().item<double>(), sd = r.select(1, ch).std().item<double>();
+                EXPECT_LT(std::abs(mean), 0.3) << name << " resample " << resample << " channel " << ch;
+                EXPECT_GT(sd, 0.8) << name << " resample " << resample << " channel " << ch;
+                EXPECT_LT(sd, 1.2) << name << " resample " << resample << " channel " << ch;
+            }
+        }
+    }
+}
+
 TEST(Sampler, DdimEtaOneMatchesDdpmOnGaussianMixture) {
     // Data: 0.3 N(-2, 0.25^2) + 0.7 N(1.5, 0.5^2); the exact posterior-mean denoiser in closed form.
     CosineSchedule s(1000);

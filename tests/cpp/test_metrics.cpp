@@ -344,6 +344,44 @@ TEST(Evaluator, TrainsSavesAndLoadsOnRealWindows) {
     fs::remove_all(dir);
 }
 
+namespace {
+// n rows whose sample mean is exactly `mean` and whose sample covariance (1/(n-1), as fid() takes
+// it) is exactly sd^2 I: a Gaussian draw, whitened by its own statistics, then scaled and shifted.
+at::Tensor exact_isotropic(int64_t n, const at::Tensor& mean, double sd, uint64_t seed) {
+    auto x = gaussian(n, at::zeros_like(mean), at::eye(mean.size(0), at::kDouble), seed);
+    x = x - x.mean(0, true);
+    auto l = at::linalg_cholesky(sample_cov(x));            // cov = L L^T
+    auto white = at::linalg_solve_triangular(l, x.transpose(0, 1), /*upper=*/false).transpose(0, 1);
+    return mean + sd * white;
+}
+}  // namespace
+
+TEST(Evaluate, ReportFidIsTheFrechetDistanceOfKnownGaussians) {
+    // score_set gives the report's "fid" (model and real columns). On features with known statistics
+    // it must be the closed form |mu1 - mu2|^2 + tr(S1 + S2 - 2 (S1 S2)^1/2), which for isotropic
+    // S = s^2 I is |mu1 - mu2|^2 + d (s1 - s2)^2; and ~0 for a set against itself.
+    const int64_t n = 400, d = 6;
+    EvalConfig c;
+    c.kid_subsets = 2;
+    c.kid_subset_size = 50;
+    c.diversity_size = 50;
+    auto mu1 = at::tensor({0.0, 1.0, -2.0, 0.5, 0.0, 3.0}, at::kDouble);
+    auto mu2 = at::tensor({1.0, 1.0, 0.0, 0.5, -1.0, 3.0}, at::kDouble);
+    const double sd1 = 0.5, sd2 = 2.0;
+    auto reference = exact_isotropic(n, mu1, sd1, 21);
+    EvalSet set;
+    set.features = exact_isotropic(n, mu2, sd2, 22);
+    set.positions = at::zeros({n, 4, 24, 3}, at::kDouble);  // what the set-level metrics read; unused by FID
+    const double expected = (mu1 - mu2).square().sum().item<double>() + d * (sd1 - sd2) * (sd1 - sd2);  // 6 + 13.5
+    auto shifted = score_set(reference, set, 30.0, c).to_json();
+    EXPECT_NEAR(shifted["fid"].get<double>(), expected, 1e-8 * expected);
+    set.features = reference.clone();
+    EXPECT_NEAR(score_set(reference, set, 30.0, c).to_json()["fid"].get<double>(), 0.0, 1e-8);
+    // only the spread differs: FID is the trace term alone, d (s1 - s2)^2
+    set.features = exact_isotropic(n, mu1, sd2, 23);
+    EXPECT_NEAR(score_set(reference, set, 30.0, c).fid, d * (sd1 - sd2) * (sd1 - sd2), 1e-8);
+}
+
 TEST(Evaluate, TinyModelReportHasEveryMetricAndTheRealFloor) {
     auto dir = fs::temp_directory_path() / "vmdm_test_evaluate";
     fs::remove_all(dir);
@@ -392,11 +430,9 @@ TEST(Evaluate, TinyModelReportHasEveryMetricAndTheRealFloor) {
     int64_t total = 0;
     for (const auto& g : report["settings"]["label_groups"]) total += g["count"].get<int64_t>();
     EXPECT_EQ(total, 12);
-    // Ten steps of training are far from the data, but 12 samples cannot rank the FID of a
-    // low-variance set against real windows (FID = |d mu|^2 + trace terms that a near-constant set
-    // lacks); that ranking is checked at 500 samples by scripts/evaluate_model.py. Here: a distance.
-    EXPECT_TRUE(std::isfinite(report["model"]["fid"].get<double>()));
-    EXPECT_GT(report["model"]["fid"].get<double>(), 0.0);
+    // 12 samples of a 10-step model give no FID with a known value (nor can they rank it against the
+    // real windows: scripts/evaluate_model.py does at 500 samples); the value the report's "fid"
+    // takes is checked on constructed features in Evaluate.ReportFidIsTheFrechetDistanceOfKnownGaussians.
     // Reproducible: same seeds, same report.
     auto again = evaluate_model(*model, *ev, data, c);
     EXPECT_EQ(again["model"]["fid"], report["model"]["fid"]);

@@ -9,6 +9,7 @@ signal in the exit code instead of killing pytest.
 import math
 import os
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -104,7 +105,7 @@ POSES, TRANS, POSITIONS = (4, 24, 3), (4, 3), (2, 12, 24, 3)
 NON_ARRAY = {"CancelToken", "CheckpointError", "CoreModel", "Evaluator", "FOOT_JOINTS", "MotionFileError", "NpzError",
              "SamplingCancelled", "Skeleton", "configure_threads", "cpu_allocator_stats", "has_fast_bf16",
              "release_cached_memory", "representations", "retarget_presets", "preset_directory", "skeleton",
-             "feature_dim", "joints_from_names", "read_model_meta", "read_npz", "list_npz", "read_bvh",
+             "feature_dim", "joints_from_names", "parse_label_schedule", "read_model_meta", "read_npz", "list_npz", "read_bvh",
              "read_asf_amc", "retarget_file", "write_npz"}
 ARRAY_BINDINGS = set(CONVERSIONS) | {
     "quaternion_normalize", "matrix_project_to_rotation", "convert_rotation", "quaternion_continuity", "fk",
@@ -165,6 +166,9 @@ def fuzz_scalars_and_files(data, tmp):
     call("feature_dim", _core.feature_dim, data.draw(st.sampled_from(_core.representations()) | text),
          data.draw(st.integers(-3, 30)))
     call("joints_from_names", _core.joints_from_names, data.draw(st.sampled_from(["legs", "arms,head"]) | text))
+    schedule = st.text(alphabet="0123456789.:;=,- content=walkrun", max_size=30)
+    call("parse_label_schedule", _core.parse_label_schedule, data.draw(st.sampled_from(["0:content=walk,60:content=run"]) | schedule),
+         data.draw(st.integers(-2, 200)), data.draw(st.sampled_from([0.0, 30.0, -1.0, float("nan"), float("inf"), 1e300])))
     junk = tmp / "junk.bin"
     junk.write_bytes(data.draw(st.binary(max_size=300)))
     paths = st.sampled_from([str(junk), str(tmp), str(tmp / "missing.npz")])
@@ -215,27 +219,30 @@ def child(model_path, examples):
 
     run_arrays()
     run_files()
-    if model_path:
-        model = _core.CoreModel.load(model_path)
+    model = _core.CoreModel.load(model_path)  # a missing model fails the run: the model part is never dropped
+    ran = []
 
-        @settings(max_examples=12, deadline=None, database=None, suppress_health_check=list(HealthCheck))
-        @given(st.data())
-        def run_model(data):
-            fuzz_model(data, model)
+    @settings(max_examples=12, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @given(st.data())
+    def run_model(data):
+        fuzz_model(data, model)
+        ran.append(1)
 
-        run_model()
+    run_model()
+    print(f"model examples: {len(ran)}")
 
 
-def test_random_inputs_never_crash(request):
-    try:
-        model = str(request.getfixturevalue("tiny_model"))
-    except pytest.skip.Exception:
-        model = ""
+def test_random_inputs_never_crash(root_dir):
+    # the bundled model (always in the repository), not the tiny one trained from ../shared, so the
+    # sample / sample_controlled part runs everywhere instead of being left out without the data
+    model = root_dir / "models" / "default.pt"
+    assert model.is_file(), f"{model}: the bundled model is missing"
     env = dict(os.environ, VMDM_NUM_THREADS="1")
-    p = subprocess.run([sys.executable, str(HERE), "--child", model, "60"], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, str(HERE), "--child", str(model), "60"], capture_output=True, text=True,
                        timeout=300, env=env)
     assert p.returncode == 0, f"exit code {p.returncode} (negative: killed by signal {-p.returncode}):\n" \
                               f"{p.stdout[-6000:]}\n{p.stderr[-6000:]}"
+    assert re.search(r"model examples: [1-9]", p.stdout), p.stdout[-2000:]
 
 
 # ---------------------------------------------------------------------------------------------

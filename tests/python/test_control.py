@@ -124,45 +124,94 @@ def test_label_schedules_follow_one_set_of_rules(root_dir):
         model.generate_long(100, schedule=[(0, {"content": "walk"}), (150, {"content": "run"})])
 
 
-def test_inbetweening_passes_through_the_keys(model, source):
-    frames = [0, 50, 110]
-    out = model.inbetween(source.poses[frames], source.trans[frames], frames, steps=4, seed=3)[0]
-    assert out.num_frames == 111
-    err = np.linalg.norm(out.positions[frames] - source.positions[frames], axis=-1)
-    assert err.max() < 1e-3, err.max()  # the keyed poses are known values: kept (float32 features)
-    # and the frames between are generated, not copied
-    assert np.linalg.norm(out.positions[25] - source.positions[25], axis=-1).mean() > 1e-3
+# Keys, path points and kept joints are known values: sampling puts them back at the end, so
+# finding them in the result proves nothing. What inpainting does shows in the free values next to
+# them: a free frame beside a key must step into it like any other frame of the motion, where an
+# unconditioned sample with the known values pasted in jumps. These use the bundled model (the
+# tiny one moves too little to tell a seam from its motion).
+
+@pytest.fixture(scope="module")
+def trained(root_dir):
+    return vmdm.load_model(root_dir / "models" / "default.pt")
 
 
-def test_keyframes_from_a_bvh_vmdm_wrote(tiny_model, source, tmp_path):
-    """`vmdm sample --keyframes FILE.bvh` on a BVH that vmdm wrote: the smpl preset is found by itself."""
+@pytest.fixture(scope="module")
+def walks(trained):
+    """Three one-window walks of the bundled model, to take keys, paths and joints from."""
+    return trained.sample(num=3, frames=64, labels={"content": "walk"}, steps=6, seed=11)
+
+
+def _frame_steps(positions):
+    """(F - 1,) mean joint displacement from each frame to the next, metres."""
+    return np.linalg.norm(np.diff(positions, axis=0), axis=-1).mean(-1)
+
+
+KEY_FRAMES = [0, 30, 63]
+STEPS_AT_KEYS = [29, 30, 62]  # the steps 29->30, 30->31 and 62->63: free frame to key, key to free frame
+
+
+def _check_keys_joined(positions, source, pasted_onto):
+    """The steps at the keys are ordinary steps of `positions`; pasting the keys onto the
+    unconditioned `pasted_onto` makes jumps there (the measure tells a seam from motion)."""
+    assert np.linalg.norm(positions[KEY_FRAMES] - source.positions[KEY_FRAMES], axis=-1).max() < 2e-3
+    steps = _frame_steps(positions)
+    typical = np.median(steps)
+    print("steps at the keys", np.round(steps[STEPS_AT_KEYS], 4), "typical", round(typical, 4))
+    assert (steps[STEPS_AT_KEYS] < 2.0 * typical).all(), (steps[STEPS_AT_KEYS], typical)
+    naive = pasted_onto.positions.copy()
+    naive[KEY_FRAMES] = source.positions[KEY_FRAMES]
+    naive_steps = _frame_steps(naive)
+    print("pasted onto a free sample", np.round(naive_steps[STEPS_AT_KEYS], 4), "typical", round(np.median(naive_steps), 4))
+    assert naive_steps[STEPS_AT_KEYS[:2]].min() > 4.0 * np.median(naive_steps)
+
+
+def test_inbetweening_steps_smoothly_into_the_keys(trained, walks):
+    source = walks[0]
+    out = trained.inbetween(source.poses[KEY_FRAMES], source.trans[KEY_FRAMES], KEY_FRAMES, labels={"content": "walk"},
+                            steps=6, seed=3)[0]
+    assert out.num_frames == 64
+    _check_keys_joined(out.positions, source, walks[1])
+
+
+def test_keyframes_from_a_bvh_vmdm_wrote(root_dir, walks, tmp_path):
+    """`vmdm sample --keyframes FILE.bvh` on a BVH that vmdm wrote: the smpl preset is found by itself,
+    and the free frames join the keys as in Python."""
     bvh, out = tmp_path / "keys.bvh", tmp_path / "keyed.npz"
+    source = walks[0]
     source.save_bvh(bvh)
-    frames = [0, 50, 110]
-    run_vmdm("sample", "--model", tiny_model, "--out", out, "--keyframes", bvh, "--key-frames", ",".join(map(str, frames)),
-             "--steps", 4, "--seed", 3, "--no-progress")
+    run_vmdm("sample", "--model", root_dir / "models" / "default.pt", "--out", out, "--keyframes", bvh,
+             "--key-frames", ",".join(map(str, KEY_FRAMES)), "--label", "content=walk", "--steps", 6, "--seed", 3,
+             "--no-progress")
     positions = np.load(out)["positions"][0]
-    assert positions.shape[0] == 111
-    err = np.linalg.norm(positions[frames] - source.positions[frames], axis=-1)
-    assert err.max() < 2e-3, err.max()
+    assert positions.shape[0] == 64
+    _check_keys_joined(positions, source, walks[1])
 
 
-def test_path_following_puts_the_pelvis_on_the_path(model, tmp_path, tiny_model):
-    t = np.arange(90) / 30.0
-    path = np.stack([0.9 * t, 0.3 * np.sin(t)], 1)
-    path[40:50] = np.nan  # free frames
-    out = model.follow_path(path, steps=4, seed=1)[0]
+def test_path_following_joins_the_free_frames(trained, walks, tiny_model, tmp_path):
+    """Where the path has a gap, the pelvis leaves the path and comes back to it at its own pace."""
+    t = np.arange(64) / 30.0
+    path = np.stack([0.9 * t, 0.3 * np.sin(t)], 1)  # along +x, where a free walk (facing +z) does not go
+    path[25:35] = np.nan  # free frames
+    out = trained.follow_path(path, labels={"content": "walk"}, steps=6, seed=1)[0]
     given = ~np.isnan(path[:, 0])
-    err = np.linalg.norm(out.trans[given][:, [0, 2]] - path[given], axis=1)
-    assert err.max() < 1e-3, err.max()
-    # the same from the CLI, with a text path of "frame x z" rows
+    assert np.linalg.norm(out.trans[given][:, [0, 2]] - path[given], axis=1).max() < 1e-3  # known: put back
+    steps = np.linalg.norm(np.diff(out.trans[:, [0, 2]], axis=0), axis=1)
+    at_gap, typical = steps[[24, 34]], np.median(steps)  # path -> free, free -> path
+    print("pelvis steps at the gap", np.round(at_gap, 4), "typical", round(typical, 4))
+    assert (at_gap < 2.5 * typical).all(), (at_gap, typical)
+    naive = walks[1].trans[:, [0, 2]].copy()
+    naive[given] = path[given]
+    naive_steps = np.linalg.norm(np.diff(naive, axis=0), axis=1)
+    assert naive_steps[[24, 34]].min() > 4.0 * np.median(naive_steps)
+    # the same from the CLI, with a text path of "frame x z" rows: the same motion
     text = tmp_path / "path.txt"
     text.write_text("".join(f"{f} {x} {z}\n" for f, (x, z) in enumerate(path) if not np.isnan(x)))
     npz = tmp_path / "path_out.npz"
     run_vmdm("sample", "--model", tiny_model, "--out", npz, "--path", text, "--steps", 4, "--seed", 1, "--no-progress")
     cli = np.load(npz)["trans"][0]
-    assert cli.shape == (90, 3)
-    np.testing.assert_allclose(cli[given][:, [0, 2]], path[given], atol=1e-3)
+    assert cli.shape == (64, 3)
+    tiny = vmdm.load_model(tiny_model).follow_path(path, steps=4, seed=1)[0]
+    np.testing.assert_allclose(cli, tiny.trans, atol=1e-4)
 
 
 def test_path_following_plants_the_feet(root_dir, tmp_path):
@@ -187,13 +236,38 @@ def test_path_following_plants_the_feet(root_dir, tmp_path):
         assert json.loads(str(np.load(out)["settings"]))["foot_lock"] is expect
 
 
-def test_partial_body_edit_keeps_the_chosen_joints(model, source):
+def _arm_leg_swing_correlation(p):
+    """Correlation over time of the left wrist's and the right ankle's forward offsets from the pelvis
+    (forward: the pelvis's facing, from the hips): a walk swings each arm with the opposite leg (~0.9)."""
+    across = p[:, 1] - p[:, 2]  # left hip - right hip
+    forward = np.cross(across, [0.0, 1.0, 0.0])
+    forward[:, 1] = 0
+    forward /= np.linalg.norm(forward, axis=1, keepdims=True)
+    if np.sum(np.diff(p[:, 0], axis=0) * forward[1:]) < 0:
+        forward = -forward
+    wrist = np.sum((p[:, 20] - p[:, 0]) * forward, 1)
+    ankle = np.sum((p[:, 8] - p[:, 0]) * forward, 1)
+    return np.corrcoef(wrist, ankle)[0, 1]
+
+
+def test_partial_body_edit_moves_with_the_kept_joints(trained, walks):
+    """The kept legs are pasted back after sampling; what inpainting must do is make the regenerated
+    upper body go with them: the arms swing against the legs of the source's walk. Another walk's
+    upper body put on the same legs (a paste) swings at its own phase."""
     legs = _core.joints_from_names("legs")
-    out = model.edit(source, "legs", labels={"content": "bow"}, steps=4, seed=5)[0]
-    assert out.num_frames == source.num_frames
-    np.testing.assert_allclose(out.positions[:, legs], source.positions[:, legs], atol=2e-3)
-    arms = _core.joints_from_names("arms")
-    assert np.abs(out.positions[:, arms] - source.positions[:, arms]).max() > 0.01  # regenerated
+    for i, source in enumerate(walks):
+        out = trained.edit(source, "legs", labels={"content": "walk"}, steps=6, seed=5)[0]
+        assert out.num_frames == source.num_frames
+        np.testing.assert_allclose(out.positions[:, legs], source.positions[:, legs], atol=2e-3)
+        edited = _arm_leg_swing_correlation(out.positions)
+        other = walks[(i + 1) % len(walks)]
+        poses = other.poses.copy()
+        poses[:, legs] = source.poses[:, legs]
+        pasted = _arm_leg_swing_correlation(vmdm.fk(poses, source.trans))
+        print(f"arm/leg swing correlation: source {_arm_leg_swing_correlation(source.positions):.2f}, "
+              f"edited {edited:.2f}, pasted {pasted:.2f}")
+        assert edited > 0.7
+        assert edited > pasted + 0.2
 
 
 def test_control_input_errors(model, source):
