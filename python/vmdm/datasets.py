@@ -29,6 +29,7 @@ import io
 import json
 import os
 import pickle
+import pickletools
 import re
 import struct
 import sys
@@ -68,31 +69,6 @@ except ImportError:  # pragma: no cover - numpy 1.x
     from numpy.core import multiarray as _np_multiarray
 
 
-class _Token:
-    """Stands for a class that the pickle may name (numpy.ndarray for _reconstruct) but not call."""
-
-    def __init__(self, name):
-        self.name = name
-
-    def __repr__(self):
-        return f"<{self.name} (not callable in a restricted pickle)>"
-
-
-_NDARRAY = _Token("numpy.ndarray")
-
-
-class _Global:
-    """What find_class hands out: one of the unpickler's checked constructors, never a real global."""
-
-    __slots__ = ("name", "fn")
-
-    def __init__(self, name, fn):
-        self.name, self.fn = name, fn
-
-    def __repr__(self):
-        return f"<restricted {self.name}>"
-
-
 def _is_int(x):
     return type(x) is int
 
@@ -105,66 +81,332 @@ def _short(x, n=80):
     return s if len(s) <= n else s[:n] + "..."
 
 
-class RestrictedUnpickler(pickle._Unpickler):
-    """An unpickler that cannot run code chosen by the file.
+def _global_refused(name, module, attr):
+    return RestrictedPickleError(f"{name}: refusing to load global '{_short(module)}.{_short(attr)}': this file may only "
+                                 "hold numpy arrays and plain builtin values (restricted unpickler)")
 
-    It runs the pure-Python unpickler's opcode loop over the file's bytes, with these changes:
 
+# --- the opcode stream, checked before anything is unpickled ------------------------------------
+# pickle.Unpickler (C) runs the opcodes; it cannot be told to refuse some of them, to bound the
+# nesting (CPython hashes nested tuples recursively in C: a deep tuple used as a dict key kills the
+# process) or to say on what BUILD/APPEND/SETITEM may act. So the stream is first walked with
+# pickletools.genops, the documented opcode reader, over a model of the unpickler's stack and memo:
+# what each value is (its kind), how deeply it nests and which global a call result came from.
+
+_REFUSED_OPCODES = {
+    "NEWOBJ": "NEWOBJ (class instances)", "NEWOBJ_EX": "NEWOBJ_EX (class instances)", "OBJ": "OBJ (class instances)",
+    "INST": "INST (class instances)", "PERSID": "persistent references", "BINPERSID": "persistent references",
+    "EXT1": "copyreg extension codes", "EXT2": "copyreg extension codes", "EXT4": "copyreg extension codes",
+    "NEXT_BUFFER": "out-of-band buffers", "READONLY_BUFFER": "out-of-band buffers",
+}
+_STRING_OPCODES = {"STRING", "BINSTRING", "SHORT_BINSTRING", "UNICODE", "SHORT_BINUNICODE", "BINUNICODE", "BINUNICODE8"}
+_BUILDABLE = {"_g_reconstruct", "_g_dtype"}  # the calls whose result numpy's pickles BUILD (__setstate__)
+_CALL_KINDS = {"_g_list": "list", "_g_dict": "dict", "_g_ordered_dict": "dict", "_g_set": "set", "_g_tuple": "tuple",
+               "_g_frozenset": "frozenset", "_g_bytearray": "bytearray"}
+
+
+class _Value:
+    """What the stream model knows of one stack value."""
+
+    __slots__ = ("kind", "depth", "text", "call", "built")
+
+    def __init__(self, kind, depth=0, text=None, call=None):
+        self.kind, self.depth, self.text, self.call, self.built = kind, depth, text, call, False
+
+
+class _StreamCheck:
+    def __init__(self, data, name):
+        self.data, self.name = data, name
+        self.stack, self.marks, self.memo, self.hashed = [], [], {}, 0
+
+    def err(self, msg):
+        return RestrictedPickleError(f"{self.name}: {msg}")
+
+    def made(self, kind, depth, **kw):
+        if depth > MAX_DEPTH:
+            raise self.err(f"containers nested deeper than {MAX_DEPTH} levels")
+        return _Value(kind, depth, **kw)
+
+    def grow(self, container, items):
+        depth = max(container.depth, 1 + max((v.depth for v in items), default=0))
+        if depth > MAX_DEPTH:
+            raise self.err(f"containers nested deeper than {MAX_DEPTH} levels")
+        container.depth = depth
+
+    def count(self, n):
+        self.hashed += n
+        if self.hashed > MAX_HASHED_ITEMS:
+            raise self.err(f"more than {MAX_HASHED_ITEMS} dict/set entries")
+
+    def pop(self, n=1):
+        fence = self.marks[-1] if self.marks else 0
+        if len(self.stack) - n < fence:
+            raise self.err("unpickling stack underflow (malformed pickle)")
+        items = self.stack[len(self.stack) - n:]
+        del self.stack[len(self.stack) - n:]
+        return items
+
+    def pop_mark(self):
+        if not self.marks:
+            raise self.err("MARK not found (malformed pickle)")
+        at = self.marks.pop()
+        items = self.stack[at:]
+        del self.stack[at:]
+        return items
+
+    def top(self, op, kinds):
+        if len(self.stack) <= (self.marks[-1] if self.marks else 0):
+            raise self.err("unpickling stack underflow (malformed pickle)")
+        v = self.stack[-1]
+        if v.kind not in kinds:
+            raise self.err(f"{op} on a {v.kind} (only {'/'.join(kinds)})")
+        return v
+
+    def run(self):
+        try:
+            for count, (op, arg, _) in enumerate(pickletools.genops(self.data), 1):
+                if count > MAX_OPCODES:
+                    raise self.err(f"more than {MAX_OPCODES} opcodes")
+                self.step(op, arg)
+        except (ValueError, KeyError) as e:  # genops: an unknown opcode, a truncated argument
+            if isinstance(e, RestrictedPickleError):
+                raise
+            raise self.err(f"not a valid pickle of numpy arrays and builtin values ({_short(e, 200)})") from e
+
+    def step(self, op, arg):
+        name, push = op.name, self.stack.append
+        if name in _REFUSED_OPCODES:
+            raise self.err(f"refusing {_REFUSED_OPCODES[name]} in a restricted pickle")
+        if name in ("PROTO", "FRAME"):
+            return
+        if name == "STOP":
+            self.pop()
+        elif name in _STRING_OPCODES:
+            push(_Value("str", text=arg if isinstance(arg, str) else None))
+        elif name in ("EMPTY_LIST", "EMPTY_DICT", "EMPTY_SET", "EMPTY_TUPLE"):
+            push(self.made(op.stack_after[0].name, 1))
+        elif name == "MARK":
+            self.marks.append(len(self.stack))
+        elif not op.stack_before and len(op.stack_after) == 1 and name not in ("GET", "BINGET", "LONG_BINGET", "GLOBAL"):
+            push(_Value(op.stack_after[0].name))  # numbers, bytes, None, booleans
+        elif name == "POP":
+            if self.marks and self.marks[-1] == len(self.stack):
+                self.marks.pop()
+            else:
+                self.pop()
+        elif name == "POP_MARK":
+            self.pop_mark()
+        elif name == "DUP":
+            push(self.pop()[0])
+            push(self.stack[-1])
+        elif name in ("PUT", "BINPUT", "LONG_BINPUT", "MEMOIZE"):
+            if not self.stack:
+                raise self.err("memo of an empty stack (malformed pickle)")
+            self.memo[len(self.memo) if name == "MEMOIZE" else arg] = self.stack[-1]
+        elif name in ("GET", "BINGET", "LONG_BINGET"):
+            if arg not in self.memo:
+                raise self.err(f"memo entry {arg} was never stored (malformed pickle)")
+            push(self.memo[arg])
+        elif name in ("TUPLE", "LIST", "DICT", "FROZENSET"):
+            items = self.pop_mark()
+            if name == "DICT":
+                if len(items) % 2:
+                    raise self.err("DICT with an odd number of items")
+                self.count(len(items) // 2)
+            elif name == "FROZENSET":
+                self.count(len(items))
+            push(self.made(op.stack_after[0].name, 1 + max((v.depth for v in items), default=0)))
+        elif name in ("TUPLE1", "TUPLE2", "TUPLE3"):
+            items = self.pop(int(name[-1]))
+            push(self.made("tuple", 1 + max(v.depth for v in items)))
+        elif name == "APPEND":
+            value, = self.pop()
+            self.grow(self.top("APPEND", ("list",)), (value,))
+        elif name == "APPENDS":
+            items = self.pop_mark()
+            self.grow(self.top("APPENDS", ("list",)), items)
+        elif name == "SETITEM":
+            pair = self.pop(2)
+            self.count(1)
+            self.grow(self.top("SETITEM", ("dict",)), pair)
+        elif name == "SETITEMS":
+            items = self.pop_mark()
+            if len(items) % 2:
+                raise self.err("SETITEMS with an odd number of items")
+            self.count(len(items) // 2)
+            self.grow(self.top("SETITEMS", ("dict",)), items)
+        elif name == "ADDITEMS":
+            items = self.pop_mark()
+            self.count(len(items))
+            self.grow(self.top("ADDITEMS", ("set",)), items)
+        elif name in ("GLOBAL", "STACK_GLOBAL"):
+            if name == "GLOBAL":
+                module, _, attr = str(arg).partition(" ")
+            else:
+                module, attr = (v.text for v in self.pop(2))
+                if module is None or attr is None:
+                    raise self.err("STACK_GLOBAL of names that are not plain strings")
+            fn = _GLOBALS.get((module, attr))
+            if fn is None:
+                raise _global_refused(self.name, module, attr)
+            push(_Value("global", call=fn))
+        elif name == "REDUCE":
+            func, args = self.pop(2)
+            if func.kind != "global" or func.call == "ndarray":
+                raise self.err(f"REDUCE may only call the allowed constructors, not "
+                               f"{'numpy.ndarray' if func.call == 'ndarray' else 'a ' + func.kind}")
+            if args.kind != "tuple":
+                raise self.err(f"REDUCE arguments must be a tuple, got {args.kind}")
+            push(self.made(_CALL_KINDS.get(func.call, "call"), max(1, args.depth), call=func.call))
+        elif name == "BUILD":
+            state, = self.pop()
+            inst = self.stack[-1] if len(self.stack) > (self.marks[-1] if self.marks else 0) else None
+            if inst is None or inst.call not in _BUILDABLE or inst.built:
+                raise self.err(f"BUILD (__setstate__) on a {inst.kind if inst else 'missing object'}: only the arrays and "
+                               "dtypes this pickle makes may be built, once each")
+            inst.built = True
+            self.grow(inst, (state,))
+        else:  # an opcode of a later protocol than this check knows
+            raise self.err(f"refusing opcode {name} in a restricted pickle")
+
+
+# --- the unpickler: pickle.Unpickler with an allow-list in find_class --------------------------
+
+class _Global:
+    """What find_class hands out: one of the unpickler's checked constructors, never a real global.
+    Immutable, so a BUILD cannot swap the function."""
+
+    __slots__ = ("name", "fn")
+
+    def __init__(self, name, fn):
+        object.__setattr__(self, "name", name)
+        object.__setattr__(self, "fn", fn)
+
+    def __setattr__(self, key, value):
+        raise RestrictedPickleError(f"a restricted pickle may not change {self.name}")
+
+    def __call__(self, *args):
+        return self.fn(*args)
+
+    def __repr__(self):
+        return f"<restricted {self.name}>"
+
+
+class _NdarrayToken(_Global):
+    """Stands for numpy.ndarray, which the pickle may name (for _reconstruct) but not call."""
+
+    def __call__(self, *args):
+        raise self.fn(f"REDUCE may only call the allowed constructors, not {self.name}")
+
+
+class _Pending:
+    """An array or dtype this load makes: numpy's own __setstate__ runs on it only through the
+    checks of RestrictedUnpickler._build_* (numpy 1.24's crashes the process on an object array
+    whose list is shorter than its shape, or on an object dtype whose flags were cleared). The
+    finished value replaces it in the result."""
+
+    __slots__ = ("value", "build", "err", "built")
+
+    def __init__(self, value, build, err):
+        self.value, self.build, self.err, self.built = value, build, err, False
+
+    def __setstate__(self, state):
+        if self.built:  # the stream check refuses this first
+            raise self.err("BUILD (__setstate__) twice on one array or dtype")
+        self.built = True
+        self.build(self.value, state)
+
+
+class RestrictedUnpickler(pickle.Unpickler):
+    """An unpickler that cannot run code chosen by the file, on the documented hooks of
+    :class:`pickle.Unpickler`:
+
+    * the stream is checked first (``_StreamCheck``, over :func:`pickletools.genops`): NEWOBJ/OBJ/INST,
+      persistent ids, the copyreg extension registry and out-of-band buffers are refused;
+      APPEND/SETITEM/ADDITEMS only work on lists/dicts/sets, REDUCE only calls allowed globals with a
+      tuple, BUILD only acts on the arrays and dtypes the pickle makes, once each; nesting depth,
+      dict/set entries and opcodes are limited;
     * ``find_class`` never imports anything: the few names numpy's and Python's pickles of arrays
       and plain values use (``numpy.core.multiarray._reconstruct``/``scalar``,
       ``numpy.core.numeric._frombuffer``, ``numpy.dtype``, ``_codecs.encode``, builtin
       containers and numbers, ``collections.OrderedDict``) map to checked constructors here;
       every other global (``os.system``, ``builtins.eval``, ``numpy.load``, ``copyreg``,
-      ``functools.partial``, ...) raises :class:`RestrictedPickleError`.
-    * ``numpy.ndarray`` is a token: it may only be handed to ``_reconstruct``, not called.
-    * BUILD (``__setstate__``) runs only on the arrays and dtypes this load made, once each, and
-      its state is checked first: plain dtypes (no records, sub-arrays or metadata) whose size,
-      alignment and flags the state may not change; arrays whose data is exactly as long as the
-      shape says. (numpy 1.24's own ``__setstate__`` crashes the process on an object array whose
-      list is shorter than its shape, or on an object dtype whose flags were cleared.)
-    * NEWOBJ/OBJ/INST, persistent ids, the copyreg extension registry and out-of-band buffers
-      are refused; APPEND/SETITEM/ADDITEMS only work on lists/dicts/sets; REDUCE takes a tuple.
-    * Limits: nesting depth, dict/set entries, opcodes, lengths no longer than the file.
+      ``functools.partial``, ...) raises :class:`RestrictedPickleError`; ``numpy.ndarray`` may only
+      be handed to ``_reconstruct``;
+    * numpy's ``__setstate__`` runs with its state checked first: plain dtypes (no records,
+      sub-arrays or metadata) whose size, alignment and flags the state may not change; arrays
+      whose data is exactly as long as the shape says.
 
     Errors are :class:`RestrictedPickleError` naming the file (``name``).
     """
 
-    dispatch = dict(pickle._Unpickler.dispatch)
-
     def __init__(self, data, name="<pickle>"):
         super().__init__(io.BytesIO(data), encoding="latin1")
+        self._data = data
         self._name = name
         self._size = len(data)
-        self._depth = {}    # id -> (depth, obj): containers made by this load (kept alive here)
-        self._fresh = {}    # id -> (kind, obj): arrays/dtypes made here and not BUILT yet
-        self._dtypes = {}   # id -> dtype: the dtypes made here (the only ones arrays may use)
         self._hashed = 0
 
-    # -- helpers --------------------------------------------------------------------------
     def _err(self, msg):
         return RestrictedPickleError(f"{self._name}: {msg}")
 
-    def _d(self, x):
-        e = self._depth.get(id(x))
-        return e[0] if e is not None and e[1] is x else 0
-
-    def _made(self, obj, depth):
-        if depth > MAX_DEPTH:
-            raise self._err(f"containers nested deeper than {MAX_DEPTH} levels")
-        self._depth[id(obj)] = (depth, obj)
-        return obj
-
-    def _grow(self, container, items):
-        self._made(container, max(self._d(container), 1 + max(map(self._d, items), default=0)))
-
-    def _count(self, n):
+    def _count(self, n):  # dict/set entries made by calls (dict(pairs), set(items)); the stream check counts the rest
         self._hashed += n
         if self._hashed > MAX_HASHED_ITEMS:
             raise self._err(f"more than {MAX_HASHED_ITEMS} dict/set entries")
 
-    def _need(self, obj, types, what):
-        if type(obj) not in types:
-            raise self._err(f"{what} on a {type(obj).__name__} (only {'/'.join(t.__name__ for t in types)})")
+    def load(self):
+        _StreamCheck(self._data, self._name).run()
+        return self._finish(super().load(), {})
+
+    def find_class(self, module, name):
+        fn = _GLOBALS.get((module, name))
+        if fn is None:
+            raise _global_refused(self._name, module, name)
+        if fn == "ndarray":
+            return _NdarrayToken(f"{module}.{name}", self._err)
+        return _Global(f"{module}.{name}", getattr(self, fn))
+
+    def persistent_load(self, pid):
+        raise self._err("refusing persistent references in a restricted pickle")
+
+    def _finish(self, obj, done):
+        """``obj`` with every _Pending replaced by its array or dtype (containers rebuilt; shared and
+        cyclic references kept). Depth is bounded by the stream check."""
+        key = id(obj)
+        if key in done:
+            return done[key]
+        t = type(obj)
+        if t is _Pending:
+            done[key] = obj.value
+            if type(obj.value) is np.ndarray and obj.value.dtype.hasobject:
+                self._finish(obj.value, done)
+            return obj.value
+        if t is list:
+            done[key] = obj
+            obj[:] = [self._finish(x, done) for x in obj]
+        elif t in (dict, OrderedDict):
+            done[key] = obj
+            items = [(self._finish(k, done), self._finish(v, done)) for k, v in obj.items()]
+            obj.clear()
+            obj.update(items)
+        elif t in (tuple, set, frozenset):
+            done[key] = obj  # a cycle back into it (through a list) sees the unfinished one
+            done[key] = t(self._finish(x, done) for x in obj)
+        elif t is np.ndarray and obj.dtype.hasobject:
+            done[key] = obj
+            flat = obj.reshape(-1)
+            for i in range(flat.size):
+                flat[i] = self._finish(flat[i], done)
+        else:
+            done[key] = obj
+        return done[key]
+
+    # -- numpy's __setstate__, behind checks --------------------------------------------------
+    def _dtype_of(self, d, what):
+        if type(d) is not _Pending or not isinstance(d.value, np.dtype):
+            raise self._err(f"{what}: expected a numpy.dtype made by this pickle, got {_short(type(d).__name__)}")
+        return d.value
 
     def _shape(self, shape, what):
         if type(shape) is not tuple or len(shape) > _MAX_DIMS or not all(_is_int(s) and s >= 0 for s in shape):
@@ -173,169 +415,6 @@ class RestrictedUnpickler(pickle._Unpickler):
         for s in shape:
             n *= s
         return n
-
-    def _our_dtype(self, d, what):
-        if self._dtypes.get(id(d)) is not d:
-            raise self._err(f"{what}: expected a numpy.dtype made by this pickle, got {_short(type(d).__name__)}")
-        return d
-
-    # -- the opcode loop ------------------------------------------------------------------
-    def load(self):
-        self._unframer = pickle._Unframer(self._file_read, self._file_readline)
-        self.read = self._unframer.read
-        self.readinto = self._unframer.readinto
-        self.readline = self._unframer.readline
-        self.metastack = []
-        self.stack = []
-        self.append = self.stack.append
-        self.proto = 0
-        read, dispatch, ops = self.read, self.dispatch, 0
-        try:
-            while True:
-                key = read(1)
-                if not key:
-                    raise self._err("truncated (no STOP opcode)")
-                op = dispatch.get(key[0])
-                if op is None:
-                    raise self._err(f"invalid opcode {key!r}")
-                ops += 1
-                if ops > MAX_OPCODES:
-                    raise self._err(f"more than {MAX_OPCODES} opcodes")
-                op(self)
-        except pickle._Stop as stop:  # like pickle.loads, what is left on the stack is dropped
-            return stop.value
-
-    def find_class(self, module, name):
-        fn = _GLOBALS.get((module, name))
-        if fn is None:
-            raise self._err(f"refusing to load global '{_short(module)}.{_short(name)}': this file may only "
-                            "hold numpy arrays and plain builtin values (restricted unpickler)")
-        if fn == "ndarray":
-            return _NDARRAY
-        return _Global(f"{module}.{name}", getattr(self, fn))
-
-    def persistent_load(self, pid):
-        raise self._err("refusing persistent references in a restricted pickle")
-
-    # -- containers (depth and entry counts) ----------------------------------------------
-    def load_tuple(self):
-        items = self.pop_mark()
-        self.append(self._made(tuple(items), 1 + max(map(self._d, items), default=0)))
-
-    def load_tuple1(self):
-        t = (self.stack[-1],)
-        self.stack[-1] = self._made(t, 1 + self._d(t[0]))
-
-    def load_tuple2(self):
-        t = (self.stack[-2], self.stack[-1])
-        del self.stack[-1]
-        self.stack[-1] = self._made(t, 1 + max(map(self._d, t)))
-
-    def load_tuple3(self):
-        t = (self.stack[-3], self.stack[-2], self.stack[-1])
-        del self.stack[-2:]
-        self.stack[-1] = self._made(t, 1 + max(map(self._d, t)))
-
-    def load_empty_list(self):
-        self.append(self._made([], 1))
-
-    def load_empty_dictionary(self):
-        self.append(self._made({}, 1))
-
-    def load_empty_set(self):
-        self.append(self._made(set(), 1))
-
-    def load_list(self):
-        items = self.pop_mark()
-        self.append(self._made(items, 1 + max(map(self._d, items), default=0)))
-
-    def load_dict(self):
-        items = self.pop_mark()
-        if len(items) % 2:
-            raise self._err("DICT with an odd number of items")
-        self._count(len(items) // 2)
-        d = {}
-        for i in range(0, len(items), 2):
-            d[items[i]] = items[i + 1]
-        self.append(self._made(d, 1 + max(map(self._d, items), default=0)))
-
-    def load_frozenset(self):
-        items = self.pop_mark()
-        self._count(len(items))
-        self.append(self._made(frozenset(items), 1 + max(map(self._d, items), default=0)))
-
-    def load_append(self):
-        value = self.stack.pop()
-        lst = self.stack[-1]
-        self._need(lst, (list,), "APPEND")
-        lst.append(value)
-        self._grow(lst, (value,))
-
-    def load_appends(self):
-        items = self.pop_mark()
-        lst = self.stack[-1]
-        self._need(lst, (list,), "APPENDS")
-        lst.extend(items)
-        self._grow(lst, items)
-
-    def load_setitem(self):
-        value = self.stack.pop()
-        key = self.stack.pop()
-        d = self.stack[-1]
-        self._need(d, (dict, OrderedDict), "SETITEM")
-        self._count(1)
-        d[key] = value
-        self._grow(d, (key, value))
-
-    def load_setitems(self):
-        items = self.pop_mark()
-        d = self.stack[-1]
-        self._need(d, (dict, OrderedDict), "SETITEMS")
-        if len(items) % 2:
-            raise self._err("SETITEMS with an odd number of items")
-        self._count(len(items) // 2)
-        for i in range(0, len(items), 2):
-            d[items[i]] = items[i + 1]
-        self._grow(d, items)
-
-    def load_additems(self):
-        items = self.pop_mark()
-        s = self.stack[-1]
-        self._need(s, (set,), "ADDITEMS")
-        self._count(len(items))
-        s.update(items)
-        self._grow(s, items)
-
-    def load_bytearray8(self):
-        n, = struct.unpack("<Q", self.read(8))
-        if n > self._size:
-            raise self._err(f"BYTEARRAY8 of {n} bytes in a {self._size}-byte file")
-        b = bytearray(n)
-        self.readinto(b)
-        self.append(b)
-
-    # -- calls ----------------------------------------------------------------------------
-    def load_reduce(self):
-        args = self.stack.pop()
-        func = self.stack[-1]
-        if type(func) is not _Global:
-            raise self._err(f"REDUCE may only call the allowed constructors, not {_short(func)}")
-        if type(args) is not tuple:
-            raise self._err(f"REDUCE arguments must be a tuple, got {type(args).__name__}")
-        self.stack[-1] = self._made(func.fn(*args), max(1, self._d(args)))
-
-    def load_build(self):
-        state = self.stack.pop()
-        inst = self.stack[-1]
-        entry = self._fresh.pop(id(inst), None)
-        if entry is None or entry[1] is not inst:
-            raise self._err(f"BUILD (__setstate__) on a {type(inst).__name__}: only the arrays and dtypes "
-                            "this pickle makes may be built, once each")
-        if entry[0] == "dtype":
-            self._build_dtype(inst, state)
-        else:
-            self._build_array(inst, state)
-        self._grow(inst, (state,))
 
     def _build_dtype(self, d, state):
         if type(state) is not tuple or len(state) not in (8, 9):
@@ -365,7 +444,7 @@ class RestrictedUnpickler(pickle._Unpickler):
         else:
             shape, dtype, fortran, raw = state
         n = self._shape(shape, "numpy.ndarray")
-        self._our_dtype(dtype, "numpy.ndarray")
+        dtype = self._dtype_of(dtype, "numpy.ndarray")
         if type(fortran) not in (bool, int) or fortran not in (0, 1):
             raise self._err("numpy.ndarray state: is_fortran must be a bool")
         if dtype.hasobject:
@@ -377,18 +456,16 @@ class RestrictedUnpickler(pickle._Unpickler):
             if type(raw) not in (bytes, bytearray) or len(raw) != n * dtype.itemsize:
                 raise self._err(f"array data of {len(raw) if type(raw) in (bytes, bytearray) else type(raw).__name__} "
                                 f"bytes for {n} elements of {dtype.str}")
-            state = (1, shape, dtype, bool(fortran), bytes(raw))
-        a.__setstate__(state)
+            raw = bytes(raw)
+        a.__setstate__((1, shape, dtype, bool(fortran), raw))
 
     # -- the allowed globals ----------------------------------------------------------------
     def _g_reconstruct(self, subtype, shape, code):
-        if subtype is not _NDARRAY:
+        if type(subtype) is not _NdarrayToken:
             raise self._err(f"_reconstruct may only make numpy.ndarray, not {_short(subtype)}")
         if self._shape(shape, "_reconstruct") != 0 or type(code) not in (bytes, str) or len(code) > 8:
             raise self._err("_reconstruct: expected an empty placeholder array (numpy writes shape (0,), b'b')")
-        a = np.ndarray((0,), np.int8)
-        self._fresh[id(a)] = ("array", a)
-        return a
+        return _Pending(np.ndarray((0,), np.int8), self._build_array, self._err)
 
     def _g_dtype(self, obj, align=False, copy=True):
         if type(obj) is bytes:
@@ -400,12 +477,10 @@ class RestrictedUnpickler(pickle._Unpickler):
         if (d.fields is not None or d.subdtype is not None or d.kind not in _DTYPE_KINDS or d.metadata
                 or not 0 < d.itemsize <= (1 << 24)):
             raise self._err(f"numpy.dtype {obj!r} is not supported (only bool, numbers, bytes, str, objects)")
-        self._dtypes[id(d)] = d
-        self._fresh[id(d)] = ("dtype", d)
-        return d
+        return _Pending(d, self._build_dtype, self._err)
 
     def _g_scalar(self, dtype, data=None):
-        self._our_dtype(dtype, "numpy scalar")
+        dtype = self._dtype_of(dtype, "numpy scalar")
         if type(data) is str:
             data = data.encode("latin1")
         if dtype.hasobject or type(data) is not bytes or len(data) != dtype.itemsize:
@@ -413,7 +488,7 @@ class RestrictedUnpickler(pickle._Unpickler):
         return _np_multiarray.scalar(dtype, data)
 
     def _g_frombuffer(self, buf, dtype, shape, order="C"):
-        self._our_dtype(dtype, "_frombuffer")
+        dtype = self._dtype_of(dtype, "_frombuffer")
         n = self._shape(shape, "_frombuffer")
         if dtype.hasobject or type(buf) not in (bytes, bytearray) or len(buf) != n * dtype.itemsize or order not in ("C", "F"):
             raise self._err(f"_frombuffer: {n} elements of {dtype.str} need {n * dtype.itemsize} bytes in order C or F")
@@ -471,30 +546,6 @@ class RestrictedUnpickler(pickle._Unpickler):
     def _g_bytes(self, *a): return self._bytes_like(bytes, a)          # noqa: E704
     def _g_bytearray(self, *a): return self._bytes_like(bytearray, a)  # noqa: E704
 
-
-def _refusing(what):
-    def op(self):
-        raise self._err(f"refusing {what} in a restricted pickle")
-    return op
-
-
-_D = RestrictedUnpickler.dispatch
-for _op, _fn in [(pickle.TUPLE, "load_tuple"), (pickle.TUPLE1, "load_tuple1"), (pickle.TUPLE2, "load_tuple2"),
-                 (pickle.TUPLE3, "load_tuple3"), (pickle.EMPTY_LIST, "load_empty_list"),
-                 (pickle.EMPTY_DICT, "load_empty_dictionary"), (pickle.EMPTY_SET, "load_empty_set"),
-                 (pickle.LIST, "load_list"), (pickle.DICT, "load_dict"), (pickle.FROZENSET, "load_frozenset"),
-                 (pickle.APPEND, "load_append"), (pickle.APPENDS, "load_appends"), (pickle.SETITEM, "load_setitem"),
-                 (pickle.SETITEMS, "load_setitems"), (pickle.ADDITEMS, "load_additems"),
-                 (pickle.BYTEARRAY8, "load_bytearray8"), (pickle.REDUCE, "load_reduce"), (pickle.BUILD, "load_build")]:
-    _D[_op[0]] = getattr(RestrictedUnpickler, _fn)
-for _op, _what in [(pickle.NEWOBJ, "NEWOBJ (class instances)"), (pickle.NEWOBJ_EX, "NEWOBJ_EX (class instances)"),
-                   (pickle.OBJ, "OBJ (class instances)"), (pickle.INST, "INST (class instances)"),
-                   (pickle.PERSID, "persistent references"), (pickle.BINPERSID, "persistent references"),
-                   (pickle.EXT1, "copyreg extension codes"), (pickle.EXT2, "copyreg extension codes"),
-                   (pickle.EXT4, "copyreg extension codes"), (pickle.NEXT_BUFFER, "out-of-band buffers"),
-                   (pickle.READONLY_BUFFER, "out-of-band buffers")]:
-    _D[_op[0]] = _refusing(_what)
-del _D, _op, _fn, _what
 
 # (module, name) -> the RestrictedUnpickler method that stands for it ("ndarray": the token).
 _GLOBALS = {}

@@ -173,6 +173,25 @@ def test_hostile_pickles_are_refused_before_running(tmp_path, protocol):
             marker.unlink()
 
 
+def test_a_disallowed_global_is_refused_by_name(tmp_path):
+    """The allow-list is the documented hook, pickle.Unpickler.find_class (not the private pure-Python
+    unpickler): a global outside it is refused with a message naming the file and the global, and
+    the module it names is never imported."""
+    assert issubclass(datasets.RestrictedUnpickler, pickle.Unpickler)
+    assert not issubclass(datasets.RestrictedUnpickler, pickle._Unpickler)
+    with pytest.raises(datasets.RestrictedPickleError) as info:
+        datasets.RestrictedUnpickler(b".", "f.pkl").find_class("os", "system")
+    assert str(info.value) == ("f.pkl: refusing to load global 'os.system': this file may only hold numpy arrays "
+                               "and plain builtin values (restricted unpickler)")
+    assert "this" not in sys.modules  # importing `this` prints the Zen of Python: a visible side effect
+    for protocol, data in ((2, b"\x80\x02cthis\ns\n)R."), (4, b"\x80\x04\x8c\x04this\x8c\x01s\x93)R.")):
+        pkl = tmp_path / f"this{protocol}.pkl"
+        pkl.write_bytes(data)
+        with pytest.raises(datasets.RestrictedPickleError, match=r"this\d\.pkl: refusing to load global 'this\.s'"):
+            datasets.restricted_load(str(pkl))
+    assert "this" not in sys.modules
+
+
 def _obj_array_pickle(n_shape, flags=63, items=(1, 2)):
     """A protocol-2 object array whose state claims n_shape elements (numpy 1.24 crashes on a short list)."""
     data = pickle.dumps(np.array(list(items), dtype=object), protocol=2)
@@ -185,7 +204,7 @@ HOSTILE = {
     "deep_tuple_key": (b"\x80\x04}N" + b"\x85" * 1_000_000 + b"K\x01s.", "nested deeper than"),
     "object_array_short_list": (_obj_array_pickle(200), "object array of 200 elements needs a list of 200"),
     "object_dtype_flags_cleared": (_obj_array_pickle(2, flags=0), "may not change the size, alignment or flags"),
-    "bytearray8_huge": (b"\x80\x05\x96" + (1 << 40).to_bytes(8, "little") + b".", "BYTEARRAY8 of 1099511627776 bytes"),
+    "bytearray8_huge": (b"\x80\x05\x96" + (1 << 40).to_bytes(8, "little") + b".", "1099511627776 bytes in a bytearray8"),
     "bytearray_of_int": (b"\x80\x02c__builtin__\nbytearray\n\x8a\x05\x00\x00\x00\x00\x01\x85R.", "bytearray() only of"),
     "list_of_range": (b"\x80\x02c__builtin__\nlist\nc__builtin__\nxrange\n\x8a\x05\x00\x00\x00\x00\x01\x85R\x85R.",
                       "list() only of"),
@@ -201,7 +220,7 @@ HOSTILE = {
     "persistent_id": (b"\x80\x02U\x01xQ.", "persistent references"),
     "ext_code": (b"\x80\x02\x82\x01.", "copyreg extension codes"),
     "out_of_band": (b"\x80\x05\x97.", "out-of-band buffers"),
-    "invalid_opcode": (b"\x80\x02\xff.", "invalid opcode"),
+    "invalid_opcode": (b"\x80\x02\xff.", "opcode b'\\xff' unknown"),
     "truncated": (pickle.dumps({"poses": [np.zeros((2, 72))]}, protocol=4)[:-30], "not a valid pickle|truncated"),
 }
 
