@@ -98,7 +98,9 @@ for key, schedule, fragment in [
         ("schedule_unknown_value", "0:content=swim", "'swim' is not a content"),
         ("schedule_unknown_field", "0:mood=happy", "no label field 'mood'"),
         ("schedule_past_end", "0:content=walk,4:content=run", "past the motion's end (3 s)"),
-        ("schedule_not_increasing", "0:content=walk,2:content=run,1:content=walk", "must increase")]:
+        ("schedule_not_increasing", "0:content=walk,2:content=run,1:content=walk", "must increase"),
+        # read by the core's parser (vmdm.parse_label_schedule), as `vmdm sample --schedule`
+        ("schedule_same_frame", "0:content=walk,0.01:content=run", "times must increase, at least one frame apart")]:
     s.schedule = schedule
     expect_error(key, "generate_motion", fragment)
 results["schedule_errors_made_nothing"] = dict(ok=not bpy.data.actions and not bpy.data.objects)

@@ -231,7 +231,7 @@ def test_control_operators(blender, tmp_path):
     assert ib["key_error_max_m"] <= 0.02 and ib["keys_per_curve"] == [81]
     assert fp["mean_distance_m"] <= 0.10
     assert ub["legs_max_error_m"] <= 1e-3
-    assert len([k for k in r if k.startswith("schedule_")]) == 8
+    assert len([k for k in r if k.startswith("schedule_")]) == 9
     assert len(r) >= 30
 
 

@@ -21,6 +21,7 @@ def _arrays():
         "empty": np.zeros((0, 24, 3), np.float32),
         "vocab": np.array(["walk", "", "café ✓ 🏃", "a" * 40]),
         "meta": np.array('{"sources": ["x"], "ok": true}'),
+        "pas_de_deux_é": np.arange(3, dtype=np.int16),  # a UTF-8 member name (zip's UTF-8 flag)
     }
 
 

@@ -814,6 +814,15 @@ zip_int64_t entry_source_callback(void* user, void* data, zip_uint64_t len, zip_
     }
 }
 
+bool is_utf8(const std::string& s) {
+    try {
+        utf8_to_utf32(s);
+        return true;
+    } catch (const std::invalid_argument&) {
+        return false;
+    }
+}
+
 // Entry names become file names when an archive is unpacked (unzip, numpy users' scripts), so they
 // must be plain names: nothing that could climb out of the folder or name another one.
 void check_member_name(const std::string& name) {
@@ -868,7 +877,9 @@ void write_archive(const NpzFile& file, const NpzWriteOptions& options,
         const std::string member = file.names()[i] + ".npy";
         zip_source_t* src = zip_source_function(za.get(), entry_source_callback, entries[i].get());
         if (!src) fail("cannot add entry '" + member + "'");
-        const zip_int64_t index = zip_file_add(za.get(), member.c_str(), src, ZIP_FL_ENC_UTF_8);
+        // UTF-8 names get zip's UTF-8 flag (numpy, unzip show them right); other bytes (a CP437 name
+        // read from an old archive) are written as they are, as libzip would refuse them as UTF-8
+        const zip_int64_t index = zip_file_add(za.get(), member.c_str(), src, is_utf8(member) ? ZIP_FL_ENC_UTF_8 : ZIP_FL_ENC_GUESS);
         if (index < 0) {
             zip_source_free(src);
             fail("cannot add entry '" + member + "'");
