@@ -117,7 +117,7 @@ class _Value:
 class _StreamCheck:
     def __init__(self, data, name):
         self.data, self.name = data, name
-        self.stack, self.marks, self.memo, self.hashed = [], [], {}, 0
+        self.stack, self.marks, self.memo, self.hashed, self.ops = [], [], {}, 0, 0
 
     def err(self, msg):
         return RestrictedPickleError(f"{self.name}: {msg}")
@@ -164,8 +164,8 @@ class _StreamCheck:
 
     def run(self):
         try:
-            for count, (op, arg, _) in enumerate(pickletools.genops(self.data), 1):
-                if count > MAX_OPCODES:
+            for self.ops, (op, arg, _) in enumerate(pickletools.genops(self.data), 1):
+                if self.ops > MAX_OPCODES:
                     raise self.err(f"more than {MAX_OPCODES} opcodes")
                 self.step(op, arg)
         except (ValueError, KeyError) as e:  # genops: an unknown opcode, a truncated argument
@@ -202,7 +202,12 @@ class _StreamCheck:
         elif name in ("PUT", "BINPUT", "LONG_BINPUT", "MEMOIZE"):
             if not self.stack:
                 raise self.err("memo of an empty stack (malformed pickle)")
-            self.memo[len(self.memo) if name == "MEMOIZE" else arg] = self.stack[-1]
+            index = len(self.memo) if name == "MEMOIZE" else arg
+            # picklers number memo entries 0, 1, 2, ...; pickle.Unpickler keeps an array up to the
+            # largest index, so one huge index would allocate gigabytes
+            if not 0 <= index < self.ops:
+                raise self.err(f"memo index {_short(index)} at opcode {self.ops} (picklers number them in order)")
+            self.memo[index] = self.stack[-1]
         elif name in ("GET", "BINGET", "LONG_BINGET"):
             if arg not in self.memo:
                 raise self.err(f"memo entry {arg} was never stored (malformed pickle)")
@@ -300,10 +305,11 @@ class _NdarrayToken(_Global):
 
 
 class _Pending:
-    """An array or dtype this load makes: numpy's own __setstate__ runs on it only through the
-    checks of RestrictedUnpickler._build_* (numpy 1.24's crashes the process on an object array
-    whose list is shorter than its shape, or on an object dtype whose flags were cleared). The
-    finished value replaces it in the result."""
+    """A numpy value this load makes (array, dtype, scalar), held until the load ends: numpy's own
+    __setstate__ runs on it only through the checks of RestrictedUnpickler._build_* (numpy 1.24's
+    crashes the process on an object array whose list is shorter than its shape, or on an object
+    dtype whose flags were cleared), or not at all (_refuse_build). The value replaces it in the
+    result."""
 
     __slots__ = ("value", "build", "err", "built")
 
@@ -416,6 +422,11 @@ class RestrictedUnpickler(pickle.Unpickler):
             n *= s
         return n
 
+    def _refuse_build(self, value, state):
+        # numpy's scalars and arrays have a __setstate__ of their own; only _reconstruct's may be built
+        raise self._err(f"BUILD (__setstate__) on a {type(value).__name__} made by a call: only the arrays and dtypes "
+                        "of _reconstruct and numpy.dtype may be built")
+
     def _build_dtype(self, d, state):
         if type(state) is not tuple or len(state) not in (8, 9):
             raise self._err(f"numpy.dtype state must be a tuple of 8 or 9 items, got {_short(state)}")
@@ -485,14 +496,14 @@ class RestrictedUnpickler(pickle.Unpickler):
             data = data.encode("latin1")
         if dtype.hasobject or type(data) is not bytes or len(data) != dtype.itemsize:
             raise self._err(f"numpy scalar of {dtype.str} needs {dtype.itemsize} bytes")
-        return _np_multiarray.scalar(dtype, data)
+        return _Pending(_np_multiarray.scalar(dtype, data), self._refuse_build, self._err)
 
     def _g_frombuffer(self, buf, dtype, shape, order="C"):
         dtype = self._dtype_of(dtype, "_frombuffer")
         n = self._shape(shape, "_frombuffer")
         if dtype.hasobject or type(buf) not in (bytes, bytearray) or len(buf) != n * dtype.itemsize or order not in ("C", "F"):
             raise self._err(f"_frombuffer: {n} elements of {dtype.str} need {n * dtype.itemsize} bytes in order C or F")
-        return np.frombuffer(buf, dtype=dtype).reshape(shape, order=order)
+        return _Pending(np.frombuffer(buf, dtype=dtype).reshape(shape, order=order), self._refuse_build, self._err)
 
     def _g_encode(self, obj, encoding="utf-8", errors="strict"):
         if type(obj) is not str or encoding not in _ENCODINGS or errors != "strict":

@@ -217,6 +217,9 @@ HOSTILE = {
     "colliding_int_keys": (b"\x80\x04}(" + b"".join(b"\x8a\x0b" + (k * ((1 << 61) - 1)).to_bytes(11, "little", signed=True) + b"N"
                                                   for k in range(1, 25_000)) + b"u.", "dict/set entries"),
     "structured_dtype": (pickle.dumps(np.zeros(2, dtype=[("a", "f4")]), protocol=2), "only simple type codes|not supported"),
+    # found by scripts/fuzz_pickle.py: pickle.Unpickler keeps the memo as an array up to the largest
+    # index, so LONG_BINPUT 10^9 asks for 8 GB
+    "memo_index_huge": (b"\x80\x02Nr" + (10 ** 9).to_bytes(4, "little") + b".", "memo index 1000000000"),
     "persistent_id": (b"\x80\x02U\x01xQ.", "persistent references"),
     "ext_code": (b"\x80\x02\x82\x01.", "copyreg extension codes"),
     "out_of_band": (b"\x80\x05\x97.", "out-of-band buffers"),
