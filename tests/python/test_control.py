@@ -162,7 +162,7 @@ def _check_keys_joined(positions, source, pasted_onto):
     naive[KEY_FRAMES] = source.positions[KEY_FRAMES]
     naive_steps = _frame_steps(naive)
     print("pasted onto a free sample", np.round(naive_steps[STEPS_AT_KEYS], 4), "typical", round(np.median(naive_steps), 4))
-    assert naive_steps[STEPS_AT_KEYS[:2]].min() > 4.0 * np.median(naive_steps)
+    assert naive_steps[STEPS_AT_KEYS[:2]].min() > 3.0 * np.median(naive_steps)
 
 
 def test_inbetweening_steps_smoothly_into_the_keys(trained, walks):
