@@ -52,6 +52,7 @@ from ._core import (  # noqa: F401  (re-exported API)
     foot_skating,
     stance_drift,
     pelvis_speed,
+    parse_label_schedule,
 )
 
 from ._core import CancelToken, CheckpointError, MotionFileError, SamplingCancelled  # noqa: F401
