@@ -12,10 +12,10 @@
 #include <iostream>
 #include <memory>
 #include <sstream>
-#include <thread>
 
 #include "commands.h"
 #include "vmdm/bench.h"
+#include "vmdm/diffusion/distributed.h"
 #include "vmdm/runtime.h"
 
 namespace vmdm::cli {
@@ -52,8 +52,7 @@ nlohmann::json run_distributed_case(const std::string& self, const std::filesyst
     namespace fs = std::filesystem;
     const std::string name = "w" + std::to_string(world) + (overlap ? "" : "_no_overlap");
     const int port = free_port();
-    const unsigned cpus = std::max(1u, std::thread::hardware_concurrency());
-    const int threads = std::max(1, static_cast<int>(cpus) / world);
+    const int threads = dist::threads_per_rank(world);
     std::vector<pid_t> pids;
     for (int rank = 0; rank < world; ++rank) {
         std::vector<std::string> args = {self, "train", "--distributed", "--data", data, "--out", (dir / name).string(), "--rep", "rp6jr",
@@ -118,7 +117,7 @@ nlohmann::json bench_train_distributed(const DistBenchOptions& o) {
     nlohmann::json out = {{"case", "vmdm train --distributed, local processes over loopback (Gloo), rp6jr, v, geometric losses, "
                                     "synthetic data; the global batch stays fixed (strong scaling), the cores are split over the ranks"},
                           {"preset", o.preset}, {"global_batch", o.global_batch}, {"steps", o.steps},
-                          {"cpus", std::max(1u, std::thread::hardware_concurrency())}};
+                          {"cpus", available_cpus()}};
     try {
         for (int world : o.worlds) {
             out["runs"]["world" + std::to_string(world)] = run_distributed_case(self, dir, data, world, true, o);

@@ -2,13 +2,12 @@
 // real-vs-real floor (train split vs test split). See vmdm/eval/evaluate.h.
 #include <chrono>
 #include <cstdio>
-#include <filesystem>
-#include <fstream>
 #include <iostream>
 #include <memory>
 
 #include "commands.h"
 #include "vmdm/eval/evaluate.h"
+#include "vmdm/io/atomic_file.h"
 #include "vmdm/runtime.h"
 
 namespace vmdm::cli {
@@ -84,14 +83,10 @@ void add_eval_command(CLI::App& app) {
         report["settings"]["command"] = command_line();
         std::cout << format_eval_table(report);
         if (!a->json.empty()) {
-            // Temporary file + rename: a report is either complete or absent.
-            const std::string tmp = a->json + ".tmp";
-            {
-                std::ofstream out(tmp);
-                out << report.dump(2) << "\n";
-                if (!out) throw std::runtime_error("cannot write " + a->json);
-            }
-            std::filesystem::rename(tmp, a->json);
+            const std::string text = report.dump(2) + "\n";
+            AtomicFile out(a->json);  // a report is either complete or absent
+            out.write(text.data(), text.size());
+            out.commit();
             std::cout << "wrote " << a->json << "\n";
         }
     });

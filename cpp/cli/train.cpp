@@ -1,13 +1,13 @@
 // vmdm train: fit vMDM (v) or MDM (x0) on prepared training data. See vmdm/diffusion/trainer.h.
 #include <cstdlib>
 #include <filesystem>
-#include <fstream>
 #include <iostream>
 #include <memory>
 
 #include "commands.h"
 #include "vmdm/diffusion/distributed.h"
 #include "vmdm/diffusion/trainer.h"
+#include "vmdm/io/atomic_file.h"
 #include "vmdm/runtime.h"
 
 namespace vmdm::cli {
@@ -70,8 +70,12 @@ void add_train_command(CLI::App& app) {
     cmd->add_option("--dist-backend", c->dist_backend, "--distributed: auto, gloo or nccl")
         ->check(CLI::IsMember({"auto", "gloo", "nccl"}))
         ->capture_default_str();
-    cmd->add_option("--dist-timeout", c->dist_timeout_s, "--distributed: seconds a collective may wait before the job fails")->capture_default_str();
-    cmd->add_option("--bucket-mb", c->bucket_mb, "--distributed: gradient all-reduce bucket size in MiB")->capture_default_str();
+    cmd->add_option("--dist-timeout", c->dist_timeout_s, "--distributed: seconds a collective may wait before the job fails")
+        ->capture_default_str()
+        ->check(number_in(0, dist::kMaxTimeoutSeconds, true));
+    cmd->add_option("--bucket-mb", c->bucket_mb, "--distributed: gradient all-reduce bucket size in MiB")
+        ->capture_default_str()
+        ->check(number_in(0, dist::kMaxBucketMiB, true));
     cmd->add_flag("--no-overlap", *no_overlap, "--distributed: all-reduce after backward instead of during it (for measurements)");
     cmd->add_option("--stats-json", *stats_json, "write steps/s and the distributed timings of this process to this JSON file");
     cmd->add_flag("--no-progress", *no_progress, "no progress bar");
@@ -96,7 +100,10 @@ void add_train_command(CLI::App& app) {
         auto r = train(*c);
         if (!stats_json->empty()) {
             nlohmann::json j = {{"steps_done", r.steps_done}, {"steps_per_second", r.steps_per_second}, {"distributed", r.distributed}};
-            std::ofstream(*stats_json) << j.dump(2) << "\n";
+            const std::string text = j.dump(2) + "\n";
+            AtomicFile out(*stats_json);
+            out.write(text.data(), text.size());
+            out.commit();
         }
         if (c->distributed && r.distributed.value("rank", 0) != 0) return;  // rank 0 reports for the job
         std::cout << "trained " << r.steps_done << " steps at " << r.steps_per_second << " steps/s; final loss";

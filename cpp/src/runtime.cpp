@@ -3,41 +3,68 @@
 #include <ATen/Parallel.h>
 #include <c10/core/CPUAllocator.h>
 #include <c10/core/impl/alloc_cpu.h>
+#include <c10/util/Exception.h>
 #include <dlfcn.h>
 #include <sys/mman.h>
 #include <sched.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <cstdint>
+#include <limits>
+#include <stdexcept>
+#include <string>
+#include <unordered_map>
 #include <cstdlib>
 #include <cstring>
 #include <map>
 #include <mutex>
 #include <thread>
+#include <utility>
 #include <vector>
 
 namespace vmdm {
 
-namespace {
 int available_cpus() {
     cpu_set_t set;
     if (sched_getaffinity(0, sizeof(set), &set) == 0) return CPU_COUNT(&set);
     return static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
 }
 
-int env_int(const char* name, int fallback) {
-    const char* v = std::getenv(name);
-    return v && std::atoi(v) > 0 ? std::atoi(v) : fallback;
+int parse_int_setting(const char* name, const char* text, int min_value) {
+    errno = 0;
+    char* end = nullptr;
+    const long long v = std::strtoll(text, &end, 10);
+    if (end == text || *end != '\0' || errno == ERANGE || v < min_value || v > std::numeric_limits<int>::max())
+        throw std::invalid_argument(std::string("environment variable ") + name + "='" + text + "': expected a whole number >= " +
+                                    std::to_string(min_value) + " (or leave it unset)");
+    return static_cast<int>(v);
 }
 
-// Every block starts with a header (64 bytes, so the data keeps c10's 64-byte alignment) that
-// records its capacity; the data pointer is the tensor's, the deleter finds the header from it.
+int env_int(const char* name, int fallback, int min_value) {
+    const char* v = std::getenv(name);
+    return v && *v ? parse_int_setting(name, v, min_value) : fallback;
+}
+
+namespace {
+// Blocks under 4 MiB start with a header (64 bytes, so the data keeps c10's 64-byte alignment) that
+// records their capacity; the deleter finds it from the data pointer. Blocks of 4 MiB and more are
+// whole 2 MiB pages with no header (one would push a 4 MiB tensor into a 6 MiB block): they are
+// 2 MiB aligned, so the deleter looks only such pointers up in a table of them.
 constexpr std::size_t kHeader = 64;
 constexpr std::size_t kMinCached = std::size_t{1} << 16;
-std::size_t round_up(std::size_t n) {
-    const std::size_t granule = n < (std::size_t{1} << 20) ? 4096 : (std::size_t{1} << 16);
-    return (n + granule - 1) / granule * granule;
+constexpr std::size_t kHugePage = std::size_t{2} << 20;
+constexpr std::size_t kMinHuge = 2 * kHugePage;
+std::size_t round_to(std::size_t n, std::size_t granule) { return (n + granule - 1) / granule * granule; }
+// The data capacity a cached request of n bytes gets.
+std::size_t capacity_for(std::size_t n) {
+    const std::size_t c = round_to(n, n < (std::size_t{1} << 20) ? 4096 : (std::size_t{1} << 16));
+    return c >= kMinHuge ? round_to(c, kHugePage) : c;
 }
+bool is_huge(std::size_t capacity) { return capacity >= kMinHuge; }
+// What a block of that capacity takes from the system.
+std::size_t block_bytes_of(std::size_t capacity) { return is_huge(capacity) ? capacity : capacity + kHeader; }
 struct Header {
     std::size_t capacity;  // data bytes
     bool cached;
@@ -69,76 +96,110 @@ public:
         s.in_use_bytes = in_use_;
         s.hits = hits_;
         s.misses = misses_;
+        s.cache_limit_bytes = limit_;
         return s;
     }
 
     void release() const {
-        std::vector<void*> blocks;
+        std::vector<void*> huge, headed;
         {
             std::lock_guard<std::mutex> lock(mutex_);
-            for (auto& [size, list] : free_)
-                for (void* b : list) blocks.push_back(b);
+            for (auto& [capacity, list] : free_)
+                for (void* data : list) {
+                    if (is_huge(capacity)) {
+                        huge_.erase(data);
+                        huge.push_back(data);
+                    } else {
+                        headed.push_back(header_of(data));
+                    }
+                }
             free_.clear();
             cached_ = 0;
         }
-        for (void* b : blocks) c10::free_cpu(b);
+        for (void* b : huge) std::free(b);
+        for (void* b : headed) c10::free_cpu(b);
     }
+
+    std::size_t set_limit(std::size_t bytes) {
+        std::lock_guard<std::mutex> lock(mutex_);
+        return std::exchange(limit_, bytes);
+    }
+
+    static std::size_t block_bytes(std::size_t n) { return n >= kMinCached ? block_bytes_of(capacity_for(n)) : n + kHeader; }
 
 private:
-    // Blocks of 4 MiB and more are 2 MiB aligned and marked for transparent huge pages: their first
-    // touch then faults once per 2 MiB instead of once per 4 KiB (at batch 1000 the first sampling
-    // step touches ~3 GB). Others come from c10 (malloc, 64-byte aligned).
-    static void* allocate_block(std::size_t bytes) {
-        constexpr std::size_t kHuge = std::size_t{2} << 20;
-        if (bytes < 2 * kHuge) return c10::alloc_cpu(bytes);
-        const std::size_t size = (bytes + kHuge - 1) / kHuge * kHuge;
-        void* base = nullptr;
-        if (posix_memalign(&base, kHuge, size) != 0 || !base) return c10::alloc_cpu(bytes);  // c10 reports the failure
-        ::madvise(base, size, MADV_HUGEPAGE);  // advice only: ignored where THP is off
-        return base;
-    }
-
     static Header* header_of(void* data) { return reinterpret_cast<Header*>(static_cast<char*>(data) - kHeader); }
 
     void* acquire(std::size_t n) const {
-        const bool cached = n >= kMinCached;
-        const std::size_t capacity = cached ? round_up(n) : n;
-        if (cached) {
+        if (n < kMinCached) {
+            void* base = c10::alloc_cpu(n + kHeader);
+            *reinterpret_cast<Header*>(base) = Header{n, false};
+            return static_cast<char*>(base) + kHeader;
+        }
+        const std::size_t capacity = capacity_for(n);
+        {
             std::lock_guard<std::mutex> lock(mutex_);
             // The smallest idle block that fits and wastes at most an eighth.
             auto it = free_.lower_bound(capacity);
             if (it != free_.end() && it->first <= capacity + capacity / 8) {
-                void* base = it->second.back();
+                void* data = it->second.back();
+                const std::size_t bytes = block_bytes_of(it->first);
                 it->second.pop_back();
                 if (it->second.empty()) free_.erase(it);
-                cached_ -= reinterpret_cast<Header*>(base)->capacity;
-                in_use_ += reinterpret_cast<Header*>(base)->capacity;
+                cached_ -= bytes;
+                in_use_ += bytes;
                 ++hits_;
-                return static_cast<char*>(base) + kHeader;
+                return data;
             }
         }
-        void* base = allocate_block(capacity + kHeader);  // throws (c10's out-of-memory) before any counting
-        auto* h = reinterpret_cast<Header*>(base);
-        h->capacity = capacity;
-        h->cached = cached;
-        if (cached) {
+        void* data = nullptr;
+        if (is_huge(capacity)) {
+            // 2 MiB aligned and marked for transparent huge pages: the first touch then faults once per
+            // 2 MiB instead of once per 4 KiB (at batch 1000 the first sampling step touches ~3 GB).
+            TORCH_CHECK_WITH(OutOfMemoryError, posix_memalign(&data, kHugePage, capacity) == 0 && data,
+                             "vmdm CPU allocator: not enough memory: you tried to allocate ", capacity, " bytes");
+            ::madvise(data, capacity, MADV_HUGEPAGE);  // advice only: ignored where THP is off
             std::lock_guard<std::mutex> lock(mutex_);
-            ++misses_;
-            in_use_ += capacity;
+            huge_.emplace(data, capacity);
+        } else {
+            void* base = c10::alloc_cpu(capacity + kHeader);  // throws (c10's out-of-memory) before any counting
+            *reinterpret_cast<Header*>(base) = Header{capacity, true};
+            data = static_cast<char*>(base) + kHeader;
         }
-        return static_cast<char*>(base) + kHeader;
+        std::lock_guard<std::mutex> lock(mutex_);
+        ++misses_;
+        in_use_ += block_bytes_of(capacity);
+        return data;
     }
 
     static void deleter(void* data) {
         if (!data) return;
-        Header* h = header_of(data);
+        auto& self = instance();
+        if (reinterpret_cast<std::uintptr_t>(data) % kHugePage == 0) {
+            std::unique_lock<std::mutex> lock(self.mutex_);
+            auto it = self.huge_.find(data);
+            if (it != self.huge_.end()) {
+                const std::size_t capacity = it->second;
+                self.in_use_ -= capacity;
+                if (self.cached_ + capacity <= self.limit_) {
+                    self.cached_ += capacity;
+                    self.free_[capacity].push_back(data);
+                    return;
+                }
+                self.huge_.erase(it);
+                lock.unlock();
+                std::free(data);
+                return;
+            }
+        }
+        Header* h = header_of(data);  // a block under 4 MiB (its data may happen to be 2 MiB aligned)
         if (h->cached) {
-            auto& self = instance();
+            const std::size_t bytes = block_bytes_of(h->capacity);
             std::lock_guard<std::mutex> lock(self.mutex_);
-            self.in_use_ -= h->capacity;
-            if (self.cached_ + h->capacity <= self.limit_) {
-                self.cached_ += h->capacity;
-                self.free_[h->capacity].push_back(h);
+            self.in_use_ -= bytes;
+            if (self.cached_ + bytes <= self.limit_) {
+                self.cached_ += bytes;
+                self.free_[h->capacity].push_back(data);
                 return;
             }
         }
@@ -146,8 +207,9 @@ private:
     }
 
     mutable std::mutex mutex_;
-    mutable std::map<std::size_t, std::vector<void*>> free_;  // capacity -> idle blocks (their headers)
-    mutable std::size_t cached_ = 0, in_use_ = 0, hits_ = 0, misses_ = 0;
+    mutable std::map<std::size_t, std::vector<void*>> free_;  // capacity -> idle blocks (their data pointers)
+    mutable std::unordered_map<void*, std::size_t> huge_;     // data pointer -> capacity of every live or idle 4 MiB+ block
+    mutable std::size_t cached_ = 0, in_use_ = 0, hits_ = 0, misses_ = 0;  // cached_, in_use_: block bytes
     std::size_t limit_ = 0;
 };
 
@@ -177,6 +239,10 @@ CpuAllocatorStats cpu_allocator_stats() {
     s.installed = allocator_installed;
     return s;
 }
+
+std::size_t cpu_allocator_block_bytes(std::size_t bytes) { return CachingCpuAllocator::block_bytes(bytes); }
+
+std::size_t set_cpu_allocator_cache_limit(std::size_t bytes) { return CachingCpuAllocator::instance().set_limit(bytes); }
 
 void release_cached_memory() {
     if (allocator_installed) CachingCpuAllocator::instance().release();

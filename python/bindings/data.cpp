@@ -3,6 +3,7 @@
 
 #include <filesystem>
 
+#include "idle_memory.h"
 #include "numpy_tensor.h"
 #include "vmdm/data/retarget.h"
 #include "vmdm/io/asf_amc.h"
@@ -67,7 +68,7 @@ void bind_data(py::module_& m) {
             if (report) d["report"] = report_to_dict(r);
             return d;
         },
-        py::arg("path"), py::arg("preset"), py::arg("asf") = "", py::arg("report") = false,
+        release_idle_memory(), py::arg("path"), py::arg("preset"), py::arg("asf") = "", py::arg("report") = false,
         "Reads a BVH (or an AMC with its ASF) and retargets it to SMPL-24 with a preset (name or .json path).\n"
         "Returns dict(poses (F,24,3), trans (F,3), positions (F,24,3), fps, labels, source[, report]).");
 }

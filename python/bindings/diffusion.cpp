@@ -5,6 +5,7 @@
 #include <atomic>
 #include <memory>
 
+#include "idle_memory.h"
 #include "numpy_tensor.h"
 #include "vmdm/diffusion/control.h"
 #include "vmdm/diffusion/model.h"
@@ -79,7 +80,7 @@ void bind_diffusion(py::module_& m) {
                 }
                 return std::shared_ptr<MotionModel>(std::move(model));
             },
-            py::arg("path"))
+            release_idle_memory(), py::arg("path"))
         .def_property_readonly("meta", [](const MotionModel& self) { return meta_to_dict(self.meta); })
         .def(
             "sample",
@@ -117,7 +118,7 @@ void bind_diffusion(py::module_& m) {
                 result["ik_residual"] = r.ik_residual;
                 return result;
             },
-            py::arg("num") = 1, py::arg("labels") = std::map<std::string, std::string>{}, py::arg("sampler") = "ddim",
+            release_idle_memory(), py::arg("num") = 1, py::arg("labels") = std::map<std::string, std::string>{}, py::arg("sampler") = "ddim",
             py::arg("steps") = 50, py::arg("eta") = 0.0, py::arg("guidance") = 1.0, py::arg("seed") = 0, py::arg("smooth") = 1.0,
             py::arg("frames") = 0, py::arg("ik_refine") = 0, py::arg("progress") = nullptr, py::arg("cancel") = nullptr,
             py::arg("precision") = "fp32", py::arg("foot_lock") = false)
@@ -178,7 +179,7 @@ void bind_diffusion(py::module_& m) {
                 result["seam_frames"] = r.seam_frames;
                 return result;
             },
-            py::arg("num"), py::arg("labels"), py::arg("sampler"), py::arg("steps"), py::arg("eta"), py::arg("guidance"),
+            release_idle_memory(), py::arg("num"), py::arg("labels"), py::arg("sampler"), py::arg("steps"), py::arg("eta"), py::arg("guidance"),
             py::arg("seed"), py::arg("smooth"), py::arg("precision"), py::arg("frames"), py::arg("overlap"), py::arg("schedule"),
             py::arg("key_frames"), py::arg("key_poses"), py::arg("key_trans"), py::arg("path"), py::arg("keep_joints"),
             py::arg("source_poses"), py::arg("source_trans"), py::arg("source_fps") = 0.0, py::arg("resample") = 1, py::arg("foot_lock") = true, py::arg("progress") = nullptr,
@@ -206,7 +207,7 @@ void bind_diffusion(py::module_& m) {
             d["residual"] = r.residual;
             return d;
         },
-        py::arg("positions"), py::arg("skeleton") = "smpl24", py::arg("refine") = 0,
+        release_idle_memory(), py::arg("positions"), py::arg("skeleton") = "smpl24", py::arg("refine") = 0,
         "Joint positions (..., J, 3) -> dict(poses (..., J, 3) axis-angle, trans, positions = FK of the solution, residual).");
 }
 

@@ -4,6 +4,7 @@
 
 #include <cmath>
 
+#include "idle_memory.h"
 #include "numpy_tensor.h"
 #include "vmdm/eval/evaluator.h"
 #include "vmdm/eval/metrics.h"
@@ -15,7 +16,7 @@ void bind_eval(py::module_& m) {
     // std::invalid_argument (bad shapes, too few rows) arrives in Python as ValueError.
     m.def(
         "fid", [](py::object real, py::object gen) { return fid(to_tensor(real, "fid(real)"), to_tensor(gen, "fid(gen)")); },
-        py::arg("real"), py::arg("gen"),
+        release_idle_memory(), py::arg("real"), py::arg("gen"),
         "Frechet distance between Gaussians fitted to two feature sets (N, d) and (M, d) (paper eq. 13).");
     m.def(
         "kid",
@@ -23,7 +24,7 @@ void bind_eval(py::module_& m) {
             auto r = kid(to_tensor(real, "kid(real)"), to_tensor(gen, "kid(gen)"), subsets, subset_size, seed);
             return py::make_tuple(r.mean, r.std);
         },
-        py::arg("real"), py::arg("gen"), py::arg("subsets") = 1, py::arg("subset_size") = 0, py::arg("seed") = 0,
+        release_idle_memory(), py::arg("real"), py::arg("gen"), py::arg("subsets") = 1, py::arg("subset_size") = 0, py::arg("seed") = 0,
         "Kernel Inception Distance: unbiased MMD^2 with k(x, y) = (x.y/d + 1)^3 -> (mean, std over subsets).\n"
         "subsets=1, subset_size=0: one estimate on the full sets.");
     m.def(
@@ -32,14 +33,14 @@ void bind_eval(py::module_& m) {
             auto r = precision_recall(to_tensor(real, "precision_recall(real)"), to_tensor(gen, "precision_recall(gen)"), k);
             return py::make_tuple(r.precision, r.recall);
         },
-        py::arg("real"), py::arg("gen"), py::arg("k") = 3,
+        release_idle_memory(), py::arg("real"), py::arg("gen"), py::arg("k") = 3,
         "Improved precision and recall with k-NN manifolds (Kynkaanniemi et al. 2019) -> (precision, recall).");
     m.def(
         "diversity",
         [](py::object features, int64_t subset_size, uint64_t seed) {
             return diversity(to_tensor(features, "diversity(features)"), subset_size, seed);
         },
-        py::arg("features"), py::arg("subset_size") = 200, py::arg("seed") = 0,
+        release_idle_memory(), py::arg("features"), py::arg("subset_size") = 200, py::arg("seed") = 0,
         "Mean distance between two random subsets of subset_size rows of one feature set (paper eq. 15).");
     m.def(
         "foot_skating",
@@ -52,7 +53,7 @@ void bind_eval(py::module_& m) {
             d["contact_fraction"] = r.contact_fraction;
             return d;
         },
-        py::arg("positions"), py::arg("fps"), py::arg("max_height") = 0.05, py::arg("max_vertical_speed") = 0.10,
+        release_idle_memory(), py::arg("positions"), py::arg("fps"), py::arg("max_height") = 0.05, py::arg("max_vertical_speed") = 0.10,
         py::arg("skate_speed") = 0.50,
         "Foot skating of positions (N, F, J, 3): toes (joints 10, 11) in contact are low AND vertically still;\n"
         "-> {'speed': their mean horizontal speed m/s, 'ratio': share sliding faster than skate_speed,\n"
@@ -67,7 +68,7 @@ void bind_eval(py::module_& m) {
             d["low_fraction"] = r.low_fraction;
             return d;
         },
-        py::arg("positions"), py::arg("fps"), py::arg("contact_height") = 0.05,
+        release_idle_memory(), py::arg("positions"), py::arg("fps"), py::arg("contact_height") = 0.05,
         "The earlier measure: mean horizontal speed (m/s) of the foot joints 7, 8, 10, 11 in frames where they\n"
         "are low -> {'speed', 'low_fraction'}.");
 
@@ -75,7 +76,7 @@ void bind_eval(py::module_& m) {
     // long motions) with the same network.
     py::class_<Evaluator, std::unique_ptr<Evaluator>>(m, "Evaluator")
         .def_static(
-            "load", [](const std::string& path) { return Evaluator::load(path); }, py::arg("path"),
+            "load", [](const std::string& path) { return Evaluator::load(path); }, release_idle_memory(), py::arg("path"),
             "Loads an evaluator written by `vmdm train-evaluator` (CheckpointError naming the file when it is not one).")
         .def_property_readonly("window", [](const Evaluator& e) { return e.window; })
         .def_property_readonly("fps", [](const Evaluator& e) { return e.fps; })
@@ -106,7 +107,7 @@ void bind_eval(py::module_& m) {
                 }
                 return d;
             },
-            py::arg("positions"),
+            release_idle_memory(), py::arg("positions"),
             "Joint positions of canonical windows (N, window, J, 3) -> {head name: [predicted class per window]}.");
 }
 

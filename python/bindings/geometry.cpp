@@ -1,6 +1,7 @@
 // Bindings for cpp/include/vmdm/geometry: numpy in, numpy out; std::invalid_argument -> ValueError.
 #include <pybind11/stl.h>
 
+#include "idle_memory.h"
 #include "numpy_tensor.h"
 #include "vmdm/geometry/foot_lock.h"
 #include "vmdm/geometry/kinematics.h"
@@ -16,7 +17,7 @@ const Skeleton& skeleton_by_name(const std::string& name) { return Skeleton::by_
 
 using Unary = at::Tensor (*)(const at::Tensor&);
 void def_conversion(py::module_& m, const char* name, Unary fn, const char* doc) {
-    m.def(name, [fn, name](py::object x) { return to_numpy(fn(to_tensor(x, std::string(name) + "(x)"))); }, py::arg("x"),
+    m.def(name, [fn, name](py::object x) { return to_numpy(fn(to_tensor(x, std::string(name) + "(x)"))); }, release_idle_memory(), py::arg("x"),
           doc);
 }
 }  // namespace
@@ -69,13 +70,13 @@ void bind_geometry(py::module_& m) {
               return to_numpy(convert_rotation(to_tensor(x, "convert_rotation(x)"), rotation_format_from_name(from),
                                                rotation_format_from_name(to)));
           },
-          py::arg("x"), py::arg("src"), py::arg("dst"),
+          release_idle_memory(), py::arg("x"), py::arg("src"), py::arg("dst"),
           "Converts between 'axis_angle', 'quaternion', 'rotation_6d', 'matrix', 'euler_xyz'.");
     m.def("quaternion_continuity",
           [](py::object q, int64_t time_dim) {
               return to_numpy(quaternion_continuity(to_tensor(q, "quaternion_continuity(q)"), time_dim));
           },
-          py::arg("q"), py::arg("time_dim") = -2, "Flips signs so consecutive quaternions along time_dim agree.");
+          release_idle_memory(), py::arg("q"), py::arg("time_dim") = -2, "Flips signs so consecutive quaternions along time_dim agree.");
 
     // Forward kinematics.
     m.def("fk",
@@ -84,7 +85,7 @@ void bind_geometry(py::module_& m) {
               auto r = forward_kinematics_axis_angle(p, t, skeleton_by_name(skeleton));
               return py::make_tuple(to_numpy(r.positions), to_numpy(r.global_rotations));
           },
-          py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
+          release_idle_memory(), py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
           "poses (..., J, 3) axis-angle, trans (..., 3) -> (positions (..., J, 3), global rotations (..., J, 3, 3)).");
     m.def("fk_matrices",
           [](py::object rot, py::object trans, const std::string& skeleton) {
@@ -92,14 +93,14 @@ void bind_geometry(py::module_& m) {
               auto r = forward_kinematics(R, t, skeleton_by_name(skeleton));
               return py::make_tuple(to_numpy(r.positions), to_numpy(r.global_rotations));
           },
-          py::arg("rotations"), py::arg("trans"), py::arg("skeleton") = "smpl24");
+          release_idle_memory(), py::arg("rotations"), py::arg("trans"), py::arg("skeleton") = "smpl24");
     m.def("canonicalize",
           [](py::object poses, py::object trans, const std::string& skeleton) {
               auto [p, t] = same_dtype(to_tensor(poses, "canonicalize(poses)"), to_tensor(trans, "canonicalize(trans)"));
               auto r = canonicalize(p, t, skeleton_by_name(skeleton));
               return py::make_tuple(to_numpy(r.poses), to_numpy(r.trans));
           },
-          py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
+          release_idle_memory(), py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
           "Window (..., F, J, 3), (..., F, 3) -> canonical (poses, trans): frame-0 pelvis at x=z=0 facing +Z, floor at y=0.");
     m.def("canonicalize_positions",
           [](py::object p) {
@@ -108,7 +109,7 @@ void bind_geometry(py::module_& m) {
                   throw py::value_error("canonicalize_positions(positions): expected shape (..., F, J, 3) with F >= 1");
               return to_numpy(canonicalize_positions(t));
           },
-          py::arg("positions"));
+          release_idle_memory(), py::arg("positions"));
 
     // Representations.
     m.def("representations", [] {
@@ -127,7 +128,7 @@ void bind_geometry(py::module_& m) {
               auto [p, t] = same_dtype(to_tensor(poses, "encode(poses)"), to_tensor(trans, "encode(trans)"));
               return to_numpy(encode(representation_from_name(rep), p, t, skeleton_by_name(skeleton)));
           },
-          py::arg("rep"), py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
+          release_idle_memory(), py::arg("rep"), py::arg("poses"), py::arg("trans"), py::arg("skeleton") = "smpl24",
           "poses (..., F, J, 3), trans (..., F, 3) -> features (..., F, D).");
     m.def("decode",
           [](const std::string& rep, py::object features, const std::string& skeleton) {
@@ -142,7 +143,7 @@ void bind_geometry(py::module_& m) {
               }
               return out;
           },
-          py::arg("rep"), py::arg("features"), py::arg("skeleton") = "smpl24",
+          release_idle_memory(), py::arg("rep"), py::arg("features"), py::arg("skeleton") = "smpl24",
           "features (..., F, D) -> dict(positions, trans[, poses, local_rotations]).");
 
     // Smoothing.
@@ -154,9 +155,9 @@ void bind_geometry(py::module_& m) {
                                         std::to_string(sigma));
               return to_numpy(gaussian_smooth(to_tensor(x, "gaussian_smooth(x)"), sigma, dim));
           },
-          py::arg("x"), py::arg("sigma"), py::arg("dim") = -2, "Gaussian filter along frames (dim), sigma in frames.");
+          release_idle_memory(), py::arg("x"), py::arg("sigma"), py::arg("dim") = -2, "Gaussian filter along frames (dim), sigma in frames.");
     m.def("smoothness",
-          [](py::object x, double alpha) { return smoothness(nonempty(to_tensor(x, "smoothness(x)"), "smoothness(x)", "(N, T, M) or (T, M)"), alpha); }, py::arg("x"),
+          [](py::object x, double alpha) { return smoothness(nonempty(to_tensor(x, "smoothness(x)"), "smoothness(x)", "(N, T, M) or (T, M)"), alpha); }, release_idle_memory(), py::arg("x"),
           py::arg("alpha") = 1.0, "Paper eq. 16 on (N, T, M) or (T, M) features.");
 
     // Foot locking (foot contact IK).
@@ -183,7 +184,7 @@ void bind_geometry(py::module_& m) {
               d["slide_after"] = r.mean_toe_slide_after;
               return d;
           },
-          py::arg("poses"), py::arg("trans"), py::arg("fps"), py::arg("skeleton") = "smpl24", py::arg("max_height") = 0.05,
+          release_idle_memory(), py::arg("poses"), py::arg("trans"), py::arg("fps"), py::arg("skeleton") = "smpl24", py::arg("max_height") = 0.05,
           py::arg("max_speed") = 0.5, py::arg("min_frames") = 3, py::arg("blend_frames") = 4,
           "poses (N, F, J, 3) or (F, J, 3), trans (N, F, 3) or (F, 3) -> dict(poses, trans, positions, contact (..., F, 2) bool, "
           "contacts, clamped_frames, slide_before, slide_after (m/s over locked frames)).");

@@ -44,9 +44,12 @@ PYBIND11_MODULE(_core, m) {
             d["in_use_bytes"] = s.in_use_bytes;
             d["hits"] = s.hits;
             d["misses"] = s.misses;
+            d["cache_limit_bytes"] = s.cache_limit_bytes;
             return d;
         },
-        "The caching CPU allocator's counters (blocks of 64 KiB and more): installed, cached_bytes, in_use_bytes, hits, misses.");
+        "The caching CPU allocator's counters (blocks of 64 KiB and more): installed, cached_bytes (idle), in_use_bytes, "
+        "hits, misses, cache_limit_bytes. Byte counts are what the blocks take from the system. The bindings that "
+        "compute give idle blocks back when they return, so cached_bytes is 0 between calls.");
     m.def("has_fast_bf16", &vmdm::gemm::has_fast_bf16,
           "True when this CPU has native bf16 products (AVX-512-BF16 or AMX), so precision='bf16' is available.");
     m.def("release_cached_memory", &vmdm::release_cached_memory, "Frees the caching CPU allocator's idle blocks.");

@@ -1,9 +1,15 @@
 // The pieces of data-parallel training that need no second process: the epoch sampler's shards,
-// the dropout masks of a batch slice, and the launcher environment.
+// the dropout masks of a batch slice, the launcher environment, and the gradient averaging of two
+// ranks run as two threads of this process.
 #include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
 
 #include <cstdlib>
+#include <exception>
 #include <set>
+#include <thread>
 
 #include "vmdm/diffusion/distributed.h"
 #include "vmdm/diffusion/dropout.h"
@@ -87,4 +93,86 @@ TEST(LaunchEnv, ReadsTorchrunVariablesAndNamesWhatIsMissing) {
     for (const char* v : {"WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_PORT"}) unsetenv(v);
     EXPECT_EQ(dist::LaunchEnv::from_environment().world_size, 1);
     EXPECT_TRUE(dist::have_gloo());
+}
+
+namespace {
+int free_tcp_port() {
+    const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t len = sizeof(a);
+    ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof(a));
+    ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
+    ::close(fd);
+    return ntohs(a.sin_port);
+}
+
+// Four parameters: a and b every sample uses, c only samples 0 and 1 (rank 0's half of the global
+// batch), d nobody. The loss of a set of samples is the mean of per-sample terms, as in training.
+struct TinyProblem {
+    at::Tensor a = at::tensor({0.3, -0.2, 0.5, 0.1}, at::kFloat).requires_grad_(true);
+    at::Tensor b = at::tensor({1.0, -0.5, 0.25}, at::kFloat).requires_grad_(true);
+    at::Tensor c = at::tensor({0.7, -0.4}, at::kFloat).requires_grad_(true);
+    at::Tensor d = at::tensor({2.0}, at::kFloat).requires_grad_(true);
+    std::vector<at::Tensor> params() const { return {a, b, c, d}; }
+    at::Tensor loss(int64_t first, int64_t count) const {
+        at::Tensor total = at::zeros({}, at::kFloat);
+        for (int64_t i = first; i < first + count; ++i) {
+            const float s = 1.0f + static_cast<float>(i);
+            auto term = (a * s).sum().pow(2) + (b * b * s).sum().sin();
+            if (i < 2) term = term + (c * s).pow(3).sum();
+            total = total + term;
+        }
+        return total / static_cast<double>(count);
+    }
+};
+}  // namespace
+
+TEST(GradientSync, TwoRanksAverageToTheSingleProcessGradientEvenWithoutAGradientOnOneRank) {
+    TinyProblem reference;
+    reference.loss(0, 4).backward();  // one process, the whole global batch of 4
+    for (bool overlap : {true, false}) {
+        const int port = free_tcp_port();
+        std::vector<TinyProblem> ranks(2);
+        std::vector<at::Tensor> logged(2);
+        std::vector<std::exception_ptr> errors(2);
+        auto run_rank = [&](int r) {
+            try {
+                dist::LaunchEnv env;
+                env.rank = r, env.world_size = 2, env.master_port = port;
+                dist::Options o;
+                o.backend = "gloo", o.timeout_s = 30, o.rendezvous_timeout_s = 30;
+                auto pg = dist::ProcessGroup::create(env, o, at::kCPU);
+                // 8-byte buckets: several buckets, one of them waiting for c, which rank 1 never sends.
+                dist::GradientSync sync(*pg, ranks[r].params(), 8.0 / (1024 * 1024), overlap);
+                EXPECT_GE(sync.num_buckets(), 3);
+                sync.begin_step();
+                auto loss = ranks[r].loss(2 * r, 2);
+                loss.backward();
+                logged[r] = sync.finish(loss.detach().reshape({1}));
+            } catch (...) {
+                errors[r] = std::current_exception();
+            }
+        };
+        std::thread t0(run_rank, 0), t1(run_rank, 1);
+        t0.join();
+        t1.join();
+        for (auto& e : errors)
+            if (e) std::rethrow_exception(e);
+        for (int r = 0; r < 2; ++r) {
+            SCOPED_TRACE("rank " + std::to_string(r) + (overlap ? ", overlap" : ", no overlap"));
+            const auto& p = ranks[r];
+            EXPECT_TRUE(at::allclose(p.a.grad(), reference.a.grad(), 1e-5, 1e-6));
+            EXPECT_TRUE(at::allclose(p.b.grad(), reference.b.grad(), 1e-5, 1e-6));
+            ASSERT_TRUE(p.c.grad().defined());  // rank 1 had none: it counts as zero in the mean
+            EXPECT_TRUE(at::allclose(p.c.grad(), reference.c.grad(), 1e-5, 1e-6));
+            EXPECT_FALSE(p.d.grad().defined());  // no rank had one: none, as in one process
+            EXPECT_NEAR(logged[r].item<double>(), reference.loss(0, 4).item<double>(), 1e-4);
+        }
+        // The test's premise: each rank's own gradient is not the average.
+        TinyProblem alone;
+        alone.loss(0, 2).backward();
+        EXPECT_FALSE(at::allclose(alone.a.grad(), reference.a.grad(), 1e-3, 1e-4));
+    }
 }

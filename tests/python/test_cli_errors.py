@@ -91,6 +91,21 @@ CASES = [
      ["tpu"], ("data",)),
     ("train-out-is-file", ["train", "--data", "{data}", "--out", "{text}", "--steps", "1", "--no-progress"],
      ["{text}"], ("data",)),
+    # --distributed's tuning options: a NaN or a huge value would reach an undefined float-to-int cast
+    ("train-dist-timeout-nan", ["train", "--data", "{data}", "--out", "{out_dir}", "--dist-timeout", "nan"],
+     ["--dist-timeout"], ("data",)),
+    ("train-dist-timeout-negative", ["train", "--data", "{data}", "--out", "{out_dir}", "--dist-timeout", "-5"],
+     ["--dist-timeout"], ("data",)),
+    ("train-dist-timeout-huge", ["train", "--data", "{data}", "--out", "{out_dir}", "--dist-timeout", "1e300"],
+     ["--dist-timeout"], ("data",)),
+    ("train-bucket-mb-nan", ["train", "--data", "{data}", "--out", "{out_dir}", "--bucket-mb", "nan"],
+     ["--bucket-mb"], ("data",)),
+    ("train-bucket-mb-negative", ["train", "--data", "{data}", "--out", "{out_dir}", "--bucket-mb", "-1"],
+     ["--bucket-mb"], ("data",)),
+    ("train-bucket-mb-huge", ["train", "--data", "{data}", "--out", "{out_dir}", "--bucket-mb", "1e30"],
+     ["--bucket-mb"], ("data",)),
+    ("train-stats-json-unwritable", ["train", "--data", "{data}", "--out", "{out_dir}", "--steps", "1", "--preset", "tiny",
+                                     "--no-plot", "--no-progress", "--stats-json", "{unwritable}"], ["{unwritable}"], ("data",)),
     # sample
     ("sample-missing-required", ["sample"], ["--model", "required"], ()),
     ("sample-missing-model", ["sample", "--model", "{missing}", "--out", "{out_npz}"], ["--model", "{missing}"], ()),
@@ -280,6 +295,20 @@ def test_cli_error(case, files, request):
         assert w.lower() in out.lower(), f"{name}: the message does not name {w!r}:\n{out}"
     # Nothing was written where the command failed.
     assert not os.path.exists(values["out_npz"]) and not os.path.exists(values["out_pt"])
+
+
+def test_a_bad_thread_count_in_the_environment_names_the_variable(files):
+    """VMDM_NUM_THREADS=abc was silently ignored; now the CLI and the Python module refuse it."""
+    import subprocess
+
+    from conftest import BUILD_PY, VMDM
+    env = dict(os.environ, VMDM_NUM_THREADS="abc", PYTHONPATH=str(BUILD_PY))
+    p = subprocess.run([str(VMDM), "retarget", "--input", files["bvh"], "--preset", "smpl", "--out", files["out_npz"]],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode > 0 and "VMDM_NUM_THREADS='abc'" in p.stderr and "expected" in p.stderr, p.stderr
+    assert not os.path.exists(files["out_npz"])
+    p = subprocess.run([sys.executable, "-c", "import vmdm"], capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode != 0 and "VMDM_NUM_THREADS='abc'" in p.stderr, p.stderr
 
 
 KNOWN_COMMANDS = ("prepare", "merge", "info", "train", "sample", "serve", "train-evaluator", "eval", "retarget", "bench", "export")

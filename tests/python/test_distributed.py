@@ -1,6 +1,8 @@
 """vmdm train --distributed (c10d: TCPStore + ProcessGroupGloo): 1, 2 and 4 processes with the same
-global batch and seed train the same loss curve; a killed rank makes the others fail fast and
---resume (with another world size) continues; the same run across two network namespaces."""
+global batch and seed train the same loss curve and, at step 1, the same averaged gradient as one
+process (VMDM_DEBUG_GRADIENTS); ranks started with different options or data refuse to train; a
+killed rank makes the others fail fast and --resume (with another world size) continues; the same
+run across two network namespaces."""
 import json
 import os
 import signal
@@ -10,6 +12,7 @@ import sys
 import time
 import uuid
 
+import numpy as np
 import pytest
 
 from conftest import VMDM
@@ -29,18 +32,22 @@ def free_port():
         return s.getsockname()[1]
 
 
-def launch(world, data, out, steps, extra=(), addr="127.0.0.1", port=None, prefix=(), resume=False):
-    """Starts `world` ranks torchrun-style; returns the Popen objects (rank order)."""
+def launch(world, data, out, steps, extra=(), addr="127.0.0.1", port=None, prefix=(), resume=False, rank_extra=None,
+           rank_data=None, env_extra=None):
+    """Starts `world` ranks torchrun-style; returns the Popen objects (rank order). rank_extra /
+    rank_data: {rank: more arguments / another data file} for that rank only."""
     port = port or free_port()
     procs = []
     for rank in range(world):
         # with a prefix (one network namespace per rank) every rank is alone on its "host"
         local_rank, local_world = (0, 1) if prefix else (rank, world)
         env = dict(os.environ, MASTER_ADDR=addr, MASTER_PORT=str(port), WORLD_SIZE=str(world), RANK=str(rank),
-                   LOCAL_RANK=str(local_rank), LOCAL_WORLD_SIZE=str(local_world), VMDM_NUM_THREADS="1")
+                   LOCAL_RANK=str(local_rank), LOCAL_WORLD_SIZE=str(local_world), VMDM_NUM_THREADS="1", **(env_extra or {}))
         cmd = list(prefix[rank]) if prefix else []  # e.g. ip netns exec NAME (the environment passes through)
-        cmd += [str(VMDM), "train", "--distributed", "--data", str(data), "--out", str(out), "--steps", str(steps),
-                "--checkpoint-every", "5", "--stats-json", str(out.parent / f"{out.name}_rank{rank}.json"), *ARGS, *extra]
+        rank_data_file = (rank_data or {}).get(rank, data)
+        cmd += [str(VMDM), "train", "--distributed", "--data", str(rank_data_file), "--out", str(out), "--steps", str(steps),
+                "--checkpoint-every", "5", "--stats-json", str(out.parent / f"{out.name}_rank{rank}.json"), *ARGS, *extra,
+                *(rank_extra or {}).get(rank, [])]
         if resume:
             cmd.append("--resume")
         procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
@@ -94,8 +101,65 @@ def test_world_size_reproduces_the_single_process_curve(bandai_data, reference, 
     stats = json.loads((tmp_path / f"w{world}_rank0.json").read_text())["distributed"]
     assert stats["world_size"] == world and stats["per_rank_batch"] == GLOBAL_BATCH // world
     assert stats["backend"] == "gloo" and stats["buckets"] >= 1
-    # with 4 ranks the shards differ per rank: the loss is not simply one rank's (sanity of the test)
     assert (out / "checkpoint.pt").is_file()
+
+
+def read_gradients(path):
+    """A VMDM_DEBUG_GRADIENTS dump: ({parameter: local gradient}, {parameter: averaged gradient})."""
+    z = np.load(path)
+    local = {k[len("local."):]: z[k] for k in z.files if k.startswith("local.")}
+    averaged = {k[len("averaged."):]: z[k] for k in z.files if k.startswith("averaged.")}
+    return local, averaged
+
+
+def test_two_ranks_average_to_the_single_process_gradient(bandai_data, tmp_path):
+    """After step 1, the averaged .grad of 2 ranks equals one process's .grad on the same global
+    batch, and each rank's own gradient (its shard) is not it: the shards differ and are averaged."""
+    dumps = {}
+    for world in (1, 2):
+        d = tmp_path / f"grads{world}"
+        run(world, bandai_data, tmp_path / f"g{world}", steps=1, env_extra={"VMDM_DEBUG_GRADIENTS": str(d)})
+        dumps[world] = [read_gradients(d / f"rank{r}.npz") for r in range(world)]
+    single_local, single_avg = dumps[1][0]
+    assert len(single_local) > 10 and single_local.keys() == single_avg.keys()
+    for name, g in single_local.items():
+        np.testing.assert_array_equal(single_avg[name], g)  # one rank: the average is its own gradient
+    (local0, avg0), (local1, avg1) = dumps[2]
+    scale = max(np.abs(g).max() for g in single_local.values())
+    for name, g in single_local.items():
+        for avg in (avg0, avg1):  # every rank holds the same averaged gradient ...
+            np.testing.assert_allclose(avg[name], g, rtol=1e-3, atol=1e-5 * scale, err_msg=name)
+        # ... the mean of the two shards' gradients
+        np.testing.assert_allclose((local0[name] + local1[name]) / 2, avg0[name], rtol=1e-4, atol=1e-6 * scale, err_msg=name)
+    # the shards differ: no rank's own gradient is the average
+    for local in (local0, local1):
+        assert max(np.abs(local[n] - single_local[n]).max() for n in single_local) > 1e-2 * scale
+
+
+def failing_ranks(procs):
+    outs = wait_all(procs)
+    assert all(rc != 0 for rc, _, _ in outs), outs
+    return [err for _, _, err in outs]
+
+
+def test_ranks_started_with_different_options_refuse_to_train(bandai_data, tmp_path):
+    errs = failing_ranks(launch(2, bandai_data, tmp_path / "lr", 2, rank_extra={1: ["--lr", "2e-4"]}))
+    for err in errs:
+        assert "different training settings" in err and "lr" in err, err
+    errs = failing_ranks(launch(2, bandai_data, tmp_path / "lambda", 2, rank_extra={0: ["--lambda-vel", "0.5"]}))
+    assert all("lambda_vel" in err for err in errs), errs
+
+
+def test_ranks_given_different_data_of_the_same_shape_refuse_to_train(bandai_data, tmp_path):
+    z = dict(np.load(bandai_data))
+    rng = np.random.default_rng(0)  # same shapes, labels and windows; other motion (not a mere shift, which
+    for k in ("trans", "positions"):  # normalisation would cancel)
+        z[k] = (z[k] + rng.normal(0, 0.01, z[k].shape)).astype(np.float32)
+    other = tmp_path / "other.npz"
+    np.savez(other, **z)
+    errs = failing_ranks(launch(2, bandai_data, tmp_path / "data", 2, rank_data={1: other}))
+    for err in errs:
+        assert "different training data" in err, err
 
 
 def test_a_different_seed_moves_the_curve_beyond_the_tolerance(bandai_data, reference, tmp_path):

@@ -84,6 +84,18 @@ def test_eval_prints_the_table_and_writes_json_with_the_floor(setup):
     assert r["reference"]["count"] == s["test_windows"]
 
 
+def test_eval_report_goes_through_the_atomic_writer(setup):
+    """A leftover REPORT.json.tmp (here a folder, which no fixed temp name can get past) does not stop
+    the report: the temp file is uniquely named, and none is left behind."""
+    d, _ = setup
+    out = d / "atomic.json"
+    (d / "atomic.json.tmp").mkdir()
+    run("eval", "--model", d / "run" / "checkpoint.pt", "--evaluator", d / "eval.pt", "--data", d / "data.npz",
+        "--num", "16", "--steps", "2", "--json", out, "--no-progress")
+    assert json.loads(out.read_text())["format"] == "vmdm.eval"
+    assert sorted(p.name for p in d.glob("atomic.json*")) == ["atomic.json", "atomic.json.tmp"]
+
+
 def test_eval_errors_are_clear(setup):
     d, _ = setup
     # A model checkpoint where the evaluator belongs.

@@ -129,6 +129,16 @@ def test_disk_full_training_checkpoint(tmp_path, motions_npz):
         _assert_clean_failure(proc, target, before, mnt, listing)
 
 
+def test_loss_plot_in_a_run_folder_named_with_a_quote_and_a_space(tmp_path, motions_npz):
+    """The plot helper is started with an argument vector, not a shell string: any folder name works."""
+    pytest.importorskip("matplotlib")
+    run = tmp_path / "Bob's run" / "it's here"
+    run_vmdm("train", "--data", motions_npz / "data.npz", "--out", run, "--rep", "rp6jr", "--preset", "tiny",
+             "--batch", "4", "--steps", "2", "--no-progress")
+    png = run / "loss.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def _blender_env():
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])

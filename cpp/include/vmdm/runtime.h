@@ -1,8 +1,20 @@
-// Process-wide runtime settings: thread pools and LibTorch's CPU allocator.
+// Process-wide runtime settings: thread pools, LibTorch's CPU allocator, and the two facts about the
+// process every part reads the same way (its CPUs, integer settings from the environment).
 #pragma once
 #include <cstddef>
 
 namespace vmdm {
+
+// The CPUs this process may run on: its affinity mask (what taskset, cgroups and SLURM grant),
+// else every CPU of the machine.
+int available_cpus();
+
+// The integer in environment variable `name`; `fallback` when it is unset or empty. Anything else
+// that is not a whole number >= min_value ("abc", "2x", "0" for a count) throws std::invalid_argument
+// naming the variable, its value and what was expected, so a typo is never silently ignored.
+int env_int(const char* name, int fallback, int min_value = 1);
+// The same check for a value already read (`name` names where it came from, for the message).
+int parse_int_setting(const char* name, const char* text, int min_value = 1);
 
 // Sets up the process for vMDM's work; idempotent, returns the thread count in use.
 // - Threads: LibTorch's OpenMP pool gets `threads` threads (0: VMDM_NUM_THREADS if set, else the
@@ -23,9 +35,16 @@ struct CpuAllocatorStats {
     std::size_t cached_bytes = 0;   // idle, kept for reuse
     std::size_t in_use_bytes = 0;   // held by live tensors (blocks of 64 KiB and more)
     std::size_t hits = 0, misses = 0;
+    std::size_t cache_limit_bytes = 0;  // the cap on cached_bytes
     bool installed = false;
 };
+// Both byte counts are what the blocks take from the system (data, header and rounding), so the
+// cap bounds the idle memory that really stays resident.
 CpuAllocatorStats cpu_allocator_stats();
 void release_cached_memory();  // frees every idle block (no-op when the allocator is not installed)
+// The bytes a tensor of `bytes` takes from the system through the allocator (for tests and stats).
+std::size_t cpu_allocator_block_bytes(std::size_t bytes);
+// Sets the cap on idle bytes (idle blocks beyond it are freed as they come back); returns the old one.
+std::size_t set_cpu_allocator_cache_limit(std::size_t bytes);
 
 }  // namespace vmdm

@@ -1,15 +1,10 @@
 #include "vmdm/data/datasets.h"
 
 #include <ATen/Parallel.h>
-#include <sched.h>
-#include <spawn.h>
-#include <sys/wait.h>
-#include <unistd.h>
 
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
-#include <cerrno>
 #include <cstring>
 #include <chrono>
 #include <condition_variable>
@@ -30,9 +25,9 @@
 #include "vmdm/io/asf_amc.h"
 #include "vmdm/io/bvh.h"
 #include "vmdm/io/npz.h"
+#include "vmdm/process.h"
 #include "vmdm/progress.h"
-
-extern char** environ;
+#include "vmdm/runtime.h"
 
 namespace vmdm {
 
@@ -359,34 +354,6 @@ struct TempDir {
     }
 };
 
-// Runs a program with arguments (no shell, so paths need no quoting), optionally prepending
-// `python_path` to PYTHONPATH; returns its exit status.
-int run_program(const std::vector<std::string>& argv, const std::string& python_path) {
-    std::vector<std::string> env_strings;
-    bool had = false;
-    for (char** e = environ; *e; ++e) {
-        std::string kv = *e;
-        if (!python_path.empty() && kv.rfind("PYTHONPATH=", 0) == 0) {
-            kv = "PYTHONPATH=" + python_path + ":" + kv.substr(11);
-            had = true;
-        }
-        env_strings.push_back(kv);
-    }
-    if (!python_path.empty() && !had) env_strings.push_back("PYTHONPATH=" + python_path);
-    std::vector<char*> args, envp;
-    for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
-    args.push_back(nullptr);
-    for (const auto& e : env_strings) envp.push_back(const_cast<char*>(e.c_str()));
-    envp.push_back(nullptr);
-    pid_t pid;
-    int rc = ::posix_spawnp(&pid, argv[0].c_str(), nullptr, nullptr, args.data(), envp.data());  // searches PATH for a bare name
-    if (rc != 0) throw std::runtime_error("cannot run " + argv[0] + ": " + std::strerror(rc));
-    int status = 0;
-    while (::waitpid(pid, &status, 0) < 0)
-        if (errno != EINTR) throw std::runtime_error("waitpid failed for " + argv[0]);
-    return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-}
-
 std::vector<ClipJob> discover_humanact12(const std::shared_ptr<Context>& ctx) {
     fs::path input = ctx->options.input;
     if (fs::is_directory(input)) input /= "humanact12poses.pkl";
@@ -398,7 +365,7 @@ std::vector<ClipJob> discover_humanact12(const std::shared_ptr<Context>& ctx) {
     std::string out = tmp->path + "/humanact12.npz";
     std::vector<std::string> argv = {ctx->options.python, "-m", "vmdm.datasets", "humanact12", "--input", input.string(),
                                      "--out", out, "--fps", std::to_string(ctx->options.humanact12_fps)};
-    int rc = run_program(argv, ctx->options.python_path);
+    int rc = run_program(argv, {ctx->options.python_path});
     if (rc != 0)
         throw std::runtime_error("prepare --source humanact12: '" + ctx->options.python + " -m vmdm.datasets humanact12' failed (exit " +
                                  std::to_string(rc) + "); its message is above");
@@ -441,10 +408,7 @@ PrepareSummary prepare_dataset(const SourceOptions& source, const PrepareOptions
     auto t0 = std::chrono::steady_clock::now();
     auto jobs = discover_clips(source);
     DatasetBuilder builder(options);  // checks the options before any work
-    if (threads <= 0) {
-        cpu_set_t set;
-        threads = ::sched_getaffinity(0, sizeof(set), &set) == 0 ? CPU_COUNT(&set) : 1;
-    }
+    if (threads <= 0) threads = available_cpus();
     threads = std::max(1, std::min<int>(threads, static_cast<int>(jobs.size())));
 
     // Reading, retargeting and windowing a clip is a long series of small tensor ops: they run

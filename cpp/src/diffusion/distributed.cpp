@@ -4,7 +4,6 @@
 #include <ATen/CPUGeneratorImpl.h>
 #include <arpa/inet.h>
 #include <netdb.h>
-#include <sched.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -16,6 +15,9 @@
 #include <fstream>
 #include <mutex>
 #include <thread>
+
+#include "vmdm/hash.h"
+#include "vmdm/runtime.h"
 
 #ifdef VMDM_WITH_GLOO
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
@@ -35,17 +37,19 @@ const char* env(const char* name) {
     return v && *v ? v : nullptr;
 }
 
-int env_int(const char* name, int fallback, bool required = false) {
-    const char* v = env(name);
-    if (!v) {
-        if (required) throw std::invalid_argument(std::string("vmdm train --distributed: ") + name + " is not set");
-        return fallback;
-    }
-    char* end = nullptr;
-    const long x = std::strtol(v, &end, 10);
-    // SLURM_NTASKS_PER_NODE may read "2(x3)": the leading number is the count
-    if (end == v || (*end && *end != '(')) throw std::invalid_argument(std::string("vmdm train --distributed: ") + name + "='" + v + "' is not a number");
-    return static_cast<int>(x);
+// A launcher variable (vmdm::env_int's check: a whole number >= min_value); `required` ones must be set.
+int launcher_int(const char* name, int fallback, int min_value, bool required = false) {
+    if (required && !env(name)) throw std::invalid_argument(std::string("vmdm train --distributed: ") + name + " is not set");
+    return env_int(name, fallback, min_value);
+}
+
+// SLURM_NTASKS_PER_NODE may read "2(x3)" (2 tasks on each of 3 nodes): the leading number is the count.
+int slurm_tasks_per_node() {
+    const char* v = env("SLURM_NTASKS_PER_NODE");
+    if (!v) return 1;
+    std::string count = v;
+    count = count.substr(0, count.find('('));
+    return parse_int_setting("SLURM_NTASKS_PER_NODE", count.c_str(), 1);
 }
 
 // Ends the process if it is still alive `seconds` after a communication failure, so that no rank
@@ -71,16 +75,16 @@ LaunchEnv LaunchEnv::from_environment() {
     LaunchEnv e;
     if (env("WORLD_SIZE")) {
         e.from_launcher = true;
-        e.world_size = env_int("WORLD_SIZE", 1);
-        e.rank = env_int("RANK", 0, e.world_size > 1);
-        e.local_rank = env_int("LOCAL_RANK", 0);
-        e.local_world_size = env_int("LOCAL_WORLD_SIZE", 1);
+        e.world_size = launcher_int("WORLD_SIZE", 1, 1);
+        e.rank = launcher_int("RANK", 0, 0, e.world_size > 1);
+        e.local_rank = launcher_int("LOCAL_RANK", 0, 0);
+        e.local_world_size = launcher_int("LOCAL_WORLD_SIZE", 1, 1);
     } else if (env("SLURM_NTASKS")) {  // srun without a torchrun-style wrapper
         e.from_launcher = true;
-        e.world_size = env_int("SLURM_NTASKS", 1);
-        e.rank = env_int("SLURM_PROCID", 0, true);
-        e.local_rank = env_int("SLURM_LOCALID", 0);
-        e.local_world_size = env_int("SLURM_NTASKS_PER_NODE", 1);
+        e.world_size = launcher_int("SLURM_NTASKS", 1, 1);
+        e.rank = launcher_int("SLURM_PROCID", 0, 0, true);
+        e.local_rank = launcher_int("SLURM_LOCALID", 0, 0);
+        e.local_world_size = slurm_tasks_per_node();
     }
     if (e.world_size < 1) throw std::invalid_argument("vmdm train --distributed: WORLD_SIZE must be >= 1");
     if (e.rank < 0 || e.rank >= e.world_size)
@@ -91,7 +95,7 @@ LaunchEnv LaunchEnv::from_environment() {
         if (!env("MASTER_PORT")) throw std::invalid_argument("vmdm train --distributed: MASTER_PORT (a free TCP port on rank 0's host) is not set");
     }
     if (const char* a = env("MASTER_ADDR")) e.master_addr = a;
-    e.master_port = env_int("MASTER_PORT", 29500);
+    e.master_port = launcher_int("MASTER_PORT", 29500, 1);
     if (e.master_port <= 0 || e.master_port > 65535) throw std::invalid_argument("vmdm train --distributed: MASTER_PORT must be 1..65535");
     e.local_world_size = std::max(1, e.local_world_size);
     return e;
@@ -118,13 +122,7 @@ bool have_nccl() {
 #endif
 }
 
-int threads_per_rank(int local_world_size) {
-    cpu_set_t set;
-    int cpus = 0;
-    if (sched_getaffinity(0, sizeof(set), &set) == 0) cpus = CPU_COUNT(&set);
-    if (cpus <= 0) cpus = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-    return std::max(1, cpus / std::max(1, local_world_size));
-}
+int threads_per_rank(int local_world_size) { return std::max(1, available_cpus() / std::max(1, local_world_size)); }
 
 at::Tensor EpochSampler::positions(int64_t begin, int64_t count) {
     std::vector<at::Tensor> parts;
@@ -133,11 +131,8 @@ at::Tensor EpochSampler::positions(int64_t begin, int64_t count) {
     while (p < end) {
         const int64_t e = p / n_, off = p % n_, len = std::min(end - p, n_ - off);
         if (e != epoch_) {
-            // splitmix-style mix of (seed, epoch): neighbouring seeds give unrelated orders
-            uint64_t z = seed_ * 0x9e3779b97f4a7c15ULL + static_cast<uint64_t>(e) + 0x632be59bd9b4e019ULL;
-            z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-            z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-            auto gen = at::make_generator<at::CPUGeneratorImpl>(z ^ (z >> 31));
+            // (seed, epoch) mixed twice: neighbouring seeds and epochs give unrelated orders
+            auto gen = at::make_generator<at::CPUGeneratorImpl>(splitmix64(splitmix64(seed_) + static_cast<uint64_t>(e)));
             perm_ = at::randperm(n_, gen, at::TensorOptions().dtype(at::kLong));
             epoch_ = e;
         }
@@ -243,6 +238,10 @@ std::unique_ptr<ProcessGroup> ProcessGroup::create(const LaunchEnv& env, const O
                                     "Build against a CUDA LibTorch (cmake -DTorch_DIR=...) or use gloo");
     if (backend == "nccl" && !device.is_cuda()) throw std::invalid_argument("--dist-backend nccl needs --device cuda");
     impl->backend = backend;
+    using NamedSeconds = std::pair<const char*, double>;
+    for (const auto& [name, seconds] : {NamedSeconds{"--dist-timeout", options.timeout_s}, NamedSeconds{"the rendezvous timeout", options.rendezvous_timeout_s}})
+        if (!(seconds > 0 && seconds <= kMaxTimeoutSeconds))  // also NaN: the millisecond cast below would be undefined
+            throw std::invalid_argument(std::string(name) + " must be a number of seconds in (0, 1e6], got " + std::to_string(seconds));
     const auto rdv = std::chrono::milliseconds(static_cast<int64_t>(options.rendezvous_timeout_s * 1000));
     const auto timeout = std::chrono::milliseconds(static_cast<int64_t>(options.timeout_s * 1000));
     c10d::TCPStoreOptions so;
@@ -358,6 +357,8 @@ struct GradientSync::Impl {
 };
 
 GradientSync::GradientSync(ProcessGroup& pg, std::vector<at::Tensor> params, double bucket_mb, bool overlap) : impl_(std::make_unique<Impl>()) {
+    if (!(bucket_mb > 0 && bucket_mb <= kMaxBucketMiB))
+        throw std::invalid_argument("--bucket-mb must be a size in MiB in (0, 1024], got " + std::to_string(bucket_mb));
     auto& m = *impl_;
     m.pg = &pg;
     m.overlap = overlap;
@@ -528,12 +529,23 @@ void broadcast_parameters(ProcessGroup& pg, const std::vector<at::Tensor>& param
     }
 }
 
-void check_same_everywhere(ProcessGroup& pg, uint64_t fingerprint, const std::string& what) {
-    const int64_t v = static_cast<int64_t>(fingerprint & 0x3fffffffffffffffULL);
-    auto t = at::tensor(std::vector<int64_t>{v, -v}, at::kLong);
+void check_same_everywhere(ProcessGroup& pg, const Fingerprints& items) {
+    // Each hash v and -v in one max-reduce: an item is the same everywhere when max(v) = v = min(v).
+    const int64_t n = static_cast<int64_t>(items.size());
+    std::vector<int64_t> values(2 * items.size());
+    for (int64_t i = 0; i < n; ++i) {
+        const int64_t v = static_cast<int64_t>(items[i].second & 0x3fffffffffffffffULL);
+        values[i] = v;
+        values[n + i] = -v;
+    }
+    auto t = at::tensor(values, at::kLong);
     pg.allreduce_max(t, "comparing settings");
-    if (t[0].item<int64_t>() != v || -t[1].item<int64_t>() != v)
-        throw DistributedError("rank " + std::to_string(pg.rank()) + ": the ranks disagree on " + what +
+    const int64_t* r = t.data_ptr<int64_t>();
+    std::string differ;
+    for (int64_t i = 0; i < n; ++i)
+        if (r[i] != values[i] || -r[n + i] != values[i]) differ += (differ.empty() ? "" : ", ") + items[i].first;
+    if (!differ.empty())
+        throw DistributedError("rank " + std::to_string(pg.rank()) + ": the ranks were started with different " + differ +
                                "; start every rank with the same arguments and data");
 }
 
@@ -570,7 +582,7 @@ std::unique_ptr<SharedFile> share_file_from_rank0(ProcessGroup&, const std::stri
     return out;
 }
 void broadcast_parameters(ProcessGroup&, const std::vector<at::Tensor>&) {}
-void check_same_everywhere(ProcessGroup&, uint64_t, const std::string&) {}
+void check_same_everywhere(ProcessGroup&, const Fingerprints&) {}
 
 #endif
 

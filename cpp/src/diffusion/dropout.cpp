@@ -6,16 +6,11 @@
 
 #include <mutex>
 
+#include "vmdm/hash.h"
+
 namespace vmdm {
 
 namespace {
-uint64_t splitmix64(uint64_t z) {
-    z += 0x9e3779b97f4a7c15ULL;
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-    return z ^ (z >> 31);
-}
-
 thread_local int64_t slice_offset = 0, slice_local = 0;
 
 uint64_t draw_seed() {

@@ -15,6 +15,8 @@
 #include "vmdm/diffusion/distributed.h"
 #include "vmdm/diffusion/dropout.h"
 #include "vmdm/geometry/kinematics.h"
+#include "vmdm/io/npz.h"
+#include "vmdm/process.h"
 #include "vmdm/runtime.h"
 
 #ifndef VMDM_SOURCE_DIR_STR
@@ -194,6 +196,64 @@ void draw_progress(int64_t step, int64_t total, double rate, const std::map<std:
     std::fflush(stderr);
 }
 
+// What the ranks of a --distributed job must share, each compared on its own so that the error names
+// it: every training option except where this machine's files are (--data, --out: the data's
+// content is compared instead), the global batch, the network (a resumed run's comes from its
+// checkpoint), the resume step, and a checksum of the training windows (same shapes are not enough).
+dist::Fingerprints job_fingerprints(const TrainConfig& config, int64_t global_batch, int64_t resume_step,
+                                    const nlohmann::json& network, const std::vector<at::Tensor>& windows) {
+    auto hash = [](const std::string& text) { return static_cast<uint64_t>(std::hash<std::string>{}(text)); };
+    auto settings = config.to_json();
+    settings.erase("data");
+    settings.erase("out_dir");
+    settings["global_batch"] = global_batch;
+    settings["bucket_mb"] = config.bucket_mb;
+    settings["dist_backend"] = config.dist_backend;
+    dist::Fingerprints items;
+    for (const auto& [key, value] : settings.items()) items.push_back({"training settings (" + key + ")", hash(value.dump())});
+    items.push_back({"network", hash(network.dump())});
+    items.push_back({"resume step", hash(std::to_string(resume_step))});
+    std::string shapes;
+    std::vector<at::Tensor> present;
+    for (const auto& t : windows) {
+        if (!t.defined()) continue;
+        for (auto n : t.sizes()) shapes += std::to_string(n) + ",";
+        shapes += ";";
+        present.push_back(t);
+    }
+    items.push_back({"training data (the training windows differ in content)", hash(content_checksum(shapes, present))});
+    return items;
+}
+
+// VMDM_DEBUG_GRADIENTS=DIR, a debugging aid (README "Running on a cluster"): after the run's first
+// step every rank writes DIR/rank<R>.npz with, for parameter k of Denoiser::parameters(),
+// "local.p<k>" (the gradient of this rank's own micro-batch) and "averaged.p<k>" (the .grad the
+// optimizer uses: the ranks' mean); parameters without a gradient are left out.
+std::string gradient_dump_dir() {
+    const char* d = std::getenv("VMDM_DEBUG_GRADIENTS");
+    return d ? d : "";
+}
+std::vector<at::Tensor> gradients_of(const std::vector<at::Tensor>& params) {
+    std::vector<at::Tensor> out;
+    for (const auto& p : params) out.push_back(p.grad().defined() ? p.grad().detach().clone() : at::Tensor());
+    return out;
+}
+void write_gradient_dump(const std::string& dir, int64_t rank, const std::vector<at::Tensor>& local, const std::vector<at::Tensor>& averaged) {
+    NpzFile file;
+    auto add = [&](const std::string& kind, size_t k, const at::Tensor& g) {
+        if (!g.defined()) return;
+        const auto c = g.to(at::kFloat).cpu().contiguous();
+        char name[32];
+        std::snprintf(name, sizeof name, "%s.p%03zu", kind.c_str(), k);
+        file.set(name, NpyArray::from(std::vector<int64_t>(c.sizes().begin(), c.sizes().end()),
+                                      std::vector<float>(c.data_ptr<float>(), c.data_ptr<float>() + c.numel())));
+    };
+    for (size_t k = 0; k < local.size(); ++k) add("local", k, local[k]);
+    for (size_t k = 0; k < averaged.size(); ++k) add("averaged", k, averaged[k]);
+    fs::create_directories(dir);
+    write_npz((fs::path(dir) / ("rank" + std::to_string(rank) + ".npz")).string(), file);
+}
+
 // Keeps the first lines of the log whose step is <= `step` (after a resume the log matches the run).
 void truncate_log(const fs::path& log, int64_t step) {
     if (!fs::exists(log)) return;
@@ -329,15 +389,13 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     std::unique_ptr<dist::GradientSync> sync;
     dist::EpochSampler sampler(N, config.seed);
     if (group) {
-        // Same data and settings everywhere, rank 0's weights everywhere, then the gradient buckets.
-        const std::string same = std::to_string(N) + "/" + std::to_string(X.size(1)) + "/" + std::to_string(X.size(2)) + "/" +
-                                 std::to_string(global_batch) + "/" + std::to_string(config.steps) + "/" + std::to_string(config.seed) + "/" +
-                                 std::to_string(start) + "/" + model->meta.net.to_json().dump();
-        dist::check_same_everywhere(*group, std::hash<std::string>{}(same), "the data, the global batch, --steps, --seed, the network or the resume step");
+        // Same settings and data everywhere, rank 0's weights everywhere, then the gradient buckets.
+        dist::check_same_everywhere(*group, job_fingerprints(config, global_batch, start, model->meta.net.to_json(), {X, P, C, L}));
         dist::broadcast_parameters(*group, model->net->parameters());
         sync = std::make_unique<dist::GradientSync>(*group, model->net->parameters(), config.bucket_mb, config.dist_overlap);
     }
     std::vector<double> step_seconds;
+    const std::string dump_dir = gradient_dump_dir();
 
     model->net->train(true);
     model->net->set_precision(precision_from_name(config.precision));
@@ -383,6 +441,8 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         optimizer->zero_grad();
         if (sync) sync->begin_step();
         terms["total"].backward();
+        const bool dump = !dump_dir.empty() && step == start + 1;
+        const auto local_gradients = dump ? gradients_of(model->net->parameters()) : std::vector<at::Tensor>();
         std::map<std::string, double> values;
         if (sync) {
             // Averaged gradients in .grad; the logged loss terms are the global batch's (rank mean).
@@ -394,6 +454,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         } else {
             for (const auto& [k, v] : terms) values[k] = v.item<double>();
         }
+        if (dump) write_gradient_dump(dump_dir, rank, local_gradients, gradients_of(model->net->parameters()));
         optimizer->step();
         const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         const double rate = (step - start) / std::max(elapsed, 1e-9);
@@ -446,10 +507,18 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     X = P = C = L = at::Tensor();
     release_cached_memory();
     if (writer && config.plot) {
-        // The loss curve is drawn by the Python package's plotting helper (matplotlib).
-        const std::string cmd = "/usr/bin/python3 '" + std::string(VMDM_SOURCE_DIR_STR) + "/python/vmdm/plots.py' loss '" +
-                                log_path.string() + "' '" + (fs::path(config.out_dir) / "loss.png").string() + "' >/dev/null 2>&1";
-        if (std::system(cmd.c_str()) != 0) std::cerr << "train: could not draw loss.png (is python3-matplotlib installed?)\n";
+        // The loss curve is drawn by the Python package's plotting helper (matplotlib), started with an
+        // argument vector: no shell, so an --out with quotes or spaces needs no quoting.
+        RunProgramOptions quiet;
+        quiet.quiet = true;
+        int rc = -1;
+        try {
+            rc = run_program({"/usr/bin/python3", std::string(VMDM_SOURCE_DIR_STR) + "/python/vmdm/plots.py", "loss", log_path.string(),
+                              (fs::path(config.out_dir) / "loss.png").string()},
+                             quiet);
+        } catch (const std::exception&) {  // no python3: reported below like a failed plot
+        }
+        if (rc != 0) std::cerr << "train: could not draw loss.png (is python3-matplotlib installed?)\n";
     }
     return result;
 }

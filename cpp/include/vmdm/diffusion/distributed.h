@@ -29,6 +29,7 @@
 #include <memory>
 #include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace vmdm::dist {
@@ -47,9 +48,14 @@ struct LaunchEnv {
 bool have_gloo();
 bool have_nccl();
 
+// Upper limits of the timeouts (--dist-timeout) and of --bucket-mb: beyond them the millisecond and
+// byte counts they become would overflow (a NaN or 1e300 reached an undefined float-to-int cast).
+constexpr double kMaxTimeoutSeconds = 1e6;  // 11.6 days
+constexpr double kMaxBucketMiB = 1024;
+
 struct Options {
     std::string backend = "auto";  // auto (nccl on CUDA where built, else gloo), gloo, nccl
-    double timeout_s = 180;        // any collective waiting longer fails
+    double timeout_s = 180;        // any collective waiting longer fails; (0, kMaxTimeoutSeconds]
     double rendezvous_timeout_s = 300;
 };
 
@@ -96,9 +102,12 @@ std::unique_ptr<SharedFile> share_file_from_rank0(ProcessGroup& pg, const std::s
 // Copies rank 0's values of the tensors (the model's parameters) to every rank.
 void broadcast_parameters(ProcessGroup& pg, const std::vector<at::Tensor>& params);
 
-// Fails with a message naming the mismatch when the ranks disagree on `fingerprint` (a hash of the
-// data and settings every rank must share).
-void check_same_everywhere(ProcessGroup& pg, uint64_t fingerprint, const std::string& what);
+// What every rank of a job must share, each item a (description, hash) pair: "training settings
+// (lr)" and the hash of that option's value, "training data (...)" and a checksum of the windows.
+using Fingerprints = std::vector<std::pair<std::string, uint64_t>>;
+// Fails on every rank with DistributedError "rank R: the ranks were started with different A, B;
+// ..." naming each item whose hash is not the same on all ranks (every rank passes the same list).
+void check_same_everywhere(ProcessGroup& pg, const Fingerprints& items);
 
 // Bucketed gradient all-reduce (see the top of this file). Usage per step:
 //   sync.begin_step(); loss.backward(); auto avg = sync.finish(extras); optimizer.step();
