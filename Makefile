@@ -43,7 +43,8 @@ test-sanitize: build
 	$(SAN_ENV) VMDM_CLI=$(CURDIR)/$(SAN_BUILD)/bin/vmdm $(PYTHON) -m pytest -q tests/python/test_cli_prepare.py \
 	    tests/python/test_eval_cli.py tests/python/test_training_kill.py
 
-# libFuzzer targets of the file parsers (cpp/fuzz, docs/fuzzing.md): clang, ASan + UBSan, no LibTorch.
+# libFuzzer targets of the file parsers and of `vmdm serve`'s request parser (cpp/fuzz,
+# docs/fuzzing.md): clang, ASan + UBSan, no LibTorch.
 # Each run starts from the committed seeds (cpp/fuzz/corpus/<target>) and keeps what it finds in
 # $(FUZZ_BUILD)/corpus/<target>; a crash, hang (> 10 s), leak or > 2 GB of memory fails the run and
 # leaves the input in $(FUZZ_BUILD)/artifacts/. `make fuzz` runs each target FUZZ_SECONDS; `make
@@ -51,7 +52,7 @@ test-sanitize: build
 FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 600
 FUZZ_SMOKE_SECONDS ?= 15
-FUZZ_TARGETS := bvh asf_amc npz retarget_preset model_meta
+FUZZ_TARGETS := bvh asf_amc npz retarget_preset model_meta serve_protocol
 FUZZ_RUN = mkdir -p $(FUZZ_BUILD)/corpus/$$t $(FUZZ_BUILD)/artifacts $(FUZZ_BUILD)/logs && \
     $(FUZZ_BUILD)/fuzz_$$t $(FUZZ_BUILD)/corpus/$$t cpp/fuzz/corpus/$$t -rss_limit_mb=2048 -timeout=10 \
     -print_final_stats=1 -artifact_prefix=$(FUZZ_BUILD)/artifacts/$$t-

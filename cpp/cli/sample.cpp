@@ -15,6 +15,7 @@
 #include "commands.h"
 #include "vmdm/data/motion_io.h"
 #include "vmdm/data/retarget.h"
+#include "vmdm/data/samples_file.h"
 #include "vmdm/diffusion/control.h"
 #include "vmdm/diffusion/sampler.h"
 #include "vmdm/io/bvh.h"
@@ -64,19 +65,9 @@ Motion load_control_motion(const std::string& path, const char* what) {
             SourceMotion src = read_bvh(path);
             return retarget_to_smpl(src, detect_preset(src.skeleton.names, path));
         }
-        NpzFile f = read_npz(path);
-        if (f.contains("format") && f.at("format").string_value() == "vmdm.samples") {
-            const NpyArray& p = f.at("poses");
-            if (p.ndim() != 4 || p.shape[0] < 1) throw NpzError(path, "poses", "expected (N, F, J, 3)");
-            const int64_t F = p.shape[1], J = p.shape[2];
-            auto poses = p.to_doubles(), trans = f.at("trans").to_doubles();
-            Motion m;
-            m.num_frames = static_cast<int>(F);
-            m.num_joints = static_cast<int>(J);
-            m.fps = f.at("fps").scalar_value();
-            m.poses.assign(poses.begin(), poses.begin() + F * J * 3);
-            m.trans.assign(trans.begin(), trans.begin() + F * 3);
-            m.source = path;
+        const NpzFile f = read_npz(path);
+        if (is_samples_file(f)) {
+            Motion m = first_sample_motion(f);  // every shape checked before anything is sliced
             check_motion(m);
             return m;
         }
@@ -148,8 +139,7 @@ std::vector<int64_t> parse_frames(const std::string& text) {
     return out;
 }
 
-// The samples as one .npz: format "vmdm.samples", poses (N, F, J, 3), trans (N, F, 3),
-// positions (N, F, J, 3) float32, fps, skeleton, labels (JSON), settings (JSON).
+// The samples as one .npz (the keys: vmdm/data/samples_file.h, which reads them back).
 void write_samples_npz(const std::string& path, const std::vector<Motion>& motions, const nlohmann::json& settings,
                        const std::string& skeleton) {
     const int64_t N = motions.size(), F = motions[0].num_frames, J = motions[0].num_joints;

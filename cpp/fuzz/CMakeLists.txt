@@ -1,4 +1,4 @@
-# libFuzzer targets for vMDM's file parsers (issue 13). A project of its own, built with clang into
+# libFuzzer targets for vMDM's file parsers (issue 13) and the `vmdm serve` request parser. A project of its own, built with clang into
 # build-fuzz/ (`make fuzz`, `make fuzz-smoke`): it compiles the torch-free parser sources directly
 # and never links LibTorch.
 cmake_minimum_required(VERSION 3.18)
@@ -33,13 +33,14 @@ add_library(vmdm_parsers STATIC
   ${VMDM_ROOT}/cpp/src/io/source_motion.cpp
   ${VMDM_ROOT}/cpp/src/geometry/skeleton.cpp
   ${VMDM_ROOT}/cpp/src/data/retarget_preset.cpp
+  ${VMDM_ROOT}/cpp/src/data/samples_file.cpp
   ${VMDM_ROOT}/cpp/src/diffusion/model_meta.cpp)
 target_include_directories(vmdm_parsers PUBLIC ${VMDM_ROOT}/cpp/include)
 target_link_libraries(vmdm_parsers PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json ZLIB::ZLIB)
 target_compile_options(vmdm_parsers PUBLIC ${SAN} -fsanitize=fuzzer-no-link)
 target_link_options(vmdm_parsers PUBLIC ${SAN})
 
-foreach(target bvh asf_amc npz retarget_preset model_meta)
+foreach(target bvh asf_amc npz retarget_preset model_meta serve_protocol)
   add_executable(fuzz_${target} fuzz_${target}.cpp)
   target_link_libraries(fuzz_${target} PRIVATE vmdm_parsers)
   target_compile_options(fuzz_${target} PRIVATE -fsanitize=fuzzer)

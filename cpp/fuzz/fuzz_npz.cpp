@@ -1,10 +1,12 @@
-// Fuzz target: the .npz (ZIP, ZIP64, deflate) and .npy readers. Malformed input must throw
+// Fuzz target: the .npz (ZIP, ZIP64, deflate) and .npy readers, and the reader of `vmdm sample`'s
+// own output on top (first_sample_motion: --keyframes / --source). Malformed input must throw
 // NpzError. An archive that reads is written back and read again: the arrays must come back equal.
 #include <cstdint>
 #include <stdexcept>
 #include <string>
 
 #include "fuzz_support.h"
+#include "vmdm/data/samples_file.h"
 #include "vmdm/io/npz.h"
 
 namespace {
@@ -23,6 +25,15 @@ void round_trip(const vmdm::NpzFile& f, bool compress) {
     const vmdm::NpzFile back = vmdm::read_npz_bytes(bytes, "round-trip.npz");
     FUZZ_CHECK(back.names() == f.names());
     for (const auto& name : f.names()) FUZZ_CHECK(same(back.at(name), f.at(name)));
+}
+
+// Every archive is also tried as a samples file, whatever its format says (the fuzzer rarely
+// spells "vmdm.samples"): what comes back must hold exactly one motion's values.
+void samples_motion(const vmdm::NpzFile& f) {
+    const vmdm::Motion m = vmdm::first_sample_motion(f);
+    FUZZ_CHECK(m.num_frames >= 1 && (m.num_joints == 24 || m.num_joints == 22) && m.fps > 0);
+    FUZZ_CHECK(m.poses.size() == static_cast<size_t>(m.num_frames) * m.num_joints * 3);
+    FUZZ_CHECK(m.trans.size() == static_cast<size_t>(m.num_frames) * 3);
 }
 
 }  // namespace
@@ -52,6 +63,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
         }
         round_trip(f, false);
         round_trip(f, true);
+        samples_motion(f);
     } catch (const vmdm::NpzError&) {
     }
     return 0;

@@ -155,6 +155,11 @@ with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True
     with z.open("big.npy", "w", force_zip64=True) as f:
         f.write(npy(np.zeros(8, dtype=np.uint8)))
 put("npz", "zip64.npz", buf.getvalue())
+# `vmdm sample`'s own output (first_sample_motion): one well-formed, one with trans too short
+samples = {"format": np.array("vmdm.samples"), "poses": np.zeros((2, 3, 22, 3), dtype=np.float32),
+           "trans": np.zeros((2, 3, 3), dtype=np.float32), "fps": np.array(30.0)}
+put("npz", "samples.npz", npz(samples))
+put("npz", "samples_short_trans.npz", npz(dict(samples, trans=np.zeros(1, dtype=np.float32))))
 
 # ---- retarget presets ----
 put("retarget_preset", "generic.json", json.dumps({
@@ -177,3 +182,15 @@ meta1 = dict(meta, format_version=1, label_fields=[], vocabularies=[], skeleton=
              net=dict(meta["net"], label_sizes=[]))
 del meta1["train_config"], meta1["step"]
 put("model_meta", "unconditional_v1.json", json.dumps(meta1))
+
+# ---- `vmdm serve` request bodies (serve_protocol.h: magic, identity, umask, argc, argv..., envc, env...) ----
+def request(*fields):
+    return b"".join(f.encode() + b"\0" for f in fields)
+
+
+ARGV = ("vmdm", "sample", "--model", "m.pt", "--out", "o.npz")
+put("serve_protocol", "sample.req", request("vmdm-serve-2", "2049:1234:5678:1.5", "22", str(len(ARGV)), *ARGV,
+                                            "2", "HOME=/root", "OMP_NUM_THREADS=1"))
+put("serve_protocol", "no_env.req", request("vmdm-serve-2", "", "77", "2", "vmdm", "sample", "0"))
+put("serve_protocol", "negative_argc.req", request("vmdm-serve-2", "x", "22", "-2", "vmdm", "sample", "0"))
+put("serve_protocol", "huge_envc.req", request("vmdm-serve-2", "x", "022", "2", "vmdm", "sample", str(2**64 - 1), "A=1"))

@@ -3,15 +3,18 @@
 // LibTorch loaded, oneDNN's kernels generated and the model in memory: a one-motion sample then
 // costs about what it costs through the Python API. Everything else, and `sample` when no server
 // answers, is busy or is another build, runs `vmdm-core` (the full command line) in this process.
+#include <fcntl.h>
 #include <poll.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/un.h>
 #include <unistd.h>
 
+#include <chrono>
 #include <climits>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <string>
 #include <vector>
 
@@ -23,20 +26,22 @@ namespace {
 
 namespace proto = vmdm::serve_protocol;
 
+constexpr int kConnectTimeoutMs = 2000;  // a server that stopped accepting (SIGSTOP, a full backlog) must not hang us
+constexpr int kReadyTimeoutMs = 5000, kStartTimeoutMs = 10000;
+
 bool wait_readable(int fd, int timeout_ms) {
-    struct pollfd p {fd, POLLIN, 0};
-    int r;
-    do r = ::poll(&p, 1, timeout_ms);
-    while (r < 0 && errno == EINTR);
-    return r > 0;
+    return proto::wait_readable_until(fd, proto::Clock::now() + std::chrono::milliseconds(timeout_ms));
 }
 
 // Runs the command on the server: its exit status, or -1 when this process should run it itself.
 int run_on_server(const std::string& core, int argc, char** argv) {
     const std::string path = proto::socket_path();
     struct stat st {};
-    if (path.empty() || path.size() >= sizeof(sockaddr_un::sun_path) || ::stat(path.c_str(), &st) != 0 || !S_ISSOCK(st.st_mode))
+    if (path.empty() || path.size() >= sizeof(sockaddr_un::sun_path) || ::lstat(path.c_str(), &st) != 0 || !S_ISSOCK(st.st_mode))
         return -1;
+    // A socket in a folder another user could have made or can write is not trusted (serve refuses such folders too).
+    const std::string folder = std::filesystem::path(path).parent_path().string();
+    if (!proto::socket_folder_problem(folder.empty() ? "." : folder).empty()) return -1;
     int sock = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
     if (sock < 0) return -1;
     struct Closer {
@@ -46,29 +51,31 @@ int run_on_server(const std::string& core, int argc, char** argv) {
     sockaddr_un addr{};
     addr.sun_family = AF_UNIX;
     std::memcpy(addr.sun_path, path.c_str(), path.size() + 1);
-    if (::connect(sock, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) return -1;  // stale socket: no server
+    // A Unix socket's connect waits (for room in the server's backlog) at most SO_SNDTIMEO.
+    struct timeval connect_timeout {kConnectTimeoutMs / 1000, (kConnectTimeoutMs % 1000) * 1000}, none {0, 0};
+    ::setsockopt(sock, SOL_SOCKET, SO_SNDTIMEO, &connect_timeout, sizeof connect_timeout);
+    if (::connect(sock, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) return -1;  // stale socket or no answer: no server
+    ::setsockopt(sock, SOL_SOCKET, SO_SNDTIMEO, &none, sizeof none);
     // Only a server of this user gets our terminal and environment.
     struct ucred cred {};
     socklen_t len = sizeof cred;
     if (::getsockopt(sock, SOL_SOCKET, SO_PEERCRED, &cred, &len) != 0 || cred.uid != ::getuid()) return -1;
     char c = 0;
-    if (!wait_readable(sock, 5000) || !proto::read_all(sock, &c, 1) || c != proto::kReady) return -1;  // hung or busy
+    if (!wait_readable(sock, kReadyTimeoutMs) || !proto::read_all(sock, &c, 1) || c != proto::kReady) return -1;  // hung or busy
 
-    char cwd[PATH_MAX];
-    if (!::getcwd(cwd, sizeof cwd)) return -1;
-    const mode_t mask = ::umask(0);
-    ::umask(mask);
-    char mask_text[8];
-    std::snprintf(mask_text, sizeof mask_text, "%o", static_cast<unsigned>(mask));
-    std::vector<std::string> fields{proto::kMagic, proto::file_identity(core), cwd, mask_text, std::to_string(argc)};
-    for (int i = 0; i < argc; ++i) fields.emplace_back(argv[i]);
-    std::size_t envc = 0;
-    for (char** e = environ; *e; ++e) ++envc;
-    fields.push_back(std::to_string(envc));
-    for (char** e = environ; *e; ++e) fields.emplace_back(*e);
-    const int fds[3] = {STDIN_FILENO, STDOUT_FILENO, STDERR_FILENO};
-    if (!proto::send_request(sock, fields, fds)) return -1;
-    if (!wait_readable(sock, 10000) || !proto::read_all(sock, &c, 1) || c != proto::kStarted) return -1;  // refused: run it here
+    // The working folder travels as a descriptor (O_PATH: a folder we may enter but not list works too).
+    const int cwd = ::open(".", O_PATH | O_DIRECTORY | O_CLOEXEC);
+    if (cwd < 0) return -1;
+    struct Closer cwd_closer{cwd};
+    proto::Request request;
+    request.identity = proto::file_identity(core);
+    request.umask = ::umask(0);
+    ::umask(request.umask);
+    request.argv.assign(argv, argv + argc);
+    for (char** e = environ; *e; ++e) request.env.emplace_back(*e);
+    const int fds[proto::kRequestFds] = {STDIN_FILENO, STDOUT_FILENO, STDERR_FILENO, cwd};
+    if (!proto::send_request(sock, request, fds)) return -1;
+    if (!wait_readable(sock, kStartTimeoutMs) || !proto::read_all(sock, &c, 1) || c != proto::kStarted) return -1;  // refused: run it here
     // From here the command is the server's: it writes to our stdout/stderr until it answers.
     int32_t status = 0;
     if (!proto::read_all(sock, &c, 1) || c != proto::kExited || !proto::read_i32(sock, status)) {

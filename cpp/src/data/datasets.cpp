@@ -30,6 +30,7 @@
 #include "vmdm/io/asf_amc.h"
 #include "vmdm/io/bvh.h"
 #include "vmdm/io/npz.h"
+#include "vmdm/io/temp_folder.h"
 #include "vmdm/progress.h"
 
 extern char** environ;
@@ -342,23 +343,6 @@ std::vector<ClipJob> discover_smpl_npz(const std::shared_ptr<Context>& ctx) {
     return jobs;
 }
 
-// A temporary folder removed (with its files) when the last job holding it is gone.
-struct TempDir {
-    std::string path;
-    TempDir() {
-        const char* base = std::getenv("TMPDIR");
-        std::string templ = std::string(base && *base ? base : "/tmp") + "/vmdm-prepare-XXXXXX";
-        std::vector<char> buf(templ.begin(), templ.end());
-        buf.push_back('\0');
-        if (!::mkdtemp(buf.data())) throw std::runtime_error("cannot create a temporary folder in " + templ);
-        path = buf.data();
-    }
-    ~TempDir() {
-        std::error_code ec;
-        fs::remove_all(path, ec);
-    }
-};
-
 // Runs a program with arguments (no shell, so paths need no quoting), optionally prepending
 // `python_path` to PYTHONPATH; returns its exit status.
 int run_program(const std::vector<std::string>& argv, const std::string& python_path) {
@@ -394,8 +378,8 @@ std::vector<ClipJob> discover_humanact12(const std::shared_ptr<Context>& ctx) {
         throw std::invalid_argument("prepare --source humanact12: no humanact12poses.pkl at " + input.string());
     // The pickle is read in Python (restricted unpickler, python/vmdm/datasets.py) and handed over as a
     // motion collection .npz: unpickling in C++ would mean reimplementing pickle for one file.
-    auto tmp = std::make_shared<TempDir>();
-    std::string out = tmp->path + "/humanact12.npz";
+    auto tmp = std::make_shared<TempFolder>("vmdm-prepare");  // removed with its files when the last job holding it is gone
+    std::string out = tmp->file("humanact12.npz");
     std::vector<std::string> argv = {ctx->options.python, "-m", "vmdm.datasets", "humanact12", "--input", input.string(),
                                      "--out", out, "--fps", std::to_string(ctx->options.humanact12_fps)};
     int rc = run_program(argv, ctx->options.python_path);

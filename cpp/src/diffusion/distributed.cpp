@@ -17,6 +17,8 @@
 #include <mutex>
 #include <thread>
 
+#include "vmdm/io/atomic_file.h"
+
 #ifdef VMDM_WITH_GLOO
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
@@ -145,13 +147,6 @@ at::Tensor EpochSampler::positions(int64_t begin, int64_t count) {
         p += len;
     }
     return parts.size() == 1 ? parts[0].clone() : at::cat(parts);
-}
-
-SharedFile::~SharedFile() {
-    if (temporary && !path.empty()) {
-        std::error_code ec;
-        fs::remove(path, ec);
-    }
 }
 
 #ifdef VMDM_WITH_GLOO
@@ -504,11 +499,11 @@ std::unique_ptr<SharedFile> share_file_from_rank0(ProcessGroup& pg, const std::s
         out->path = path;
         return out;
     }
-    out->path = (fs::temp_directory_path() / ("vmdm-resume-" + std::to_string(::getpid()) + ".pt")).string();
-    out->temporary = true;
-    std::ofstream f(out->path, std::ios::binary | std::ios::trunc);
-    f.write(reinterpret_cast<const char*>(bytes.data_ptr<uint8_t>()), n);
-    if (!f) throw std::runtime_error("cannot write " + out->path);
+    out->folder = std::make_unique<TempFolder>("vmdm-resume");  // not a predictable name in the shared /tmp
+    out->path = out->folder->file("checkpoint.pt");
+    AtomicFile copy(out->path);
+    copy.write(reinterpret_cast<const char*>(bytes.data_ptr<uint8_t>()), static_cast<std::size_t>(n));
+    copy.commit();
     return out;
 }
 

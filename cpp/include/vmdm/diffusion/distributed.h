@@ -31,6 +31,8 @@
 #include <string>
 #include <vector>
 
+#include "vmdm/io/temp_folder.h"
+
 namespace vmdm::dist {
 
 struct LaunchEnv {
@@ -84,12 +86,12 @@ private:
 };
 
 // Rank 0's bytes of `path` on every rank ({} where rank 0 has no such file): the checkpoint to
-// resume from, without a shared file system. Other ranks get them written to a temporary file,
-// whose path is returned (removed when the returned holder dies); rank 0 gets `path`.
+// resume from, without a shared file system. Other ranks get them written (atomically) into a
+// private temporary folder, whose file's path is returned (removed when the returned holder
+// dies); rank 0 gets `path`.
 struct SharedFile {
-    std::string path;  // "" when rank 0 has none
-    bool temporary = false;
-    ~SharedFile();
+    std::string path;                     // "" when rank 0 has none
+    std::unique_ptr<TempFolder> folder;   // other ranks: the folder holding the copy
 };
 std::unique_ptr<SharedFile> share_file_from_rank0(ProcessGroup& pg, const std::string& path);
 
