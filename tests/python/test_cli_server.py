@@ -336,15 +336,18 @@ BAD_SAMPLES = {  # name: (entries, the field the error must name)
 def test_malformed_samples_files_give_a_clean_error(server, tmp_path):
     # The review's file (poses (1, 200000, 24, 3), trans (1,)) made `vmdm sample --keyframes` exit
     # 139, and through the server it killed the server.
+    # Every case through the server (the same loader, and the model stays loaded); a few also in a
+    # process of their own (each loads LibTorch and the model), which must print the same.
     for name, (fields, field) in BAD_SAMPLES.items():
         bad = samples_file(tmp_path / f"bad_{name}.npz", **fields)
         args = ["sample", "--model", MODEL, "--keyframes", bad.name, "--steps", "2", "--no-progress", "--out", "o.npz"]
-        local = run(args, None, tmp_path)
-        assert local.returncode == 1, (name, local.returncode, local.stderr)
-        assert f"bad_{name}.npz: entry '{field}': expected" in local.stderr, (name, local.stderr)
         served = run(args, server.socket, tmp_path)
-        assert (served.returncode, served.stderr) == (local.returncode, local.stderr), name
+        assert served.returncode == 1, (name, served.returncode, served.stderr)
+        assert f"bad_{name}.npz: entry '{field}': expected" in served.stderr, (name, served.stderr)
         assert server.proc.poll() is None, f"{name}: the server died:\n{server.text()}"
+        if name in ("short_trans", "poses_3d", "fps_pair"):
+            local = run(args, None, tmp_path)
+            assert (local.returncode, local.stderr) == (served.returncode, served.stderr), name
     assert server.text().count("ran `vmdm sample") == len(BAD_SAMPLES)
     assert not (tmp_path / "o.npz").exists()
     # a well-formed samples file still works as keyframes
