@@ -152,9 +152,11 @@ CASES = [
     ("serve-socket-is-a-file", ["serve", "--socket", "{text}"], ["{text}", "not a socket"], ()),
     ("serve-socket-folder-is-a-file", ["serve", "--socket", "{unwritable}"], ["{text}", "not a folder"], ()),
     ("serve-socket-too-long", ["serve", "--socket", "/tmp/" + "s" * 120 + ".sock"], ["--socket", "107", "characters"], ()),
-    ("serve-missing-warm-up", ["serve", "--socket", "{dir}/s.sock", "--warm-up", "{missing}"], ["--warm-up", "{missing}"], ()),
-    ("serve-fake-warm-up", ["serve", "--socket", "{dir}/s.sock", "--warm-up", "{fake_pt}"], ["{fake_pt}", "--warm-up"], ()),
+    ("serve-socket-folder-open", ["serve", "--socket", "{open_dir}/s.sock"], ["{open_dir}", "mode 755", "chmod 700"], ()),
+    ("serve-missing-warm-up", ["serve", "--socket", "{private_dir}/s.sock", "--warm-up", "{missing}"], ["--warm-up", "{missing}"], ()),
+    ("serve-fake-warm-up", ["serve", "--socket", "{private_dir}/s.sock", "--warm-up", "{fake_pt}"], ["{fake_pt}", "--warm-up"], ()),
     ("serve-idle-exit-negative", ["serve", "--idle-exit", "-1"], ["--idle-exit", "[0, 1e+06]"], ()),
+    ("serve-request-timeout-zero", ["serve", "--request-timeout", "0"], ["--request-timeout", "(0, 3600]"], ()),
     # train-evaluator
     ("train-evaluator-missing-required", ["train-evaluator"], ["--data", "required"], ()),
     ("train-evaluator-missing-data", ["train-evaluator", "--data", "{missing}", "--out", "{out_pt}"],
@@ -230,6 +232,9 @@ def make_files(d):
     """Files of the wrong kind, missing paths and unwritable outputs for the CASES placeholders, in folder d."""
     d = pathlib.Path(d)
     (d / "empty_dir").mkdir()
+    (d / "private_dir").mkdir(mode=0o700)  # a socket's folder `vmdm serve` accepts
+    (d / "open_dir").mkdir()
+    (d / "open_dir").chmod(0o755)
     text = d / "notes.txt"
     text.write_text("this is not a motion file\n1 2 three\n")
     (d / "preset.json").write_text("{not json")
@@ -250,7 +255,7 @@ def make_files(d):
     _core.write_bvh(str(bvh_dir / "walk.bvh"), poses, trans, 30.0)
     # Root may write anywhere, so "unwritable" is a path below a regular file.
     return {
-        "dir": str(d / "empty_dir"), "text": str(text), "text_json": str(d / "preset.json"),
+        "dir": str(d / "empty_dir"), "private_dir": str(d / "private_dir"), "open_dir": str(d / "open_dir"), "text": str(text), "text_json": str(d / "preset.json"),
         "fake_pt": str(d / "fake.pt"), "fake_bvh": str(d / "fake.bvh"), "other_npz": str(d / "other.npz"),
         "truncated_npz": str(d / "truncated.npz"), "bvh": str(bvh_dir / "walk.bvh"), "bvh_dir": str(bvh_dir),
         "missing": str(d / "does_not_exist.npz"), "unwritable": str(text) + "/out.npz",

@@ -358,10 +358,6 @@ def test_malformed_samples_files_give_a_clean_error(server, tmp_path):
     assert p.returncode == 0 and (tmp_path / "o.npz").exists(), p.stderr
 
 
-def chown_tree(path, uid):
-    os.chown(path, uid, uid)
-
-
 @pytest.mark.skipif(os.getuid() != 0, reason="needs root (a folder of another user)")
 def test_serve_refuses_socket_folders_others_could_control(tmp_path):
     real = tmp_path / "real"
@@ -374,10 +370,10 @@ def test_serve_refuses_socket_folders_others_could_control(tmp_path):
     squatted = tmp_path / f"vmdm-{os.getuid()}"
     squatted.mkdir()
     squatted.chmod(0o1777)
-    chown_tree(squatted, 65534)
+    os.chown(squatted, 65534, 65534)
     theirs = tmp_path / "theirs"
     theirs.mkdir(mode=0o700)
-    chown_tree(theirs, 65534)
+    os.chown(theirs, 65534, 65534)
     cases = {"link": "is a symbolic link", "open": "has mode 750", squatted.name: "belongs to another user (uid 65534)",
              "theirs": "belongs to another user (uid 65534)"}
     for folder, why in cases.items():
@@ -405,9 +401,9 @@ def test_launcher_ignores_sockets_in_folders_others_could_control(tmp_path):
         home.chmod(0o755)
         assert not served(home / "s.sock"), "a folder open to others"
         home.chmod(0o700)
-        chown_tree(home, 65534)
+        os.chown(home, 65534, 65534)
         assert not served(home / "s.sock"), "a folder of another user"
-        chown_tree(home, 0)
+        os.chown(home, 0, 0)
         assert served(home / "s.sock")
     finally:
         srv.stop()
