@@ -106,12 +106,19 @@ def test_served_sample_is_the_local_one(server, tmp_path):
     assert server.text().count("ran `vmdm sample") == 1, "VMDM_SERVER=off runs without the server"
     assert_same_motions(motions(tmp_path / "a.npz"), motions(tmp_path / "b.npz"))
     # the kept model is not changed by a bf16 request: fp32 after bf16 is still the local fp32 result
-    assert run(sample_args("c.npz", "--precision", "bf16"), server.socket, tmp_path).returncode == 0
+    # (a CPU without native bf16 refuses the request by name, and the server goes on)
+    bf16_run = run(sample_args("c.npz", "--precision", "bf16"), server.socket, tmp_path)
+    import vmdm
+    if vmdm.has_fast_bf16():
+        assert bf16_run.returncode == 0, bf16_run.stderr
+    else:
+        assert bf16_run.returncode != 0 and "no native bf16" in bf16_run.stderr, bf16_run.stderr
     assert run(sample_args("d.npz"), server.socket, tmp_path).returncode == 0
     assert server.text().count("ran `vmdm sample") == 3
     assert_same_motions(motions(tmp_path / "d.npz"), motions(tmp_path / "b.npz"))
-    bf16 = motions(tmp_path / "c.npz")["positions"]
-    assert 0 < np.abs(bf16 - motions(tmp_path / "b.npz")["positions"]).mean() < 0.05
+    if vmdm.has_fast_bf16():
+        bf16 = motions(tmp_path / "c.npz")["positions"]
+        assert 0 < np.abs(bf16 - motions(tmp_path / "b.npz")["positions"]).mean() < 0.05
 
 
 def test_the_clients_environment_and_umask_reach_the_command(server, tmp_path):

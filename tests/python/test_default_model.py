@@ -1,12 +1,13 @@
 """models/default.pt, the model the add-on and `make demo` use: it is what its model card says, it is
 small enough to ship, and what it generates for a label moves like that label on a human body."""
 import re
+import subprocess
 
 import numpy as np
 import pytest
 
 import vmdm
-from conftest import ROOT
+from conftest import ROOT, VMDM
 
 MODEL = ROOT / "models" / "default.pt"
 CARD = (ROOT / "models" / "README.md").read_text()
@@ -123,3 +124,20 @@ def test_bf16_sampling_stays_close_to_fp32():
     assert err.max() > 0  # bf16 really ran
     with pytest.raises(ValueError, match="fp32 or bf16"):
         model.sample(precision="fp16")
+
+
+def test_sampling_uses_the_filter_sigma_stored_in_the_model(tmp_path):
+    """The default model carries the sigma its evaluation chose (0.75, docs/results/quality.md);
+    sample(), `vmdm sample` and `vmdm export --smooth` agree on it, and an explicit sigma wins."""
+    model = vmdm.load_model(MODEL)
+    assert model.meta["smooth_sigma"] == 0.75
+    kw = dict(num=2, labels={"content": "walk"}, steps=5, seed=1, foot_lock=False)
+    default, explicit, one = model.sample(**kw), model.sample(smooth=0.75, **kw), model.sample(smooth=1.0, **kw)
+    np.testing.assert_array_equal(default[0].poses, explicit[0].poses)
+    assert np.abs(default[0].poses - one[0].poses).max() > 1e-4
+    out = tmp_path / "m.pt"
+    subprocess.run([str(VMDM), "export", "--model", str(MODEL), "--out", str(out), "--smooth", "0"], check=True,
+                   capture_output=True)
+    zero = vmdm.load_model(out)
+    assert zero.meta["smooth_sigma"] == 0.0
+    np.testing.assert_array_equal(zero.sample(**kw)[0].poses, model.sample(smooth=0.0, **kw)[0].poses)
