@@ -373,6 +373,19 @@ TEST(Trainer, ResumeReproducesTheUninterruptedLossCurve) {
     fs::remove_all(dir);
 }
 
+// A tiny x0 model on the bandai_windows data, quiet (no progress bar, no plot).
+TrainConfig tiny_x0_config(const std::string& data, const std::string& representation) {
+    TrainConfig c;
+    c.data = data;
+    c.representation = representation;
+    c.objective = "x0";
+    c.preset = "tiny";
+    c.batch = 8;
+    c.progress = false;
+    c.plot = false;
+    return c;
+}
+
 // The weight average: the optimizer's trajectory is the same with or without it (train_weights of
 // an EMA run == the weights of a run without), the first update is decay (1+1)/(10+1) of the
 // initial weights, and a run resumed from a checkpoint ends with the same average bit for bit.
@@ -381,15 +394,8 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
     fs::remove_all(dir);
     auto data = bandai_windows(dir);
     if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
-    TrainConfig c;
-    c.data = data;
-    c.representation = "rpmjr";
-    c.objective = "x0";
-    c.preset = "tiny";
-    c.batch = 8;
+    TrainConfig c = tiny_x0_config(data, "rpmjr");
     c.checkpoint_every = 4;
-    c.progress = false;
-    c.plot = false;
     auto read = [](const fs::path& ckpt) {
         std::vector<at::Tensor> own;
         auto m = MotionModel::load(ckpt.string(), at::kCPU, [&](torch::serialize::InputArchive& a) {
@@ -478,15 +484,8 @@ TEST(Trainer, ContactChannelsArePredictedAndStripped) {
     fs::remove_all(dir);
     auto data = bandai_windows(dir);
     if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
-    TrainConfig c;
-    c.data = data;
-    c.representation = "rp6jr";
-    c.objective = "x0";
-    c.preset = "tiny";
-    c.batch = 8;
+    TrainConfig c = tiny_x0_config(data, "rp6jr");
     c.steps = 2;
-    c.progress = false;
-    c.plot = false;
     c.contact_channels = true;
     c.out_dir = (dir / "run").string();
     train(c);
