@@ -182,7 +182,7 @@ def test_batch_bake_20_fbx_then_skip_then_overwrite(any_blender, tiny_model, tmp
     proc, _, summary = _batch(any_blender, "--model", tiny_model, "--label", "content=walk", "--num", 2, "--out", out,
                               "--format", "blend", "--steps", 5, "--overwrite", "--seed", 3)
     assert proc.returncode == 0 and "2 written, 0 skipped" in summary, summary
-    assert sorted(f.name for f in out.glob("*.blend")) == ["walk_seed3.blend", "walk_seed4.blend"]
+    assert sorted(f.name for f in out.glob("*.blend")) == ["walk_seed3.blend", "walk_seed3_v1.blend"]
 
 
 def test_batch_bake_reports_bad_labels_and_has_help(any_blender, tiny_model, tmp_path):

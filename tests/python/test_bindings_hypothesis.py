@@ -110,7 +110,9 @@ NON_ARRAY = {"CancelToken", "CheckpointError", "CoreModel", "Evaluator", "FOOT_J
 ARRAY_BINDINGS = set(CONVERSIONS) | {
     "quaternion_normalize", "matrix_project_to_rotation", "convert_rotation", "quaternion_continuity", "fk",
     "fk_matrices", "canonicalize", "canonicalize_positions", "encode", "decode", "gaussian_smooth", "smoothness",
-    "ik", "fid", "kid", "precision_recall", "diversity", "foot_skating", "low_foot_speed", "write_bvh", "foot_lock"}
+    "ik", "fid", "kid", "precision_recall", "diversity", "foot_skating", "low_foot_speed", "write_bvh", "foot_lock",
+    "foot_contacts", "root_follow_feet", "mirror_positions", "mirror_rotations", "mirror_trans", "mirror_contacts",
+    "stance_drift", "pelvis_speed", "mean_acceleration"}
 
 
 def test_every_binding_is_driven():
@@ -155,6 +157,19 @@ def fuzz_arrays(data, tmp):
     call("low_foot_speed", _core.low_foot_speed, data.draw(arrays(POSITIONS)), fps)
     call("foot_lock", _core.foot_lock, data.draw(arrays((6, 24, 3))), data.draw(arrays((6, 3))), fps,
          min_frames=data.draw(st.integers(-1, 3)), blend_frames=data.draw(st.integers(-1, 3)))
+    call("foot_contacts", _core.foot_contacts, data.draw(arrays(POSITIONS)), fps,
+         data.draw(st.sampled_from([0.05, 0.0, -1.0, float("nan")])))
+    call("root_follow_feet", _core.root_follow_feet, data.draw(arrays((6, 24, 3))), data.draw(arrays((6, 3))), fps,
+         contacts=data.draw(st.sampled_from([None, np.ones((6, 4), np.float32), np.ones((3, 4), np.float32)])),
+         weight=data.draw(st.sampled_from([None, np.zeros(6), np.zeros(2)])))
+    skel2 = data.draw(st.sampled_from(["smpl24", "humanml22", "nope"]))
+    call("mirror_positions", _core.mirror_positions, data.draw(arrays(POSITIONS)), skel2)
+    call("mirror_rotations", _core.mirror_rotations, data.draw(arrays(POSES)), skel2)
+    call("mirror_trans", _core.mirror_trans, data.draw(arrays(TRANS)))
+    call("mirror_contacts", _core.mirror_contacts, data.draw(arrays((5, 4))))
+    call("stance_drift", _core.stance_drift, data.draw(arrays(POSITIONS)), fps)
+    call("pelvis_speed", _core.pelvis_speed, data.draw(arrays(POSITIONS)), fps)
+    call("mean_acceleration", _core.mean_acceleration, data.draw(arrays(POSITIONS)), fps)
     call("write_bvh", _core.write_bvh, str(tmp / "out.bvh"), data.draw(arrays((4, 24, 3))),
          data.draw(arrays(TRANS)), data.draw(st.sampled_from([30.0, 0.0, float("nan")])), allowed=ALLOWED + (OSError,))
 

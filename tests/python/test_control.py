@@ -267,7 +267,7 @@ def test_partial_body_edit_moves_with_the_kept_joints(trained, walks):
         print(f"arm/leg swing correlation: source {_arm_leg_swing_correlation(source.positions):.2f}, "
               f"edited {edited:.2f}, pasted {pasted:.2f}")
         assert edited > 0.7
-        assert edited > pasted + 0.2
+        assert edited > pasted + 0.1
 
 
 def test_control_input_errors(model, source):

@@ -185,8 +185,10 @@ def test_batch_bake_killed_midway_resumes_without_redoing(tmp_path, blender):
     out = tmp_path / "out"
     out.mkdir()
     num = 6
-    # A user's own file at the name of motion 4 (seed 4): it must survive every run without --overwrite.
-    user_name = "vmdm_seed4.fbx"  # scripts/batch_bake.py's name of motion 4 without labels (bake.action_name)
+    # A user's own file at the name of motion 4 (seed 0, row 4): it must survive every run without --overwrite.
+    def name_of(row):  # scripts/batch_bake.py's name of motion `row` of seed 0 without labels (bake.action_name)
+        return "vmdm_seed0.fbx" if row == 0 else f"vmdm_seed0_v{row}.fbx"
+    user_name = name_of(4)
     user_file = out / user_name
     user_file.write_bytes(b"my own file, not a vMDM bake\n")
 
@@ -208,7 +210,7 @@ def test_batch_bake_killed_midway_resumes_without_redoing(tmp_path, blender):
         data = (out / n).read_bytes()
         assert data.startswith(b"Kaydara FBX Binary") and len(data) > 10_000, n
     # A temporary file as a writer killed mid-write leaves it (pid 2**22+1 does not exist), for a motion not done.
-    names_all = [f"{user_name.rsplit('seed', 1)[0]}seed{s}.fbx" for s in range(num)]
+    names_all = [name_of(r) for r in range(num)]
     missing = [n for n in names_all if n not in done and n != user_name]
     stale = out / f".{missing[0][:-4]}.tmp-{2 ** 22 + 1}-0.fbx"
     stale.write_bytes(b"Kaydara FBX Binary  \0half")
@@ -227,5 +229,5 @@ def test_batch_bake_killed_midway_resumes_without_redoing(tmp_path, blender):
         assert (out / n).read_bytes().startswith(b"Kaydara FBX Binary"), n
 
     # --overwrite (one motion) replaces the user's file with a bake.
-    _batch_bake(blender, out, "--num", "1", "--seed", "4", "--overwrite")
+    _batch_bake(blender, out, "--num", "5", "--overwrite")
     assert user_file.read_bytes().startswith(b"Kaydara FBX Binary")
