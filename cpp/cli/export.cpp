@@ -30,13 +30,7 @@ void add_export_command(CLI::App& app) {
     cmd->callback([a] {
         std::vector<at::Tensor> own;
         auto model = MotionModel::load(a->in, at::kCPU, [&](torch::serialize::InputArchive& archive) {
-            torch::serialize::InputArchive weights;
-            if (!a->train_weights || !archive.try_read("train_weights", weights)) return;
-            for (size_t i = 0;; ++i) {
-                at::Tensor w;
-                if (!weights.try_read(std::to_string(i), w)) break;
-                own.push_back(w);
-            }
+            if (a->train_weights) own = read_train_weights(archive);
         });
         if (a->train_weights) {
             auto params = model->net->parameters();

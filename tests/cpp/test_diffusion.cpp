@@ -398,15 +398,7 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
     c.checkpoint_every = 4;
     auto read = [](const fs::path& ckpt) {
         std::vector<at::Tensor> own;
-        auto m = MotionModel::load(ckpt.string(), at::kCPU, [&](torch::serialize::InputArchive& a) {
-            torch::serialize::InputArchive w;
-            if (!a.try_read("train_weights", w)) return;
-            for (size_t i = 0;; ++i) {
-                at::Tensor t;
-                if (!w.try_read(std::to_string(i), t)) break;
-                own.push_back(t);
-            }
-        });
+        auto m = MotionModel::load(ckpt.string(), at::kCPU, [&](torch::serialize::InputArchive& a) { own = read_train_weights(a); });
         return std::make_pair(m->net->parameters(), own);
     };
     auto run = [&](const std::string& name, int64_t steps, double decay, bool resume = false) {
@@ -501,7 +493,24 @@ TEST(Trainer, ContactChannelsArePredictedAndStripped) {
     ASSERT_TRUE(r.contacts.defined());
     EXPECT_EQ(r.contacts.sizes(), (at::IntArrayRef{3, 64, 4}));
     EXPECT_EQ(r.contacts.scalar_type(), at::kBool);
-    EXPECT_EQ(r.motions.size(), 3u);
+    ASSERT_EQ(r.motions.size(), 3u);
+    // The motions are decoded with the predicted contacts: the same decoding with them gives the same
+    // motions, and with no contact at all (nothing to lock or follow) the unlocked ones.
+    const auto& m = model->meta;
+    auto with = features_to_motions(r.features, m.representation, m.skeleton_ref(), m.fps, {}, 0, nullptr, true, true, r.contacts);
+    auto none = features_to_motions(r.features, m.representation, m.skeleton_ref(), m.fps, {}, 0, nullptr, true, true,
+                                    at::zeros_like(r.contacts));
+    auto raw = features_to_motions(r.features, m.representation, m.skeleton_ref(), m.fps, {});
+    for (size_t i = 0; i < 3; ++i) {
+        EXPECT_EQ(with[i].trans, r.motions[i].trans);
+        EXPECT_EQ(with[i].poses, r.motions[i].poses);
+        EXPECT_EQ(none[i].trans, raw[i].trans);
+        EXPECT_EQ(none[i].poses, raw[i].poses);
+    }
+    // and contacts everywhere move the root (it follows every toe step), so the contacts given do drive it
+    auto all = features_to_motions(r.features, m.representation, m.skeleton_ref(), m.fps, {}, 0, nullptr, true, true,
+                                   at::ones_like(r.contacts));
+    EXPECT_NE(all[0].trans, raw[0].trans);
     fs::remove_all(dir);
 }
 

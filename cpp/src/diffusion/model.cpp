@@ -100,6 +100,18 @@ void open_archive(torch::serialize::InputArchive& archive, const std::string& pa
 }
 }  // namespace
 
+std::vector<at::Tensor> read_train_weights(torch::serialize::InputArchive& archive) {
+    std::vector<at::Tensor> out;
+    torch::serialize::InputArchive weights;
+    if (!archive.try_read("train_weights", weights)) return out;
+    for (size_t i = 0;; ++i) {
+        at::Tensor w;
+        if (!weights.try_read(std::to_string(i), w)) break;
+        out.push_back(w);
+    }
+    return out;
+}
+
 ModelMeta MotionModel::read_meta(const std::string& path) {
     torch::serialize::InputArchive archive;
     open_archive(archive, path);

@@ -332,14 +332,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         bool have_opt = false;
         model = MotionModel::load(resume_from, device, [&](torch::serialize::InputArchive& a) {
             have_opt = a.try_read("optimizer", opt_archive);
-            torch::serialize::InputArchive weights;
-            if (a.try_read("train_weights", weights)) {
-                for (size_t i = 0;; ++i) {
-                    at::Tensor w;
-                    if (!weights.try_read(std::to_string(i), w)) break;
-                    resumed_train_weights.push_back(w);
-                }
-            }
+            resumed_train_weights = read_train_weights(a);
         });
         if (model->meta.representation != rep || model->meta.objective != objective_from_name(config.objective) ||
             (model->meta.contact_channels > 0) != config.contact_channels)

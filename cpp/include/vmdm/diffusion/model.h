@@ -54,4 +54,8 @@ public:
     static ModelMeta read_meta(const std::string& path);
 };
 
+// A training checkpoint's "train_weights" entry (the optimizer's weights beside their moving
+// average, trainer.h), in parameter order; empty when the entry is absent (EMA off). For `extra`.
+std::vector<at::Tensor> read_train_weights(torch::serialize::InputArchive& archive);
+
 }  // namespace vmdm
