@@ -6,7 +6,9 @@ schedule, v objective and DDIM / DDPM loops; for training, one Adam step on the 
 
 Random weights (speed does not depend on them). PyTorch runs with its own defaults (OpenBLAS for fp32
 products, its own thread count); `vmdm bench` starts it with OMP_WAIT_POLICY=PASSIVE, its best
-setting here. Prints one JSON object.
+setting here for fp32. ``--autocast bf16`` runs the network under ``torch.autocast("cpu",
+dtype=torch.bfloat16)``, as a PyTorch user would for speed (`vmdm bench` then tries 1 and all
+threads, passive and active waiting, and keeps the fastest). Prints one JSON object.
 
     /usr/bin/python3 bench/reference_pytorch.py sample --preset paper --batch 64 --sampler ddim --total-steps 50
     /usr/bin/python3 bench/reference_pytorch.py train --preset cpu --batch 64 --steps 3
@@ -123,12 +125,24 @@ def main(argv):
     ap.add_argument("--threads", type=int, default=0,
                     help="torch threads (0: torch's default, 1 on these VMs; 2 measured slower, as OpenBLAS's pool "
                          "then competes with torch's)")
+    ap.add_argument("--autocast", choices=["off", "bf16"], default="off",
+                    help="run the network under torch.autocast('cpu', dtype=torch.bfloat16)")
     args = ap.parse_args(argv)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     model = MDM(*PRESETS[args.preset])
-    out = {"preset": args.preset, "batch": args.batch, "torch": torch.__version__, "threads": torch.get_num_threads()}
+    out = {"preset": args.preset, "batch": args.batch, "torch": torch.__version__, "threads": torch.get_num_threads(),
+           "autocast": args.autocast}
+    if args.autocast == "bf16":
+        plain_forward = model.forward
+
+        def forward(*a):
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                y = plain_forward(*a)
+            out["network_output_dtype"] = str(y.dtype)  # what autocast made of the last product
+            return y.float()
+        model.forward = forward
     if args.mode == "sample":
         model.eval()
         total = 1000 if args.sampler == "ddpm" else args.total_steps

@@ -70,6 +70,9 @@ void add_train_command(CLI::App& app) {
                   "the model also predicts foot contacts (4 channels), which sampling's foot lock then uses");
     cmd->add_flag("--mirror", c->mirror, "add left-right mirrored copies of the training windows (labels kept)");
     cmd->add_flag("--resume", c->resume, "continue the run in --out from its checkpoint");
+    cmd->add_option("--init", c->init,
+                    "fine-tune: start from this trained model's network, weights and normalisation (fresh optimizer, step 0)")
+        ->check(CLI::ExistingFile);
     cmd->add_flag("--distributed", c->distributed,
                   "data-parallel training over the ranks the launcher environment describes (Gloo on CPU, NCCL on CUDA)");
     cmd->add_option("--global-batch", c->global_batch, "--distributed: windows per step over all ranks (split evenly; default batch x world size)");

@@ -99,9 +99,9 @@ std::pair<std::string, int> run_command(const std::string& cmd) {
 }
 
 // One run of bench/reference_pytorch.py; its JSON or {"error": ...}.
-nlohmann::json reference(const std::string& args) {
+nlohmann::json reference(const std::string& args, const std::string& wait_policy = "PASSIVE") {
     const std::string script = std::string(VMDM_SOURCE_DIR_STR) + "/bench/reference_pytorch.py";
-    auto [out, status] = run_command("OMP_WAIT_POLICY=PASSIVE /usr/bin/python3 '" + script + "' " + args + " 2>/dev/null");
+    auto [out, status] = run_command("OMP_WAIT_POLICY=" + wait_policy + " /usr/bin/python3 '" + script + "' " + args + " 2>/dev/null");
     auto last = out.find_last_of('{');
     if (last == std::string::npos) return {{"error", "reference_pytorch.py " + args + " failed (status " + std::to_string(status) + ")"}};
     try {
@@ -109,6 +109,24 @@ nlohmann::json reference(const std::string& args) {
     } catch (...) {
         return {{"error", "reference_pytorch.py " + args + " printed no JSON"}};
     }
+}
+
+// The reference under autocast bf16 at its best settings: 1 and all threads, passive and active
+// OpenMP waiting (passive helps its fp32 and hurts autocast), the fastest kept, its settings named.
+nlohmann::json best_autocast_reference(const std::string& args, const std::string& rate_key) {
+    nlohmann::json best;
+    for (int threads : {1, at::get_num_threads()})
+        for (const char* wait : {"PASSIVE", "ACTIVE"}) {
+            auto r = reference(args + " --autocast bf16 --threads " + std::to_string(threads), wait);
+            r["omp_wait_policy"] = wait;
+            if (!r.contains(rate_key)) {
+                if (best.is_null()) best = r;
+                continue;
+            }
+            if (!best.contains(rate_key) || r[rate_key].get<double>() > best[rate_key].get<double>()) best = r;
+            if (threads == 1 && at::get_num_threads() == 1) break;
+        }
+    return best;
 }
 
 struct SampleTiming {
@@ -218,7 +236,8 @@ nlohmann::json gemm_peaks(const std::string& preset, int repeats) {
         auto a16 = a.to(at::kBFloat16), w16 = w.to(at::kBFloat16);
         const double flops = 2.0 * M * N * K;
         const double f32 = flops / best_seconds(repeats, [&] { gemm::linear(a, w); }) / 1e9;
-        const double bf16 = flops / best_seconds(repeats, [&] { gemm::linear(a16, w16); }) / 1e9;
+        // Without native bf16 (AVX2 only) oneDNN makes no bf16 product: that peak is left out.
+        const double bf16 = gemm::has_fast_bf16() ? flops / best_seconds(repeats, [&] { gemm::linear(a16, w16); }) / 1e9 : 0.0;
         const double blas = flops / best_seconds(repeats, [&] { at::mm(a, w.t()); }) / 1e9;
         const std::string key = std::to_string(M) + "x" + std::to_string(K) + "x" + std::to_string(N);
         out["shapes"][key] = {{"onednn_fp32", f32}, {"onednn_bf16", bf16}, {"openblas_fp32", blas}};
@@ -226,10 +245,41 @@ nlohmann::json gemm_peaks(const std::string& preset, int repeats) {
         best_bf16 = std::max(best_bf16, bf16);
         best_blas = std::max(best_blas, blas);
     }
-    out["peak_gflops"] = {{"onednn_fp32", best_f32}, {"onednn_bf16", best_bf16}, {"openblas_fp32", best_blas}};
+    out["peak_gflops"] = {{"onednn_fp32", best_f32}, {"openblas_fp32", best_blas}};
+    out["peak_gflops"]["onednn_bf16"] = best_bf16 > 0 ? nlohmann::json(best_bf16) : nlohmann::json(nullptr);
+    // The machine's product peaks at these shapes: the best fp32 backend, and oneDNN's bf16.
+    out["fp32_peak_gflops"] = std::max(best_f32, best_blas);
+    out["bf16_peak_gflops"] = out["peak_gflops"]["onednn_bf16"];
     out["kernels"] = {{"fp32", gemm::kernel_name(M, c.latent, c.ffn, at::kFloat)},
-                      {"bf16", gemm::kernel_name(M, c.latent, c.ffn, at::kBFloat16)}};
+                      {"bf16", gemm::has_fast_bf16() ? gemm::kernel_name(M, c.latent, c.ffn, at::kBFloat16) : "none (no native bf16)"}};
     return out;
+}
+
+// Achieved product GFLOP/s of a case and its fractions of the peaks gemm_peaks() measured in the
+// same run (a bf16 fraction only where the CPU has bf16 products).
+static void add_throughput(nlohmann::json& c, double flops_per_step, double seconds_per_step, const nlohmann::json& peaks) {
+    const double gflops = flops_per_step / seconds_per_step / 1e9;
+    c["gflop_per_step"] = flops_per_step / 1e9;
+    c["network_gflops"] = gflops;
+    c["fraction_of_fp32_peak"] = gflops / peaks["fp32_peak_gflops"].get<double>();
+    c["fraction_of_bf16_peak"] = peaks["bf16_peak_gflops"].is_null()
+                                     ? nlohmann::json(nullptr)
+                                     : nlohmann::json(gflops / peaks["bf16_peak_gflops"].get<double>());
+}
+
+// speedup_vs_reference: vMDM fp32 over the reference's fp32, vMDM bf16 over the reference under
+// autocast bf16 (what a PyTorch user gains), and speedup_vs_fp32_reference for bf16 over fp32.
+static void add_speedups(nlohmann::json& out, const std::string& rkey, const std::vector<std::string>& precisions,
+                         const std::string& rate, const nlohmann::json& ref, const nlohmann::json& ref_bf16) {
+    for (const auto& precision : precisions) {
+        const std::string key = rkey + "_" + precision;
+        const double mine = out["cases"][key][rate].get<double>();
+        if (ref.contains(rate)) {
+            const double fp32_ratio = mine / ref[rate].get<double>();
+            out[precision == "bf16" ? "speedup_vs_fp32_reference" : "speedup_vs_reference"][key] = fp32_ratio;
+        }
+        if (precision == "bf16" && ref_bf16.contains(rate)) out["speedup_vs_reference"][key] = mine / ref_bf16[rate].get<double>();
+    }
 }
 
 nlohmann::json bench_fk(int64_t B, int64_t F, int repeats) {
@@ -274,9 +324,8 @@ nlohmann::json bench_sample(const BenchSampleOptions& o) {
                     auto r = time_sample(*model, c, o.timed_steps, o.full_run_budget_s);
                     const std::string key = preset + "_" + sampler + "_batch" + std::to_string(B) + "_" + precision;
                     out["cases"][key] = {{"seconds_per_run", r.seconds_per_run}, {"samples_per_s", B / r.seconds_per_run},
-                                         {"seconds_per_step", r.seconds_per_step},
-                                         {"network_gflops", model->net->forward_flops(B, 64) / r.seconds_per_step / 1e9},
-                                         {"timed", r.timed}};
+                                         {"seconds_per_step", r.seconds_per_step}, {"timed", r.timed}};
+                    add_throughput(out["cases"][key], model->net->forward_flops(B, 64), r.seconds_per_step, out["gemm"][preset]);
                 }
                 if (o.reference) {
                     const bool whole = !ddpm && B <= 8;
@@ -286,12 +335,10 @@ nlohmann::json bench_sample(const BenchSampleOptions& o) {
                     auto ref = reference(args);
                     const std::string rkey = preset + "_" + sampler + "_batch" + std::to_string(B);
                     out["reference"][rkey] = ref;
-                    if (ref.contains("samples_per_s"))
-                        for (const auto& precision : o.precisions) {
-                            const std::string key = rkey + "_" + precision;
-                            out["speedup_vs_reference"][key] =
-                                out["cases"][key]["samples_per_s"].get<double>() / ref["samples_per_s"].get<double>();
-                        }
+                    const bool bf16 = std::find(o.precisions.begin(), o.precisions.end(), "bf16") != o.precisions.end();
+                    nlohmann::json ref_bf16;
+                    if (bf16) out["reference"][rkey + "_autocast_bf16"] = ref_bf16 = best_autocast_reference(args, "samples_per_s");
+                    add_speedups(out, rkey, o.precisions, "samples_per_s", ref, ref_bf16);
                 }
             }
         }
@@ -421,6 +468,10 @@ nlohmann::json bench_train(const BenchTrainOptions& o) {
     const auto dir = scratch_dir("train");
     const auto data = synthetic_training_data(dir, 256);
     for (const auto& preset : o.presets) {
+        out["gemm"][preset] = gemm_peaks(preset);
+        // A training step's products: the forward pass and, in the backward pass, the gradients of
+        // the inputs and of the weights, each as many FLOPs as the forward (3x in all).
+        const double step_flops = 3 * random_model(preset)->net->forward_flops(o.batch, 64);
         for (const auto& precision : o.precisions) {
             TrainConfig c;
             c.data = data;
@@ -448,16 +499,18 @@ nlohmann::json bench_train(const BenchTrainOptions& o) {
             j["seconds_per_step"] = per_step;
             j["steps_per_s"] = 1 / per_step;
             j["final_loss"] = r.last_losses["total"];
+            add_throughput(j, step_flops, per_step, out["gemm"][preset]);
             out["cases"][preset + "_batch" + std::to_string(o.batch) + "_" + precision] = j;
         }
         if (o.reference) {
-            auto ref = reference("train --preset " + preset + " --batch " + std::to_string(o.batch) + " --steps " + std::to_string(o.steps));
+            const std::string args = "train --preset " + preset + " --batch " + std::to_string(o.batch) + " --steps " + std::to_string(o.steps);
+            auto ref = reference(args);
             const std::string rkey = preset + "_batch" + std::to_string(o.batch);
             out["reference"][rkey] = ref;
-            if (ref.contains("steps_per_s"))
-                for (const auto& precision : o.precisions)
-                    out["speedup_vs_reference"][rkey + "_" + precision] =
-                        out["cases"][rkey + "_" + precision]["steps_per_s"].get<double>() / ref["steps_per_s"].get<double>();
+            const bool bf16 = std::find(o.precisions.begin(), o.precisions.end(), "bf16") != o.precisions.end();
+            nlohmann::json ref_bf16;
+            if (bf16) out["reference"][rkey + "_autocast_bf16"] = ref_bf16 = best_autocast_reference(args, "steps_per_s");
+            add_speedups(out, rkey, o.precisions, "steps_per_s", ref, ref_bf16);
         }
     }
     fs::remove_all(dir);

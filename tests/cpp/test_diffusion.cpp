@@ -433,6 +433,56 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
     fs::remove_all(dir);
 }
 
+// --init (fine-tuning): step 0 from a trained model is that model, weights and normalisation (which
+// --mirror would otherwise change), a step moves the weights, and a model of another representation
+// is refused by name.
+TEST(Trainer, InitStartsFromTheModelAndKeepsItsNormalisation) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_init";
+    fs::remove_all(dir);
+    auto data = bandai_windows(dir);
+    if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    TrainConfig c = tiny_x0_config(data, "rpmjr");
+    c.checkpoint_every = 0;
+    c.out_dir = (dir / "base").string();
+    c.steps = 6;
+    train(c);
+    const auto base_path = (dir / "base" / "checkpoint.pt").string();
+    auto base = MotionModel::load(base_path);
+    c.init = base_path;
+    c.mirror = true;  // other feature statistics: the model's own must be kept
+    c.out_dir = (dir / "zero").string();
+    c.steps = 0;
+    train(c);
+    auto zero = MotionModel::load((dir / "zero" / "checkpoint.pt").string());
+    EXPECT_EQ(zero->meta.step, 0);
+    EXPECT_TRUE(zero->mean.equal(base->mean));
+    EXPECT_TRUE(zero->std.equal(base->std));
+    const auto p0 = zero->net->parameters(), pb = base->net->parameters();
+    ASSERT_EQ(p0.size(), pb.size());
+    for (size_t i = 0; i < p0.size(); ++i) EXPECT_TRUE(p0[i].equal(pb[i])) << "tensor " << i;
+    c.out_dir = (dir / "tuned").string();
+    c.steps = 3;
+    c.ema_decay = 0;
+    train(c);
+    auto tuned = MotionModel::load((dir / "tuned" / "checkpoint.pt").string());
+    EXPECT_TRUE(tuned->mean.equal(base->mean));
+    double moved = 0;
+    const auto pt = tuned->net->parameters();
+    for (size_t i = 0; i < pt.size(); ++i) moved = std::max(moved, (pt[i] - pb[i]).abs().max().item<double>());
+    EXPECT_GT(moved, 1e-7);
+    EXPECT_LT(moved, 0.05);  // a few small steps from the model, not a fresh network
+    c.representation = "rp6jr";
+    c.out_dir = (dir / "other").string();
+    try {
+        train(c);
+        ADD_FAILURE() << "an rpmjr model must not initialise an rp6jr run";
+    } catch (const std::invalid_argument& e) {
+        EXPECT_NE(std::string(e.what()).find(base_path), std::string::npos) << e.what();
+        EXPECT_NE(std::string(e.what()).find("rpmjr"), std::string::npos) << e.what();
+    }
+    fs::remove_all(dir);
+}
+
 // Mirroring on real clips: twice is the identity (bit for bit for poses and trans), the mirrored
 // FK equals the mirrored positions to the SMPL rest skeleton's asymmetry, and the contact rule
 // finds a left-foot contact of the clip as a right-foot contact of its mirror.

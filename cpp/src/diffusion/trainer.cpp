@@ -35,7 +35,7 @@ nlohmann::json TrainConfig::to_json() const {
             {"lambda_vel", lambda_vel}, {"lambda_foot", lambda_foot}, {"cond_dropout", cond_dropout},
             {"field_dropout", field_dropout}, {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}, {"precision", precision},
             {"ema_decay", ema_decay}, {"mirror", mirror},
-            {"contact_channels", contact_channels}};
+            {"contact_channels", contact_channels}, {"init", init}};
 }
 
 EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& fields_in) {
@@ -346,6 +346,26 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
             throw CheckpointError(resume_from + ": train_weights holds " + std::to_string(resumed_train_weights.size()) +
                                   " tensors, the network has " + std::to_string(params.size()));
         if (writer) truncate_log(log_path, start);
+    } else if (!config.init.empty()) {
+        model = MotionModel::load(config.init, device);
+        const auto& m = model->meta;
+        const auto refuse = [&](const std::string& what) {
+            throw std::invalid_argument(config.init + ": --init needs a model trained like this run: " + what);
+        };
+        if (m.representation != rep) refuse("it is " + representation_name(m.representation) + ", --rep is " + config.representation);
+        if (m.objective != objective_from_name(config.objective)) refuse("its objective differs from --objective " + config.objective);
+        if ((m.contact_channels > 0) != config.contact_channels) refuse("--contact-channels differs");
+        if (m.net.feature_dim != enc.features.size(2))
+            refuse("it has " + std::to_string(m.net.feature_dim) + " features, the data " + std::to_string(enc.features.size(2)));
+        if (m.label_fields != enc.label_fields || m.vocabularies != enc.vocabularies)
+            refuse("its label fields or vocabularies differ from the data's (prepare and merge the same sources)");
+        if (m.window != data_window) refuse("its window is " + std::to_string(m.window) + " frames, the data's " + std::to_string(data_window));
+        // The network was trained on its own normalisation, which it keeps (not the data's statistics).
+        model->meta.step = 0;
+        model->meta.cond_dropout = config.cond_dropout;
+        model->meta.train_config = config.to_json();
+        optimizer = make_optimizer(*model);
+        if (writer) std::ofstream(log_path, std::ios::trunc);
     } else {
         ModelMeta meta;
         meta.representation = rep;

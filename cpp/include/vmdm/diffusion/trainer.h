@@ -70,6 +70,11 @@ struct TrainConfig {
     // The model also predicts the data's foot contacts, as 4 channels after the representation's
     // features (model_meta.h contact_channels); sampling then locks the feet the model planted.
     bool contact_channels = false;
+    // Fine-tuning: a trained model or checkpoint whose network, weights and feature normalisation
+    // the run starts from (fresh optimizer, step 0; the EMA starts from these weights). Its
+    // representation, objective, contact channels, features and label vocabularies must match the
+    // data's; --preset and the size overrides are ignored. Empty: random initial weights.
+    std::string init;
     bool progress = true;                   // progress bar on stderr
     bool plot = true;                       // loss.png at the end (matplotlib via /usr/bin/python3)
 
