@@ -1,0 +1,32 @@
+#!/bin/sh
+# Makes .cache/venv-torch: a virtual environment over Debian's /usr/bin/python3 holding PyPI's `torch`
+# wheel, whose package carries a whole LibTorch (headers, share/cmake/Torch, the CUDA build; it runs
+# on the CPU too). Prints the Torch_DIR to give CMake:
+#     cmake -S . -B build-torch2 -DTorch_DIR="$(sh scripts/setup_torch.sh)"
+# Idempotent; the wheels are kept in .cache/wheels-torch so a venv made again needs no network.
+# TORCH_VERSION pins the version (default: the newest on PyPI when first made). Only its own wheel
+# is installed (--no-deps): the CUDA libraries it loads come from the nvidia-* wheels, installed too
+# when NVIDIA_WHEELS=1 (on a machine with a GPU; ~3 GB), not needed to compile and link.
+set -eu
+root=$(cd "$(dirname "$0")/.." && pwd)
+venv="$root/.cache/venv-torch"
+wheels="$root/.cache/wheels-torch"
+spec="torch${TORCH_VERSION:+==$TORCH_VERSION}"
+if [ ! -f "$venv/.installed" ]; then
+    mkdir -p "$wheels"
+    log="$root/.cache/setup-torch.log"
+    if ! ls "$wheels"/torch-"${TORCH_VERSION:-}"*.whl >/dev/null 2>&1; then
+        /usr/bin/python3 -m pip --disable-pip-version-check download --no-deps --dest "$wheels" "$spec" >"$log" 2>&1 ||
+            { tail -3 "$log" >&2; exit 1; }
+    fi
+    rm -rf "$venv"
+    { /usr/bin/python3 -m venv --system-site-packages "$venv" &&
+        "$venv/bin/python" -m pip --disable-pip-version-check install --no-deps --no-index --find-links "$wheels" \
+            --no-warn-script-location "$spec"; } >"$log" 2>&1 || { tail -3 "$log" >&2; rm -rf "$venv"; exit 1; }
+    touch "$venv/.installed"
+fi
+if [ "${NVIDIA_WHEELS:-0}" = 1 ] && [ ! -f "$venv/.nvidia" ]; then
+    "$venv/bin/python" -m pip --disable-pip-version-check install --no-warn-script-location "$spec" >&2 && touch "$venv/.nvidia"
+fi
+"$venv/bin/python" -c "import os, torch.utils; print(os.path.join(torch.utils.cmake_prefix_path, 'Torch'))" 2>/dev/null ||
+    { echo "setup_torch: $venv has no usable torch" >&2; exit 1; }
