@@ -23,7 +23,16 @@ endif()
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 set(VMDM_PYTHON_DIR ${CMAKE_BINARY_DIR}/python)
 
+# A LibTorch other than Debian's (-DTorch_DIR=..., e.g. PyPI's torch: scripts/setup_torch.sh) brings
+# its own Caffe2 config beside it; without this Debian's /usr/lib one would be found first and mixed in.
+# Its prefix goes first in the search path too, so its libtorch.so and gloo headers win over /usr's.
+if(Torch_DIR AND NOT Caffe2_DIR AND EXISTS "${Torch_DIR}/../Caffe2/Caffe2Config.cmake")
+  get_filename_component(Caffe2_DIR "${Torch_DIR}/../Caffe2" ABSOLUTE)
+  get_filename_component(VMDM_TORCH_PREFIX "${Torch_DIR}/../../.." ABSOLUTE)
+  list(PREPEND CMAKE_PREFIX_PATH "${VMDM_TORCH_PREFIX}")
+endif()
 find_package(Torch REQUIRED)
+message(STATUS "vmdm: LibTorch ${Torch_VERSION} from ${TORCH_INSTALL_PREFIX}")
 find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(nlohmann_json REQUIRED)
 find_package(Python3 REQUIRED COMPONENTS Interpreter Development)
@@ -35,8 +44,9 @@ find_package(ZLIB REQUIRED)  # checkpoints' CRC-32
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)  # .npz archives (Debian: libzip-dev)
 # oneDNN: the denoiser's matrix products (vmdm/diffusion/gemm.h); the same libdnnl LibTorch links.
-find_path(DNNL_INCLUDE_DIR dnnl.hpp REQUIRED)
-find_library(DNNL_LIBRARY dnnl REQUIRED)
+# The system's (NO_CMAKE_PATH: not the oneDNN headers another LibTorch may ship for its own static copy).
+find_path(DNNL_INCLUDE_DIR dnnl.hpp REQUIRED NO_CMAKE_PATH)
+find_library(DNNL_LIBRARY dnnl REQUIRED NO_CMAKE_PATH)
 
 # ---- core library: files -> Motion -> features -> diffusion -> Motion ----
 file(GLOB_RECURSE VMDM_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/cpp/src/*.cpp)
@@ -44,6 +54,19 @@ add_library(vmdm_core SHARED ${VMDM_CORE_SOURCES})
 target_include_directories(vmdm_core PUBLIC ${CMAKE_SOURCE_DIR}/cpp/include)
 target_link_libraries(vmdm_core PUBLIC ${TORCH_LIBRARIES} Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json ZLIB::ZLIB PkgConfig::LIBZIP ${DNNL_LIBRARY} gomp ${CMAKE_DL_LIBS})
 target_include_directories(vmdm_core PRIVATE ${DNNL_INCLUDE_DIR})
+if(VMDM_TORCH_PREFIX AND EXISTS "${TORCH_INSTALL_PREFIX}/include/dnnl.hpp")
+  # That LibTorch's include folder holds oneDNN headers of its own version; the linked libdnnl's must
+  # come first, and /usr/include itself cannot be put before it (an implicit folder), so a folder of
+  # links to them is.
+  set(VMDM_DNNL_SHIM "${CMAKE_BINARY_DIR}/dnnl-include")
+  file(MAKE_DIRECTORY "${VMDM_DNNL_SHIM}")
+  file(GLOB VMDM_DNNL_HEADERS "${DNNL_INCLUDE_DIR}/dnnl*.h" "${DNNL_INCLUDE_DIR}/dnnl*.hpp")
+  foreach(h ${VMDM_DNNL_HEADERS} "${DNNL_INCLUDE_DIR}/oneapi")
+    get_filename_component(n "${h}" NAME)
+    file(CREATE_LINK "${h}" "${VMDM_DNNL_SHIM}/${n}" SYMBOLIC)
+  endforeach()
+  target_include_directories(vmdm_core BEFORE PRIVATE "${VMDM_DNNL_SHIM}")
+endif()
 target_compile_definitions(vmdm_core PRIVATE VMDM_DEFAULT_PRESET_DIR="${CMAKE_SOURCE_DIR}/presets/retarget"
   VMDM_SOURCE_DIR_STR="${CMAKE_SOURCE_DIR}")
 target_compile_options(vmdm_core PRIVATE -Wall -Wextra -Wno-unused-parameter)
@@ -54,7 +77,11 @@ target_compile_options(vmdm_core PRIVATE -Wall -Wextra -Wno-unused-parameter)
 find_path(GLOO_INCLUDE_DIR gloo/config.h HINTS ${TORCH_INSTALL_PREFIX}/include)
 find_library(GLOO_LIBRARY gloo HINTS ${TORCH_INSTALL_PREFIX}/lib)
 set(VMDM_DISTRIBUTED_DEFS "")
-if(GLOO_INCLUDE_DIR AND EXISTS "${GLOO_INCLUDE_DIR}/gloo/config.h")
+if(VMDM_TORCH_PREFIX AND NOT EXISTS "${TORCH_INSTALL_PREFIX}/include/gloo/config.h")
+  # PyPI's torch has Gloo built into libtorch_cpu without its headers: the system's (another version)
+  # would not match it, and a second libgloo would clash with the built-in one.
+  message(WARNING "vmdm: ${TORCH_INSTALL_PREFIX} ships no gloo headers: this build's vmdm train --distributed runs NCCL only")
+elseif(GLOO_INCLUDE_DIR AND EXISTS "${GLOO_INCLUDE_DIR}/gloo/config.h")
   list(APPEND VMDM_DISTRIBUTED_DEFS USE_C10D_GLOO VMDM_WITH_GLOO)
   if(GLOO_LIBRARY)  # Debian's libtorch links a shared libgloo; LibTorch's zip has it built in
     target_link_libraries(vmdm_core PRIVATE ${GLOO_LIBRARY})
@@ -63,7 +90,8 @@ if(GLOO_INCLUDE_DIR AND EXISTS "${GLOO_INCLUDE_DIR}/gloo/config.h")
 else()
   message(WARNING "vmdm: gloo headers not found (apt-get install libgloo-dev): vmdm train --distributed will run one process only")
 endif()
-if(TORCH_CUDA_LIBRARIES AND EXISTS "${TORCH_INSTALL_PREFIX}/include/torch/csrc/distributed/c10d/ProcessGroupNCCL.hpp")
+if(TORCH_CUDA_LIBRARIES AND (EXISTS "${TORCH_INSTALL_PREFIX}/include/torch/csrc/distributed/c10d/ProcessGroupNCCL.hpp" OR
+                              EXISTS "${TORCH_INSTALL_PREFIX}/include/torch/csrc/distributed/c10d/nccl2/ProcessGroupNCCL.hpp"))
   list(APPEND VMDM_DISTRIBUTED_DEFS USE_C10D_NCCL VMDM_WITH_NCCL)
   message(STATUS "vmdm: distributed training with NCCL (CUDA LibTorch)")
 endif()

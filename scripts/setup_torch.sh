@@ -21,12 +21,14 @@ if [ ! -f "$venv/.installed" ]; then
     fi
     rm -rf "$venv"
     { /usr/bin/python3 -m venv --system-site-packages "$venv" &&
-        "$venv/bin/python" -m pip --disable-pip-version-check install --no-deps --no-index --find-links "$wheels" \
+        "$venv/bin/python" -m pip --disable-pip-version-check install --ignore-installed --no-deps --no-index --find-links "$wheels" \
             --no-warn-script-location "$spec"; } >"$log" 2>&1 || { tail -3 "$log" >&2; rm -rf "$venv"; exit 1; }
     touch "$venv/.installed"
 fi
 if [ "${NVIDIA_WHEELS:-0}" = 1 ] && [ ! -f "$venv/.nvidia" ]; then
-    "$venv/bin/python" -m pip --disable-pip-version-check install --no-warn-script-location "$spec" >&2 && touch "$venv/.nvidia"
+    "$venv/bin/python" -m pip --disable-pip-version-check install --ignore-installed --no-warn-script-location "$spec" >&2 && touch "$venv/.nvidia"
 fi
-"$venv/bin/python" -c "import os, torch.utils; print(os.path.join(torch.utils.cmake_prefix_path, 'Torch'))" 2>/dev/null ||
+# Found without importing torch (its Python side wants newer packages than Debian's; CMake needs none).
+"$venv/bin/python" -c "import importlib.util, os; s = importlib.util.find_spec('torch'); \
+print(os.path.join(os.path.dirname(s.origin), 'share', 'cmake', 'Torch'))" 2>/dev/null ||
     { echo "setup_torch: $venv has no usable torch" >&2; exit 1; }

@@ -25,7 +25,11 @@
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
 #endif
 #ifdef VMDM_WITH_NCCL
+#if __has_include(<torch/csrc/distributed/c10d/nccl2/ProcessGroupNCCL.hpp>)  // LibTorch 2.16 moved it
+#include <torch/csrc/distributed/c10d/nccl2/ProcessGroupNCCL.hpp>
+#else
 #include <torch/csrc/distributed/c10d/ProcessGroupNCCL.hpp>
+#endif
 #endif
 
 namespace fs = std::filesystem;
