@@ -33,16 +33,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "build" / "python"))
 import vmdm  # noqa: E402
 from vmdm import _core  # noqa: E402
-
-
-def jumps(p):
-    """(F, J, 3) -> per-frame velocity and acceleration jumps (F,), NaN where undefined."""
-    F = p.shape[0]
-    v = np.full(F, np.nan)
-    a = np.full(F, np.nan)
-    v[1:-1] = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=-1).mean(-1)
-    a[1:-2] = np.linalg.norm(p[3:] - 3 * p[2:-1] + 3 * p[1:-2] - p[:-3], axis=-1).mean(-1)
-    return v, a
+from vmdm.seams import jump_p95, jumps  # noqa: E402  (the one seam measure)
 
 
 def real_clips(shared, names):
@@ -77,12 +68,7 @@ def main():
     names += sorted(p.name for p in (shared / "data" / "bandai-namco" / "dataset-1" / "data").glob("*run*.bvh"))[:6]
     clips = [resample(c, fps) for c in real_clips(shared, names)]
     clips = [c for c in clips if c.num_frames >= 120]
-    real_v, real_a = [], []
-    for c in clips:
-        v, a = jumps(c.positions)
-        real_v.append(v[~np.isnan(v)])
-        real_a.append(a[~np.isnan(a)])
-    p95_v, p95_a = np.percentile(np.concatenate(real_v), 95), np.percentile(np.concatenate(real_a), 95)
+    p95_v, p95_a = jump_p95(c.positions for c in clips)
 
     # --- long motion and seams ---
     content = model.labels.get("content", [])

@@ -87,24 +87,27 @@ def keep_previous_action(obj):
         prev.use_fake_user = True
 
 
-def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
-    """Bakes ``motion`` (a vmdm.Motion, SMPL-24) onto the SMPL armature ``obj`` as a new Action,
-    assigns it, sets the scene's fps and frame range, and returns the Action."""
-    vmdm = runtime.get_vmdm()
-    from vmdm import axes
-
+def smpl_bones(obj):
+    """The SMPL bone names of ``obj`` in SMPL order; raises ValueError for another armature."""
     names, _, _ = rigmod.smpl_skeleton()
     missing = [n for n in names if n not in obj.data.bones] if obj.type == "ARMATURE" else names
     if missing:
         raise ValueError(f"'{obj.name}' is not an SMPL armature (missing bones: {', '.join(missing[:5])}...)")
-    poses = np.asarray(motion.poses, dtype=np.float64)
-    trans = np.asarray(motion.trans, dtype=np.float64)
+    return names
+
+
+def pose_channels(obj, poses, trans):
+    """The pose-bone channels that play an SMPL motion on the SMPL armature ``obj``: (quaternions
+    (F, 24, 4) wxyz in SMPL order, signs continuous over time; the pelvis location (F, 3)), for
+    poses (F, 24, 3) axis-angle and trans (F, 3) in the armature's units (Y up)."""
+    vmdm = runtime.get_vmdm()
+    from vmdm import axes
+
+    names = smpl_bones(obj)
+    poses = np.asarray(poses, dtype=np.float64)
+    trans = np.asarray(trans, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (len(names), 3):
         raise ValueError(f"motion poses have shape {poses.shape}, expected (frames, {len(names)}, 3)")
-    scene = scene or bpy.context.scene
-    seed = getattr(motion, "seed", None) if seed is None else seed
-    row = int(getattr(motion, "row", 0) or 0)
-
     bones = [obj.data.bones[n] for n in names]
     B = np.array([np.array(b.matrix_local.to_3x3()) for b in bones])  # (24, 3, 3) rest orientations
     R = axes.rotations_to_blender(vmdm.axis_angle_to_matrix(poses))  # (F, 24, 3, 3)
@@ -112,12 +115,64 @@ def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
     quats = vmdm.quaternion_continuity(vmdm.matrix_to_quaternion(Q), time_dim=0)  # no sign flips between keys
     root_head = np.array(bones[0].head_local)
     loc = (axes.points_to_blender(trans) - root_head) @ B[0]  # B^T v for row vectors
+    return quats, loc
 
-    frames = frame_start + np.arange(poses.shape[0], dtype=np.float64)
+
+def close_loop(quats, loc, travel_loc):
+    """A loop's closing key (frame F + 1 plays frame 1 of the next cycle): the first key again,
+    its quaternions in the hemisphere of the last key's (no flip between the two), its location
+    moved by one cycle's ``travel_loc``.  Returns the extended (quats, loc)."""
+    q0 = quats[0] * np.where(np.sum(quats[0] * quats[-1], axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    return np.concatenate([quats, q0[None]]), np.concatenate([loc, (loc[0] + travel_loc)[None]])
+
+
+def make_cyclic(channels, offset_paths=()):
+    """Cycles modifiers on every F-curve in ``channels`` (repeating before and after); the curves
+    whose data path is in ``offset_paths`` repeat with offset (each cycle continues from where the
+    last ended: the travel of a travelling loop)."""
+    for fc in channels.fcurves:
+        mod = fc.modifiers.new("CYCLES")
+        mode = "REPEAT_OFFSET" if fc.data_path in offset_paths else "REPEAT"
+        mod.mode_before = mod.mode_after = mode
+
+
+def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
+    """Bakes ``motion`` (a vmdm.Motion, SMPL-24) onto the SMPL armature ``obj`` as a new Action,
+    assigns it, sets the scene's fps and frame range, and returns the Action.
+
+    A loop (``motion.loop``, from ``Model.generate_loop``) becomes a cyclic action: one more key
+    at frame F + 1 (the first pose, one cycle's ``motion.travel`` on) and a Cycles modifier on
+    every F-curve (the pelvis location repeating with offset when the loop travels), so it plays
+    on for ever; the scene's range is its F frames, the action's manual frame range the F + 1
+    keys (what an engine expects of a looping clip: the last key is the first one again)."""
+    from vmdm import axes
+
+    names = smpl_bones(obj)
+    scene = scene or bpy.context.scene
+    seed = getattr(motion, "seed", None) if seed is None else seed
+    row = int(getattr(motion, "row", 0) or 0)
+    quats, loc = pose_channels(obj, motion.poses, motion.trans)
+    F = quats.shape[0]
+    loop = bool(getattr(motion, "loop", False))
+    travel = np.asarray(getattr(motion, "travel", np.zeros(3)), dtype=np.float64) if loop else np.zeros(3)
+    if loop:
+        B0 = np.array(obj.data.bones[names[0]].matrix_local.to_3x3())
+        quats, loc = close_loop(quats, loc, axes.points_to_blender(travel) @ B0)
+
+    frames = frame_start + np.arange(quats.shape[0], dtype=np.float64)
     keep_previous_action(obj)
     action = bpy.data.actions.new(name or action_name(motion.labels, seed, row=row))
     action.use_fake_user = True  # variations that are not assigned stay in the file
     key_bones(obj, action, {n: quats[:, j] for j, n in enumerate(names)}, (names[0], loc), frames)
+    if loop:
+        moving = np.abs(travel).max() > 1e-9
+        make_cyclic(compat.fcurves_for(action, obj),
+                    {obj.pose.bones[names[0]].path_from_id("location")} if moving else ())
+        action.use_frame_range = True
+        action.frame_start, action.frame_end = frames[0], frames[-1]
+        action.use_cyclic = True
+        action["vmdm_loop"] = "travelling" if moving else "in_place"
+        action["vmdm_travel"] = [float(v) for v in travel]  # per cycle, metres, vMDM axes (Y up)
 
     action["vmdm_labels"] = json.dumps(dict(motion.labels or {}))
     action["vmdm_fps"] = float(motion.fps)
@@ -128,7 +183,7 @@ def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
         action["vmdm_source"] = str(motion.source)
     set_scene_fps(scene, float(motion.fps))
     scene.frame_start = frame_start
-    scene.frame_end = int(frames[-1])
+    scene.frame_end = frame_start + F - 1
     return action
 
 
@@ -200,10 +255,7 @@ def read_motion(obj, frames):
     vmdm = runtime.get_vmdm()
     from vmdm import axes
 
-    names, _, _ = rigmod.smpl_skeleton()
-    missing = [n for n in names if n not in obj.data.bones] if obj.type == "ARMATURE" else names
-    if missing:
-        raise ValueError(f"'{obj.name}' is not an SMPL armature (missing bones: {', '.join(missing[:5])}...)")
+    names = smpl_bones(obj)
     frames = [float(f) for f in frames]
     curves = _bone_curves(obj)
     bones = [obj.data.bones[n] for n in names]

@@ -180,17 +180,52 @@ class _take_named:
         return False
 
 
-def export_fbx(path, rig, frame_range=None, mannequin=False, overwrite=True, **overrides):
+def export_fbx(path, rig, frame_range=None, mannequin=False, overwrite=True, root_motion="NONE", engine="DEFAULT",
+               root_smooth=None, **overrides):
     """Writes ``rig`` (with its child meshes, its mannequin only with ``mannequin``) and its
     current action to ``path`` as one take named after the action, atomically (see the module's notes; ``overwrite=False``: fail
     with FileExistsError rather than replace a file that exists).
 
-    frame_range: (first, last); default the assigned action's range.  ``overrides`` change
-    FBX_SETTINGS (e.g. ``global_scale``).  Returns the path."""
+    frame_range: (first, last); default the assigned action's range.  ``root_motion`` "NONE",
+    "IN_PLACE" or "ROOT_BONE" and ``engine`` "DEFAULT", "UNREAL" or "UNITY" (root_motion.py; an
+    SMPL rig only): a temporary engine rig is written instead, with the trajectory filtered over
+    ``root_smooth`` seconds (None: root_motion.DEFAULT_SMOOTH_S), and removed after.
+    ``overrides`` change FBX_SETTINGS (e.g. ``global_scale``).  Returns the path."""
     from .mannequin import is_mannequin
 
     if rig is None or rig.type != "ARMATURE":
         raise ValueError("export needs an armature")
+    if root_motion != "NONE" or engine != "DEFAULT":
+        return _export_engine_fbx(path, rig, frame_range, mannequin, overwrite, root_motion, engine, root_smooth,
+                                  overrides)
+    return _export_fbx(path, rig, frame_range, mannequin, overwrite, overrides)
+
+
+def _export_engine_fbx(path, rig, frame_range, mannequin, overwrite, mode, engine, smooth, overrides):
+    """export_fbx through a temporary engine rig (root_motion.engine_rig) named as ``rig`` (which
+    is renamed meanwhile), its take named after ``rig``'s action."""
+    from . import root_motion
+    from .mannequin import is_mannequin
+
+    root_motion.check(mode, engine)
+    meshes = [c for c in rig.children if c.type == "MESH" and (mannequin or not is_mannequin(c))]
+    name, take = rig.name, rig.animation_data.action.name if rig.animation_data and rig.animation_data.action else None
+    smooth = root_motion.DEFAULT_SMOOTH_S if smooth is None else smooth
+    rig.name = f"{name}.vmdm-export-{os.getpid()}"
+    obj = None
+    try:
+        obj, _ = root_motion.engine_rig(rig, mode, engine, smooth=smooth, meshes=meshes, name=name)
+        settings = dict(root_motion.ENGINE_FBX[engine][1], use_custom_props=True, **overrides)
+        return _export_fbx(path, obj, frame_range, True, overwrite, settings, take=take)
+    finally:
+        if obj is not None:
+            root_motion.remove_engine_rig(obj)
+        rig.name = name
+
+
+def _export_fbx(path, rig, frame_range, mannequin, overwrite, overrides, take=None):
+    from .mannequin import is_mannequin
+
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     scene = bpy.context.scene
     view_layer = bpy.context.view_layer
@@ -209,7 +244,7 @@ def export_fbx(path, rig, frame_range=None, mannequin=False, overwrite=True, **o
             scene.frame_start, scene.frame_end = frame_range
         settings = dict(FBX_SETTINGS, **overrides)
         try:
-            with _take_named(scene, action.name if action is not None else None):
+            with _take_named(scene, take or (action.name if action is not None else None)):
                 result = bpy.ops.export_scene.fbx(filepath=tmp, **settings)
             if "FINISHED" not in result:
                 raise RuntimeError(f"FBX export of '{rig.name}' failed")

@@ -1,4 +1,6 @@
 """Trained models: ``load_model(path).sample(...)`` returns ``Motion`` objects."""
+import numpy as np
+
 from . import _core
 from .motion import Motion
 
@@ -91,6 +93,43 @@ class Model:
         Keeping the pelvis (as "legs" does) keeps the root trajectory too."""
         return self._controlled(source=source, keep_joints=keep_joints, labels=labels,
                                 frames=kw.pop("frames", source.num_frames), **kw)
+
+    def generate_loop(self, frames=0, labels=None, travelling=True, gap=None, num=1, seed=0, first_row=0, resample=1,
+                      **kw):
+        """``num`` cyclic motions of ``frames`` frames (0: the model's window): played over and
+        over, each last frame flows into its first (vmdm/loop.py): a sample made periodic in its
+        root, rolled by about half its length and inpainted over ``gap`` frames (default a third of the
+        length) around the old wrap, every other frame kept as a key.  ``travelling`` True: the
+        root travels uniformly, ``motion.travel`` (3,) metres per cycle (Y up; cycle k plays
+        moved by k * travel); False: the loop stays on its spot (travel 0), for in-place labels.
+        The facing is the same at both ends.  Other keywords as ``sample`` (steps, guidance,
+        sampler, smooth, precision, foot_lock, progress, cancel); loop i draws the noise of
+        (seed, first_row + i) for its sample and for its inpainting."""
+        from . import loop
+
+        F = int(frames) or int(self.meta["window"])
+        if F < 8:
+            raise ValueError(f"a loop needs at least 8 frames, got {F}")
+        gap = int(gap) if gap else max(6, F // 3)
+        if not 2 <= gap <= F - 4:
+            raise ValueError(f"the loop's gap must be 2 to {F - 4} frames, got {gap}")
+        if F > self.meta["window"]:
+            base = self.generate_long(F, labels=labels, num=num, seed=seed, first_row=first_row, **kw)
+        else:
+            base = self.sample(num=num, labels=labels, frames=F, seed=seed, first_row=first_row, **kw)
+        out = []
+        for i, m in enumerate(base):
+            h, regenerated = loop.plan(m.positions, gap)
+            keys = np.setdiff1d(np.arange(F), regenerated)
+            poses, trans, travel = loop.prepare(m, travelling, h)
+            g = self.inbetween(poses[keys], trans[keys], keys.tolist(), frames=F, labels=labels, num=1, seed=seed,
+                               first_row=first_row + i, resample=resample, **kw)[0]
+            poses, trans = loop.join_gap(g.poses, g.trans, regenerated[0], regenerated[-1])
+            poses, trans, travel3 = loop.finish(poses, trans, travel)
+            lm = Motion(poses=poses, trans=trans, fps=m.fps, labels=dict(m.labels or labels or {}), source="vmdm loop")
+            lm.loop, lm.travel, lm.regenerated = True, travel3, regenerated
+            out.append(lm)
+        return out
 
     def __repr__(self):
         return f"<vmdm.Model {self.representation}/{self.meta['objective']} labels={list(self.labels)} from {self.path}>"
