@@ -11,7 +11,9 @@ atomically (a temporary file ``.NAME.tmp-PID-N.EXT`` beside the target, fsync, r
 interrupted run leaves no half-written file, and the temporary files of a killed run are removed
 when the batch runs again.  A write that fails (a full disk) names the file, keeps the previous
 file and counts as a failed motion.  The rig has a mannequin body in .blend files, and
-in FBX files with --mannequin (--no-mannequin: a bare armature everywhere).  A summary is printed at the end; the exit status is
+in FBX files with --mannequin (--no-mannequin: a bare armature everywhere).  --loop makes cyclic motions;
+--root-motion and --engine write FBX for a game engine (addon/vmdm_blender/root_motion.py), e.g.
+``--loop travelling --root-motion root-bone --engine unreal``.  A summary is printed at the end; the exit status is
 1 when any motion failed.
 """
 import argparse
@@ -47,6 +49,14 @@ def parse_args(argv):
                    help="network products: auto = bf16 where the CPU has native bf16, else fp32 (default)")
     p.add_argument("--mannequin", action=argparse.BooleanOptionalAction, default=None,
                    help="give the rig a mannequin body and write it (default: in .blend files, not in FBX)")
+    p.add_argument("--loop", choices=("travelling", "in-place"),
+                   help="cyclic motions (a cyclic action; the last frame flows into the first): the root travels on, "
+                        "or comes back to its spot")
+    p.add_argument("--root-motion", choices=("none", "in-place", "root-bone"), default="none",
+                   help="FBX: the pelvis travels (none), the travel as custom properties (in-place), or on a 'root' "
+                        "bone at the floor (root-bone: Unreal, Unity)")
+    p.add_argument("--engine", choices=("default", "unreal", "unity"), default="default",
+                   help="FBX axes and units: vMDM's own (Y up), Unreal (Z up, cm) or Unity (Y up, m)")
     return p.parse_args(argv)
 
 
@@ -90,12 +100,14 @@ def main(argv):
             t0 = time.perf_counter()
             motion = api.generate(args.model, labels, num=1, seed=args.seed, first_row=row, frames=args.frames,
                                   sampler=args.sampler, steps=args.steps, guidance=args.guidance, smooth=args.smooth,
-                                  precision=args.precision)[0]
+                                  precision=args.precision, loop=args.loop is not None,
+                                  travelling=args.loop == "travelling")[0]
             t1 = time.perf_counter()
             action = bake.bake(motion, rig)
             t2 = time.perf_counter()
             if args.format == "fbx":
-                export.export_fbx(path, rig, mannequin=mannequin, overwrite=args.overwrite)
+                export.export_fbx(path, rig, mannequin=mannequin, overwrite=args.overwrite,
+                                  root_motion=args.root_motion.upper().replace("-", "_"), engine=args.engine.upper())
             else:
                 export.save_blend(path, overwrite=args.overwrite)
             t3 = time.perf_counter()

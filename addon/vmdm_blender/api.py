@@ -11,6 +11,10 @@
     vb.inbetween_keys(rig)                        # the poses keyed on the rig, in-betweened: a new Action
     vb.follow_curve(bpy.data.objects["BezierCurve"], rig, frames=120)
     vb.regenerate_upper_body(rig, labels={"content": "wave-both-hands"})
+    loop = vb.generate(labels={"content": "walk"}, loop=True)[0]   # cyclic: vb.bake makes a cyclic action
+    vb.export_fbx("/tmp/walk_ue.fbx", rig, root_motion="ROOT_BONE", engine="UNREAL")  # or IN_PLACE, UNITY
+    takes = vb.lay_out_takes(vb.generate(labels={"content": "walk"}, num=3))       # side by side, labelled
+    vb.keep_take(takes[1], target=None)           # keeps take 1 (onto target when given), removes the others
 
 Errors are ordinary exceptions (ValueError, OSError, vmdm's); the operators turn them into
 Blender reports.
@@ -23,7 +27,7 @@ import bpy
 import numpy as np
 
 from . import bake as _bake, export as _export, mannequin as _mannequin, retarget_rig as _retarget, rig as _rig, runtime
-from . import stage as _stage
+from . import root_motion as _root_motion, stage as _stage, takes as _takes
 
 create_smpl_rig = _rig.create_smpl_rig
 is_smpl_rig = _rig.is_smpl_rig
@@ -35,6 +39,8 @@ ensure_ground = _stage.ensure_ground
 frame_camera = _stage.frame_camera
 configure_render = _stage.configure_render
 render_frames = _stage.render_frames
+engine_rig = _root_motion.engine_rig
+remove_engine_rig = _root_motion.remove_engine_rig
 
 DEFAULT_MODEL_PATH = runtime.DEFAULT_MODEL_PATH
 OVERLAP = 16  # frames that each window of a long motion continues from the one before (Model.generate_long's default)
@@ -74,7 +80,7 @@ def parse_schedule(text, fps, frames=None, labels=None):
 
 def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddim", steps=50, eta=0.0,
              guidance=1.0, smooth=None, progress=None, cancel=None, precision="auto", schedule=None, overlap=OVERLAP,
-             foot_lock=True, first_row=0):
+             foot_lock=True, first_row=0, loop=False, travelling=True):
     """Samples ``num`` motions in one batched call; motion i draws the noise of (``seed``,
     ``first_row + i``), so any one of them can be made again alone with ``num=1, first_row=i``, and
     gets ``.seed`` and ``.row`` attributes.  ``smooth`` None: the model's own filter sigma.  labels: {field: value}; fields
@@ -83,14 +89,20 @@ def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddi
     by ``Model.generate_long`` in windows overlapping by ``overlap`` frames.  progress(done, total)
     counts denoising steps (windows for long motions); cancel is a vmdm.CancelToken; precision
     "auto" (bf16 where the CPU has native bf16, else fp32: runtime.resolve_precision), "fp32" or
-    "bf16"; foot_lock pins feet in contact (``vmdm.foot_lock``).  Runs without Blender
-    data: safe to call from a worker thread."""
+    "bf16"; foot_lock pins feet in contact (``vmdm.foot_lock``).  ``loop``: cyclic motions
+    (``Model.generate_loop``; ``travelling`` False: each comes back to its spot), which
+    :func:`bake` makes cyclic actions; a loop has one set of labels, no schedule.  Runs without
+    Blender data: safe to call from a worker thread."""
     model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
     labels = check_labels(model, labels)
     sampling = dict(num=num, sampler=sampler, steps=steps, eta=eta, guidance=guidance, seed=seed, smooth=smooth,
                     progress=progress, cancel=cancel, precision=runtime.resolve_precision(precision),
                     foot_lock=foot_lock, first_row=first_row)
-    if schedule or frames > model.meta["window"]:
+    if loop:
+        if schedule:
+            raise ValueError("a loop has one set of labels: clear the label schedule (or turn Loop off)")
+        motions = model.generate_loop(frames, labels=labels, travelling=travelling, **sampling)
+    elif schedule or frames > model.meta["window"]:
         schedule = [(int(f), check_labels(model, lab)) for f, lab in schedule] if schedule else None
         motions = model.generate_long(frames or model.meta["window"], schedule=schedule, labels=labels,
                                       overlap=overlap, **sampling)
@@ -122,15 +134,34 @@ def import_bvh_retargeted(path, preset, rig=None, asf=None):
     return bake(motion, rig, name=name)
 
 
-def export_fbx(path, rig=None, mannequin=False, **overrides):
+def export_fbx(path, rig=None, mannequin=False, root_motion="NONE", engine="DEFAULT", **overrides):
     """Writes ``rig`` (default: the active armature, else an SMPL rig in the scene) and its current
     action to ``path``, with its mannequin if ``mannequin`` (export.FBX_SETTINGS; ``overrides``
-    change them).  Returns the path."""
+    change them).  ``root_motion``: "NONE" (the pelvis travels), "IN_PLACE" (the travel as custom
+    properties) or "ROOT_BONE" (a ``root`` bone carries it); ``engine``: "DEFAULT", "UNREAL" (Z up,
+    cm) or "UNITY" (Y up, m); see root_motion.py.  Returns the path."""
     if rig is None:
         active = bpy.context.active_object
         rig = active if active is not None and active.type == "ARMATURE" else next(
             (o for o in bpy.context.scene.objects if is_smpl_rig(o)), None)
-    return _export.export_fbx(path, rig, mannequin=mannequin, **overrides)
+    return _export.export_fbx(path, rig, mannequin=mannequin, root_motion=root_motion, engine=engine, **overrides)
+
+
+def lay_out_takes(motions, origin=(0.0, 0.0, 0.0), spacing=1.5, mannequin=True, ground=True):
+    """Each motion on its own new SMPL rig, in a row along X ``spacing`` apart, labelled (takes.py).
+    Returns the rigs."""
+    rigs = _takes.lay_out(motions, origin, spacing, dict(mannequin=mannequin, ground=ground))
+    push_undo("vMDM: lay out takes")
+    return rigs
+
+
+def keep_take(take, target=None, bone_map="auto", twist=False):
+    """Keeps the take ``take`` (onto ``target``: an SMPL rig, or any armature through ``bone_map``;
+    None: the take's own rig stays) and removes the other takes of its generation.
+    Returns (object, Action)."""
+    result = _takes.keep_take(take, target, bone_map, twist)
+    push_undo("vMDM: keep take")
+    return result
 
 
 def retarget_to_rig(source_rig, target_rig, bone_map="auto", twist=False):

@@ -10,6 +10,7 @@ from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import runtime
+from .root_motion import ENGINES, MODES
 
 EXPECTED_ERRORS = (ValueError, OSError, RuntimeError, KeyError)  # vmdm's errors derive from these
 
@@ -316,30 +317,86 @@ class VMDM_OT_generate_motion(SamplingOperator, bpy.types.Operator):
     bl_label = "Generate Motion"
     bl_options = {"REGISTER", "UNDO"}
 
+    loop: BoolProperty(name="Loop", default=False, options={"SKIP_SAVE"},
+                       description="Make cyclic motions (as the panel's Loop, which also turns it on)")
+
     _what = "Generate motion"
     _rig_name = ""
 
     def _prepare(self, context):
         from . import rig
 
-        request = _request(context.scene.vmdm)
+        settings = context.scene.vmdm
+        request = _request(settings)
+        if self.loop or settings.loop:
+            request.update(loop=True, travelling=settings.loop_travel == "TRAVELLING")
         target = rig.find_smpl_rig(context)
         self._rig_name = target.name if target else ""
         meta = runtime.model_meta(request["model_path"])
         long = request["schedule"] or request["frames"] > meta["window"]
-        return SampleJob(request, unit="windows" if long else "steps")
+        return SampleJob(request, unit="windows" if long and not request.get("loop") else "steps")
 
     def _finish(self, context, job):
         from . import bake, rig
 
         _ensure_object_mode(context)
+        settings = context.scene.vmdm
         target = bpy.data.objects.get(self._rig_name) if self._rig_name else None
+        if len(job.motions) > 1 and settings.takes_layout == "SIDE_BY_SIDE":
+            return self._lay_out_takes(context, job.motions, target if rig.is_smpl_rig(target) else None)
         if target is None or not rig.is_smpl_rig(target):
-            target = rig.create_smpl_rig(**context.scene.vmdm.rig_options())
+            target = rig.create_smpl_rig(**settings.rig_options())
         actions = [bake.bake(m, target) for m in job.motions]
         target.animation_data.action = actions[0]
         names = ", ".join(a.name for a in actions)
         self.report({"INFO"}, f"Baked {len(actions)} motion(s) onto '{target.name}': {names}")
+        return {"FINISHED"}
+
+    def _lay_out_takes(self, context, motions, target):
+        """Each take on its own rig, in a row along X (beside the selected SMPL rig, which becomes
+        the panel's Keep Onto target when that is empty)."""
+        from mathutils import Vector
+
+        from . import takes
+
+        settings = context.scene.vmdm
+        spacing = settings.take_spacing
+        origin = (0.0, 0.0, 0.0)
+        if target is not None:
+            origin = tuple(target.matrix_world.translation + Vector((spacing, 0.0, 0.0)))
+            if settings.take_target is None:
+                settings.take_target = target
+        rigs = takes.lay_out(motions, origin, spacing, settings.rig_options())
+        self.report({"INFO"}, f"Laid out {len(rigs)} takes ({', '.join(r.name for r in rigs)}): select one and "
+                              f"press Keep This Take")
+        return {"FINISHED"}
+
+
+class VMDM_OT_keep_take(bpy.types.Operator):
+    """Keep the selected take: bake it onto the panel's Keep Onto armature (an SMPL rig, or your own
+    rig through the Bone Map), or keep its own rig when that is empty, and remove the other takes"""
+    bl_idname = "vmdm.keep_take"
+    bl_label = "Keep This Take"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from . import takes
+
+        settings = context.scene.vmdm
+        try:
+            chosen = next((takes.take_of(o) for o in [context.active_object, *context.selected_objects]
+                           if takes.take_of(o) is not None), None)
+            if chosen is None:
+                raise ValueError("select one of the takes (the rigs Generate lays out with Variations > 1)")
+            _ensure_object_mode(context)
+            target = settings.take_target
+            bone_map = settings.bone_map
+            kept, action = takes.keep_take(
+                chosen, target, bpy.path.abspath(bone_map) if bone_map.endswith(".json") else bone_map,
+                twist=settings.retarget_twist)
+        except Exception as e:
+            return report_error(self, e, "Keep this take")
+        self.report({"INFO"}, f"Kept '{action.name}' on '{kept.name}'; the other takes are removed")
         return {"FINISHED"}
 
 
@@ -600,6 +657,10 @@ class VMDM_OT_export_fbx(ExportOperator, bpy.types.Operator):
     filter_glob: StringProperty(default="*.fbx", options={"HIDDEN"})
     include_mannequin: BoolProperty(name="Include Mannequin", default=False,
                                     description="Also write the rig's mannequin, as a mesh skinned to the armature")
+    root_motion: EnumProperty(name="Root Motion", items=[("SCENE", "Panel's Setting", "As the Export panel says")]
+                              + MODES, default="SCENE", description="How the file carries the travel")
+    engine: EnumProperty(name="Engine", items=[("SCENE", "Panel's Setting", "As the Export panel says")] + ENGINES,
+                         default="SCENE", description="The file's axes and units")
 
     def _write(self, context, path):
         from . import export
@@ -608,7 +669,10 @@ class VMDM_OT_export_fbx(ExportOperator, bpy.types.Operator):
         if target is None:
             raise ValueError("select the armature to export")
         _ensure_object_mode(context)
-        export.export_fbx(path, target, mannequin=self.include_mannequin)
+        settings = context.scene.vmdm
+        mode = settings.root_motion if self.root_motion == "SCENE" else self.root_motion
+        engine = settings.engine if self.engine == "SCENE" else self.engine
+        export.export_fbx(path, target, mannequin=self.include_mannequin, root_motion=mode, engine=engine)
 
 
 class VMDM_OT_export_blend(ExportOperator, bpy.types.Operator):
@@ -633,6 +697,7 @@ classes = (
     VMDM_OT_create_smpl_rig,
     VMDM_OT_add_mannequin,
     VMDM_OT_generate_motion,
+    VMDM_OT_keep_take,
     VMDM_OT_inbetween_keys,
     VMDM_OT_follow_path,
     VMDM_OT_regenerate_upper_body,

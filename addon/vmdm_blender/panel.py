@@ -80,8 +80,19 @@ class VMDM_PT_generate(SidebarPanel, bpy.types.Panel):
         sub.enabled = not settings.smooth_auto
         sub.prop(settings, "smooth")
         col.prop(settings, "foot_lock")
+        row = col.row(align=True)
+        row.prop(settings, "loop", toggle=True, icon="FILE_REFRESH")
+        sub = row.row(align=True)
+        sub.enabled = settings.loop
+        sub.prop(settings, "loop_travel", text="")
         col.prop(settings, "seed")
         col.prop(settings, "num")
+        if settings.num > 1:
+            row = col.row(align=True)
+            row.prop(settings, "takes_layout", text="")
+            sub = row.row(align=True)
+            sub.enabled = settings.takes_layout == "SIDE_BY_SIDE"
+            sub.prop(settings, "take_spacing")
 
         from .rig import find_smpl_rig
 
@@ -97,6 +108,12 @@ class VMDM_PT_generate(SidebarPanel, bpy.types.Panel):
             row.scale_y = 1.5
             row.enabled = meta is not None
             row.operator("vmdm.generate_motion", icon="PLAY")
+        from .takes import take_of
+
+        if any(take_of(o) is not None for o in context.scene.objects):
+            box = layout.box()
+            box.prop(settings, "take_target")
+            box.operator("vmdm.keep_take", icon="CHECKMARK")
         layout.operator("vmdm.create_smpl_rig", icon="OUTLINER_OB_ARMATURE")
         row = layout.row(align=True)
         row.prop(settings, "add_mannequin", toggle=True, icon="OUTLINER_OB_MESH")
@@ -142,6 +159,10 @@ class VMDM_PT_export(SubPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
+        settings = context.scene.vmdm
+        col = self.layout.column(align=True)
+        col.prop(settings, "root_motion")
+        col.prop(settings, "engine")
         row = self.layout.row(align=True)
         row.operator("vmdm.export_fbx", icon="EXPORT")
         row.operator("vmdm.export_blend", icon="FILE_BLEND")

@@ -58,6 +58,18 @@ def _is_armature(self, obj):
     return obj.type == "ARMATURE"
 
 
+def _root_motion_items():
+    from .root_motion import MODES
+
+    return MODES
+
+
+def _engine_items():
+    from .root_motion import ENGINES
+
+    return ENGINES
+
+
 class VMDM_PG_settings(bpy.types.PropertyGroup):
     model_path: StringProperty(name="Model", subtype="FILE_PATH", default=runtime.DEFAULT_MODEL_PATH,
                                description="A vMDM checkpoint (checkpoint.pt written by 'vmdm train')")
@@ -108,6 +120,27 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
                                          "(z = 0), once per scene")
     retarget_source: PointerProperty(name="SMPL Rig", type=bpy.types.Object, poll=_is_armature,
                                      description="The SMPL armature whose action is transferred (empty: the selected SMPL rig)")
+    loop: BoolProperty(name="Loop", default=False,
+                       description="Make cyclic motions: the last frame flows into the first (inpainted over the wrap), "
+                                   "baked as a cyclic action (Cycles modifiers) that plays on for ever")
+    loop_travel: EnumProperty(name="Loop Root", default="TRAVELLING", items=[
+        ("TRAVELLING", "Travelling", "The root travels on uniformly, cycle after cycle (walks, runs)"),
+        ("IN_PLACE", "In Place", "The loop comes back to its spot (waves, dances, idles)"),
+    ])
+    takes_layout: EnumProperty(name="Takes", default="SIDE_BY_SIDE", items=[
+        ("SIDE_BY_SIDE", "Side by Side", "With Variations > 1, each take on its own labelled rig, in a row along X; "
+                                         "Keep This Take keeps the one you choose"),
+        ("ACTIONS", "Actions", "All variations as Actions of one rig"),
+    ])
+    take_spacing: FloatProperty(name="Spacing", default=1.5, min=0.2, soft_max=10.0, unit="LENGTH",
+                                description="Distance between the takes' rigs along X")
+    take_target: PointerProperty(name="Keep Onto", type=bpy.types.Object, poll=_is_armature,
+                                 description="The armature Keep This Take bakes the chosen take onto: an SMPL rig, or "
+                                             "your own (retargeted with the Bone Map); empty: the take's rig stays")
+    root_motion: EnumProperty(name="Root Motion", default="NONE", items=_root_motion_items(),
+                              description="How the FBX export carries the travel (root_motion.py)")
+    engine: EnumProperty(name="Engine", default="DEFAULT", items=_engine_items(),
+                         description="The FBX export's axes and units")
 
     def rig_options(self):
         """Keyword arguments for rig.create_smpl_rig from these settings."""

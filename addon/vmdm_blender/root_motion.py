@@ -13,9 +13,11 @@ Conventions (``MODES``):
   pelvis moves relative to it (Unreal's root motion, Unity's Generic "Root node" / a Humanoid
   avatar's root).
 
-The trajectory is ``vmdm.root.root_trajectory``: the pelvis's floor position and facing, filtered
-with a Gaussian of ``smooth`` seconds (default 0.25 s) so the root does not sway with each step
-(wrapping around for cyclic actions, whose last key repeats the first).
+The trajectory is ``vmdm.root.root_trajectory``: the pelvis's floor position (filtered over
+``smooth_position`` seconds, default 0: right under the pelvis, so the hips keep a constant
+horizontal offset of zero from the root and the root carries all the travel) and its facing
+(filtered over ``smooth`` seconds, default 0.25 s, so the root does not swing with the hips at each
+step); the filters wrap around for cyclic actions, whose last key repeats the first.
 
 Engines (``ENGINES``, FBX axes and units):
 
@@ -160,11 +162,12 @@ def _copy_meshes(rig, obj, meshes, scale):
             copy[key] = obj.name
 
 
-def engine_rig(rig, mode="ROOT_BONE", engine="DEFAULT", smooth=DEFAULT_SMOOTH_S, meshes=(), name=None,
-               collection=None):
+def engine_rig(rig, mode="ROOT_BONE", engine="DEFAULT", smooth=DEFAULT_SMOOTH_S, smooth_position=0.0, meshes=(),
+               name=None, collection=None):
     """A new armature that plays ``rig``'s action (an SMPL rig) in the root-motion convention
     ``mode`` and the units of ``engine``, with copies of ``meshes`` (children of ``rig``) skinned
-    to it.  Returns (object, action); the action is named after ``rig``'s and carries
+    to it; the root's facing filtered over ``smooth`` seconds, its floor position over
+    ``smooth_position``.  Returns (object, action); the action is named after ``rig``'s and carries
     ``vmdm_root_motion``, ``vmdm_engine`` and ``vmdm_root_travel``."""
     runtime.get_vmdm()  # puts vmdm on sys.path
     from vmdm import axes
@@ -176,7 +179,8 @@ def engine_rig(rig, mode="ROOT_BONE", engine="DEFAULT", smooth=DEFAULT_SMOOTH_S,
     source_action = rig.animation_data.action
     scale = ENGINE_FBX[engine][0]
     fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
-    floor, yaw = root_trajectory(poses, trans, sigma=max(0.0, smooth) * fps, cyclic=cyclic)
+    floor, yaw = root_trajectory(poses, trans, sigma=max(0.0, smooth_position) * fps, yaw_sigma=max(0.0, smooth) * fps,
+                                 cyclic=cyclic)
     if mode == "ROOT_BONE":
         poses, trans = to_root_frame(poses, trans, floor, yaw)
     elif mode == "IN_PLACE":

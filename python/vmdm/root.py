@@ -4,7 +4,7 @@ A game engine plays a motion *in place* and moves the character (its capsule) it
 stored curve or from a ``root`` bone at the floor whose track carries the travel and the facing
 (Unreal, Unity Humanoid).  :func:`root_trajectory` is that root: the pelvis's floor position (x, z)
 and facing yaw about +Y (0: facing +Z), optionally smoothed with the project's Gaussian filter
-(``vmdm.gaussian_smooth``) so the root does not sway with each step; :func:`to_root_frame` gives
+(``vmdm.gaussian_smooth``) so the root does not sway or swing with each step; :func:`to_root_frame` gives
 the motion relative to it (the pelvis's offset from the root, turned into the root's facing).
 
 Both work on vMDM axes (metres, Y up).  The Blender add-on's FBX export uses them
@@ -35,18 +35,24 @@ def _padded_smooth(x, sigma, cyclic):
     return np.asarray(out)[pad:pad + F]
 
 
-def root_trajectory(poses, trans, sigma=0.0, cyclic=False):
+def root_trajectory(poses, trans, sigma=0.0, yaw_sigma=None, cyclic=False):
     """(floor (F, 2) x, z; yaw (F,) radians about +Y, unwrapped) of the root under the pelvis.
 
-    ``sigma``: Gaussian filter in frames (0: the pelvis's own floor position and facing, sway and
-    all).  ``cyclic``: the motion is a loop whose last frame repeats the first one cycle on (a
-    cyclic action's closing key), so the filter wraps around instead of reflecting at the ends."""
+    ``sigma``: Gaussian filter of the floor position in frames (0: right under the pelvis, which
+    then keeps a constant horizontal offset of 0 from the root); ``yaw_sigma`` that of the facing
+    (None: ``sigma``), so the root need not swing with the hips at each step.  ``cyclic``: the
+    motion is a loop whose last frame repeats the first one cycle on (a cyclic action's closing
+    key), so the filter wraps around instead of reflecting at the ends."""
     poses = np.asarray(poses, dtype=np.float64)
     trans = np.asarray(trans, dtype=np.float64)
-    x = np.column_stack([trans[:, 0], trans[:, 2], _yaw(poses)])
-    if sigma > 0 and len(x) >= 4:
-        x = _padded_smooth(x, sigma, cyclic)
-    return x[:, :2].copy(), x[:, 2].copy()
+    floor = trans[:, [0, 2]].copy()
+    yaw = _yaw(poses)[:, None]
+    yaw_sigma = sigma if yaw_sigma is None else yaw_sigma
+    if sigma > 0 and len(floor) >= 4:
+        floor = _padded_smooth(floor, sigma, cyclic)
+    if yaw_sigma > 0 and len(yaw) >= 4:
+        yaw = _padded_smooth(yaw, yaw_sigma, cyclic)
+    return floor, yaw[:, 0].copy()
 
 
 def to_root_frame(poses, trans, floor, yaw):
