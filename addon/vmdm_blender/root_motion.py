@@ -119,9 +119,10 @@ def _build_armature(rig, name, scale, root_bone, collection):
         view_layer.objects.active = obj
         bpy.ops.object.mode_set(mode="EDIT")
         ebs = arm.edit_bones
-        if scale != 1.0:
-            for eb in ebs:
-                eb.head, eb.tail = eb.head * scale, eb.tail * scale
+        if scale != 1.0:  # all ends read first: a connected child's head is its parent's tail
+            ends = [(eb, eb.head * scale, eb.tail * scale) for eb in ebs]
+            for eb, head, tail in ends:
+                eb.head, eb.tail = head, tail
         if root_bone:
             root = ebs.new(ROOT_BONE)
             root.head, root.tail, root.roll = (0.0, 0.0, 0.0), (0.0, 0.25 * scale, 0.0), 0.0

@@ -6,6 +6,7 @@ Measured numbers are printed (run pytest with -s to see them) for the project's 
 """
 import json
 import os
+import pathlib
 import subprocess
 import time
 
@@ -350,3 +351,82 @@ def test_manifest_passes_blenders_extension_builder(tmp_path):
     names = zipfile.ZipFile(zip_path).namelist()
     assert {"blender_manifest.toml", "__init__.py", "compat.py"} <= set(names)
     assert not [n for n in names if "__pycache__" in n]
+
+
+def _assimp_tracks(assimp, path):
+    """Read back by assimp (`assimp dump`, XML): ({node: static 4x4}, {node: (F, 3) position keys}, take names)."""
+    import xml.etree.ElementTree as ET
+
+    import numpy as np
+
+    out = pathlib.Path(str(path) + ".xml")
+    proc = subprocess.run([assimp, "dump", str(path), str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and out.exists(), proc.stdout[-2000:] + proc.stderr[-2000:]
+    root = ET.parse(out).getroot()
+    nodes = {n.get("name"): np.array(n.find("Matrix4").text.split(), float).reshape(4, 4) for n in root.iter("Node")}
+    tracks = {a.get("node"): np.array([k.text.split() for k in a.find("PositionKeyList")], float)
+              for a in root.iter("NodeAnim")}
+    return nodes, tracks, [a.get("name") for a in root.iter("Animation")]
+
+
+def test_root_motion_loops_and_takes(any_blender, root_dir, tmp_path):
+    """Issue 26 in Blender, with the bundled model: (1) root motion for engines, FBX read back by
+    assimp (Debian's assimp-utils) as an independent reader: with a root bone the root's track
+    carries the pelvis's horizontal travel and the hips' track keeps one horizontal place, in the
+    engine's units (Unreal cm, Unity m); in place, the pelvis stays over the origin and the travel
+    is stored (custom properties, animated in Blender); (2) loops baked as cyclic actions (Cycles
+    modifiers, the root repeating with offset when travelling) that play on cycle after cycle;
+    (3) takes side by side, labelled, and Keep This Take (no target, or onto an SMPL rig) in one
+    undo step."""
+    import shutil
+
+    import numpy as np
+
+    out = tmp_path / "engine.json"
+    run_blender(any_blender, BLENDER_TESTS / "addon_engine.py", root_dir / "models" / "default.pt", tmp_path, out)
+    results = json.loads(out.read_text())
+    failed = {k: r for k, r in results.items() if not r["ok"]}
+    assert not failed, json.dumps(failed, indent=1)
+    for key in ("root_bone_in_blender", "in_place_in_blender", "loop_walk_cyclic_action", "loop_bye_cyclic_action",
+                "takes_laid_out", "keep_take_onto_smpl_rig"):
+        print(key, {k: v for k, v in results[key].items() if k != "ok"})
+    expected = results["expected"]
+    assimp = shutil.which("assimp")
+    if assimp is None:
+        pytest.skip("SKIPPED (assimp read-back only): assimp not installed (apt-get install assimp-utils)")
+    travel = float(np.linalg.norm(expected["pelvis_travel_m"]))
+    pelvis_range = float(np.linalg.norm(expected["pelvis_horizontal_range_m"]))
+    for key, units in (("ROOT_BONE/UNREAL", 100.0), ("ROOT_BONE/UNITY", 1.0)):
+        nodes, tracks, takes = _assimp_tracks(assimp, expected["files"][key])
+        root, hips = tracks["root"], tracks["pelvis"]  # the root's in the armature's axes, the hips' in the root's
+        up = 2  # both keep Blender's Z up inside the armature (Unity's Y up is the armature node's rotation)
+        root_range = float(np.linalg.norm(np.ptp(root[:, :2], axis=0))) / units
+        root_travel = float(np.linalg.norm(root[-1, :2] - root[0, :2])) / units
+        hips_range = float(np.ptp(hips[:, :2], axis=0).max()) / units
+        print(f"{key}: assimp root track {len(root)} keys, horizontal range {root_range:.3f} m, travel "
+              f"{root_travel:.3f} m (pelvis in Blender: range {pelvis_range:.3f} m, travel {travel:.3f} m); hips track "
+              f"horizontal range {hips_range * 1e3:.4f} mm, height {hips[:, up].mean() / units:.3f} m; takes {takes}")
+        assert len(root) == expected["frames"] and takes == ["walk_seed0"]
+        assert root_travel == pytest.approx(travel, rel=0.01) and root_range == pytest.approx(pelvis_range, rel=0.01)
+        assert np.abs(root[:, up]).max() < 1e-3 * units  # on the floor
+        assert hips_range < 1e-3 and 0.7 < hips[:, up].mean() / units < 1.1  # the hips: one place, at hip height
+        lengths = {n: np.linalg.norm(m[:3, 3]) / units for n, m in nodes.items() if n in ("left_knee", "left_ankle")}
+        assert 0.3 < lengths["left_knee"] < 0.5 and 0.3 < lengths["left_ankle"] < 0.5, lengths  # the engine's units
+    assert np.allclose(_assimp_tracks(assimp, expected["files"]["ROOT_BONE/UNREAL"])[0]["Walker"], np.eye(4))  # Z up
+    for key, units in (("IN_PLACE/UNREAL", 100.0), ("IN_PLACE/DEFAULT", 1.0)):
+        nodes, tracks, _ = _assimp_tracks(assimp, expected["files"][key])
+        hips = tracks["pelvis"]
+        print(f"{key}: hips track horizontal range {np.ptp(hips[:, :2], axis=0).max() / units * 1e3:.4f} mm "
+              f"(no root bone: {'root' not in nodes})")
+        assert "root" not in nodes and np.ptp(hips[:, :2], axis=0).max() / units < 1e-3
+        data = pathlib.Path(expected["files"][key]).read_bytes()
+        assert b"vmdm_root_travel" in data and b"vmdm_root_motion" in data  # the travel, as node properties
+    nodes, tracks, _ = _assimp_tracks(assimp, expected["files"]["NONE/UNITY"])
+    assert "root" not in nodes and np.ptp(tracks["pelvis"][:, :2], axis=0).max() > 0.5  # as generated: hips travel
+    loop = expected["loop"]
+    nodes, tracks, _ = _assimp_tracks(assimp, loop["file"])
+    root = tracks["root"] / 100.0
+    cycle = root[-1, :2] - root[0, :2]
+    print(f"travelling loop, root bone, Unreal: {len(root)} keys (the last is the first one cycle on), travel per cycle "
+          f"{np.linalg.norm(cycle):.3f} m (the loop's own {np.linalg.norm(loop['travel_blender_m']):.3f} m)")
+    assert len(root) == loop["frames"] and np.allclose(cycle, loop["travel_blender_m"][:2], atol=0.01)
