@@ -130,6 +130,20 @@ for travelling in (True, False):
             np.asarray(loop.travel)).tolist())
     bpy.data.objects.remove(lrig, do_unlink=True)
 
+# Generate with the panel's Loop (and the operator's option): a cyclic action on the selected rig.
+lrig = api.create_smpl_rig("LoopOp", mannequin=False, ground=False)
+settings.num, settings.steps, settings.label_0, settings.loop_travel = 1, 5, "walk", "IN_PLACE"
+for how, kw in (("panel", {}), ("operator_option", {"loop": True})):
+    settings.loop = how == "panel"
+    select(lrig)
+    status, msg = call("generate_motion", **kw)
+    act = lrig.animation_data.action
+    results[f"generate_loop_{how}"] = dict(ok=status == "FINISHED" and act.get("vmdm_loop") == "in_place"
+                                           and act.use_cyclic and len(fcurves(act)[0].modifiers) == 1,
+                                           message=msg, loop=act.get("vmdm_loop"))
+settings.loop = False
+bpy.data.objects.remove(lrig, do_unlink=True)
+
 # --- takes -------------------------------------------------------------------------------------------
 for o in list(bpy.data.objects):
     bpy.data.objects.remove(o, do_unlink=True)

@@ -39,6 +39,7 @@ results["label_dropdowns"] = dict(ok=fields and enum0 == [props.ANY] + list(fiel
                                   enum0=enum0[:5])
 settings.label_0 = "walk" if "walk" in vocab.get("content", []) else fields[0][1][0]
 settings.num, settings.steps, settings.seed = 2, 5, 11
+settings.takes_layout = "ACTIONS"  # all variations on one rig (addon_engine.py checks the takes)
 
 # Generate with no rig selected: a new SMPL rig, two actions named from labels and seed.
 before = set(bpy.data.actions.keys())

@@ -430,3 +430,11 @@ def test_root_motion_loops_and_takes(any_blender, root_dir, tmp_path):
     print(f"travelling loop, root bone, Unreal: {len(root)} keys (the last is the first one cycle on), travel per cycle "
           f"{np.linalg.norm(cycle):.3f} m (the loop's own {np.linalg.norm(loop['travel_blender_m']):.3f} m)")
     assert len(root) == loop["frames"] and np.allclose(cycle, loop["travel_blender_m"][:2], atol=0.01)
+    # Batch baking: a travelling loop with a root bone for Unreal.
+    proc, _, summary = _batch(any_blender, "--model", root_dir / "models" / "default.pt", "--label", "content=walk",
+                              "--out", tmp_path / "batch", "--steps", 5, "--loop", "travelling", "--root-motion",
+                              "root-bone", "--engine", "unreal")
+    assert proc.returncode == 0 and "1 written" in summary, proc.stdout[-3000:] + proc.stderr[-3000:]
+    nodes, tracks, _ = _assimp_tracks(assimp, tmp_path / "batch" / "walk_seed0.fbx")
+    assert len(tracks["root"]) == 65 and np.ptp(tracks["root"][:, :2], axis=0).max() > 50  # cm
+    assert np.ptp(tracks["pelvis"][:, :2], axis=0).max() < 0.1
