@@ -159,8 +159,8 @@ def _copy_meshes(rig, obj, meshes, scale):
             if mod.type == "ARMATURE" and mod.object == rig:
                 mod.object = obj
         copy[ENGINE_RIG_TAG] = child.name
-        for key in [k for k in copy.keys() if k == "vmdm_mannequin"]:
-            copy[key] = obj.name
+        if "vmdm_mannequin" in copy:  # the body of the engine rig now
+            copy["vmdm_mannequin"] = obj.name
 
 
 def engine_rig(rig, mode="ROOT_BONE", engine="DEFAULT", smooth=DEFAULT_SMOOTH_S, smooth_position=0.0, meshes=(),
