@@ -191,8 +191,6 @@ def export_fbx(path, rig, frame_range=None, mannequin=False, overwrite=True, roo
     SMPL rig only): a temporary engine rig is written instead, with the trajectory filtered over
     ``root_smooth`` seconds (None: root_motion.DEFAULT_SMOOTH_S), and removed after.
     ``overrides`` change FBX_SETTINGS (e.g. ``global_scale``).  Returns the path."""
-    from .mannequin import is_mannequin
-
     if rig is None or rig.type != "ARMATURE":
         raise ValueError("export needs an armature")
     if root_motion != "NONE" or engine != "DEFAULT":

@@ -5,7 +5,6 @@ the travel is long), few DDIM steps.
 
 Usage: blender -b --python addon_engine.py -- MODEL TMPDIR OUT.json
 """
-import json
 import os
 import sys
 
@@ -15,14 +14,13 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender: _support
 import vmdm_blender  # noqa: E402
 from _support import call, draw_panels, fcurves, results, select, undo_step, write_results  # noqa: E402
-from vmdm_blender import api, bake, root_motion, takes  # noqa: E402
+from vmdm_blender import api, bake, takes  # noqa: E402
 
 model, tmp, out_path = sys.argv[sys.argv.index("--") + 1:][:3]
 bpy.ops.wm.read_factory_settings(use_empty=True)
 vmdm_blender.register()
 
-import vmdm  # noqa: E402  (the add-on put it on sys.path)
-from vmdm import axes  # noqa: E402
+from vmdm import axes  # noqa: E402  (the add-on put vmdm on sys.path)
 
 scene = bpy.context.scene
 settings = scene.vmdm

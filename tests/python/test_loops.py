@@ -4,7 +4,6 @@ The seams are judged with the measure of the long motions' window seams (vmdm.se
 bench/control_quality.py), against the 95th percentile of the same quantities at every frame of
 the bench's real clips (Bandai-Namco walks and runs)."""
 import importlib.util
-import sys
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ import vmdm
 from conftest import ROOT
 from vmdm.loop import _yaw
 from vmdm.root import root_trajectory, to_root_frame
-from vmdm.seams import jumps, loop_seam_jumps
+from vmdm.seams import jump_p95, jumps, loop_seam_jumps
 
 IN_PLACE_LABELS = ("bye", "wave-both-hands", "dance-short", "respond")
 
@@ -32,7 +31,7 @@ def real_p95(shared_dir):
     data = shared_dir / "data" / "bandai-namco" / "dataset-1" / "data"
     names = sorted(p.name for p in data.glob("*walk*.bvh"))[:12] + sorted(p.name for p in data.glob("*run*.bvh"))[:6]
     clips = [bench.resample(c, 30.0) for c in bench.real_clips(shared_dir, names)]
-    return vmdm.seams.jump_p95(c.positions for c in clips if c.num_frames >= 120)
+    return jump_p95(c.positions for c in clips if c.num_frames >= 120)
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +44,6 @@ def test_loops_close_within_the_real_p95(default_model, real_p95):
     travel on) and at both ends of the inpainted gap, the velocity and acceleration jumps at the
     first frame after the seam are at most the real clips' p95; the loop travels uniformly (walk)
     or stays on its spot, and faces the same way at both ends."""
-    import vmdm.seams  # noqa: F401
-
     p95_v, p95_a = real_p95
     content = default_model.labels["content"]
     in_place = next(c for c in IN_PLACE_LABELS if c in content)
