@@ -433,6 +433,42 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
     fs::remove_all(dir);
 }
 
+// A mirrored window of a label that names a side carries the other side's label (a mirrored
+// sidestep to the left is one to the right); other labels, and the style, are kept.
+TEST(Trainer, MirroringSwapsTheSideOfSidedLabels) {
+    const std::vector<std::string> vocab{"bow", "left-right", "walk", "walk-left", "walk-right", "walk-turn-left", "walk-turn-right"};
+    EXPECT_EQ(mirrored_label_ids(vocab), (std::vector<int32_t>{0, 1, 2, 4, 3, 6, 5}));
+    EXPECT_EQ(mirrored_label_ids({"walk-left", "run"}), (std::vector<int32_t>{0, 1}));  // no mirror in the vocabulary
+    auto src = shared_data() / "bandai-namco" / "dataset-1" / "data";
+    if (!fs::exists(src)) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    std::vector<Motion> clips;
+    for (const auto& [file, label] : std::vector<std::pair<std::string, std::string>>{
+             {"dataset-1_walk-left_happy_001.bvh", "walk-left"}, {"dataset-1_walk-right_happy_001.bvh", "walk-right"},
+             {"dataset-1_bow_active_001.bvh", "bow"}}) {
+        auto m = retarget_to_smpl(read_bvh((src / file).string()), "bandai-namco");
+        m.labels = {{"content", label}, {"style", "happy"}};
+        clips.push_back(m);
+    }
+    PrepareOptions opt;
+    opt.stride = 32;
+    opt.test_fraction = 0.0;
+    auto d = prepare_training_data(clips, opt);
+    const int64_t N = d.num_windows;
+    ASSERT_EQ(append_mirrored_training_windows(d), N);
+    const auto& names = d.vocab.at("content");
+    const auto& content = d.labels.at("content");
+    int swapped = 0;
+    for (int64_t n = 0; n < N; ++n) {
+        const std::string before = names[static_cast<size_t>(content[static_cast<size_t>(n)])];
+        const std::string after = names[static_cast<size_t>(content[static_cast<size_t>(N + n)])];
+        const std::string expected = before == "walk-left" ? "walk-right" : before == "walk-right" ? "walk-left" : before;
+        EXPECT_EQ(after, expected) << "window " << n;
+        swapped += after != before;
+        EXPECT_EQ(d.labels.at("style")[static_cast<size_t>(N + n)], d.labels.at("style")[static_cast<size_t>(n)]);
+    }
+    EXPECT_GT(swapped, 2);
+}
+
 // --init (fine-tuning): step 0 from a trained model is that model, weights and normalisation (which
 // --mirror would otherwise change), a step moves the weights, and a model of another representation
 // is refused by name.

@@ -114,6 +114,30 @@ std::vector<int> window_starts(int frames, int window, int stride) {
     return out;
 }
 
+std::vector<int32_t> mirrored_label_ids(const std::vector<std::string>& vocab) {
+    auto swap_sides = [](const std::string& name) {
+        std::string out;
+        for (size_t i = 0; i < name.size();) {
+            if (name.compare(i, 4, "left") == 0) {
+                out += "right";
+                i += 4;
+            } else if (name.compare(i, 5, "right") == 0) {
+                out += "left";
+                i += 5;
+            } else {
+                out += name[i++];
+            }
+        }
+        return out;
+    };
+    std::vector<int32_t> ids(vocab.size());
+    for (size_t k = 0; k < vocab.size(); ++k) {
+        const auto it = std::find(vocab.begin(), vocab.end(), swap_sides(vocab[k]));
+        ids[k] = static_cast<int32_t>(it == vocab.end() ? k : static_cast<size_t>(it - vocab.begin()));
+    }
+    return ids;
+}
+
 int64_t append_mirrored_training_windows(TrainingData& d) {
     const int64_t N = d.num_windows, W = d.window, J = d.num_joints;
     std::vector<int64_t> train;
@@ -144,11 +168,20 @@ int64_t append_mirrored_training_windows(TrainingData& d) {
     auto contacts = at::from_blob(d.contacts.data(), {N, W, 4}, at::kByte).index_select(0, idx);
     auto swapped = mirror_contacts(contacts).contiguous();
     d.contacts.insert(d.contacts.end(), swapped.data_ptr<uint8_t>(), swapped.data_ptr<uint8_t>() + swapped.numel());
+    std::map<std::string, std::vector<int32_t>> mirrored;
+    for (const auto& [field, ids] : d.labels) {
+        const auto v = d.vocab.find(field);
+        if (v != d.vocab.end()) mirrored[field] = mirrored_label_ids(v->second);
+    }
     for (int64_t n : train) {
         d.split.push_back(0);
         d.clip.push_back(d.clip[static_cast<size_t>(n)]);
         d.start.push_back(d.start[static_cast<size_t>(n)]);
-        for (auto& [field, ids] : d.labels) ids.push_back(ids[static_cast<size_t>(n)]);
+        for (auto& [field, ids] : d.labels) {
+            const int32_t id = ids[static_cast<size_t>(n)];
+            const auto& map = mirrored[field];
+            ids.push_back(id >= 0 && static_cast<size_t>(id) < map.size() ? map[static_cast<size_t>(id)] : id);
+        }
     }
     d.num_windows = N + M;
     return M;

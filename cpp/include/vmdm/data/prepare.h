@@ -177,10 +177,17 @@ TrainingData prepare_training_data(const std::vector<Motion>& clips, const Prepa
 TrainingData merge_training_data(const std::vector<TrainingData>& parts, const std::vector<std::string>& names);
 
 // Left-right mirrored copies of the training windows (split 0), appended to `data` with the same
-// labels, clip and start (geometry/mirror.h): poses and trans mirrored and positions by FK of them
-// (rotation data), or positions mirrored (position-only data); contacts swapped left <-> right.
-// Test windows are not copied. Returns the number of windows added.
+// clip and start (geometry/mirror.h): poses and trans mirrored and positions by FK of them
+// (rotation data), or positions mirrored (position-only data); contacts swapped left <-> right;
+// labels kept, except that a label naming a side takes its mirror's (mirrored_label_ids: a
+// mirrored walk-turn-left is a walk-turn-right). Test windows are not copied. Returns the number
+// of windows added.
 int64_t append_mirrored_training_windows(TrainingData& data);
+
+// For each entry of a label vocabulary, the id of its mirror image: the entry with every "left"
+// and "right" swapped ("walk-turn-left" <-> "walk-turn-right") where the vocabulary has it, else
+// the entry itself.
+std::vector<int32_t> mirrored_label_ids(const std::vector<std::string>& vocab);
 
 // Writes the keys above (atomic; entries stored uncompressed: quick to write and to read back).
 void save_training_data(const std::string& path, const TrainingData& data);
