@@ -4,7 +4,8 @@ retarget BVH clips and SMPL actions onto other rigs, export FBX / .blend.
 Layout (as Blender's io_anim_bvh): this file registers; props.py (settings), operators.py
 (``bpy.ops.vmdm.*``), panel.py (sidebar tab "vMDM"), rig.py (the SMPL armature), mannequin.py
 (its body mesh), stage.py (ground plane, camera, preview render settings), bake.py (Motion ->
-Action), retarget_rig.py (SMPL action -> any armature), export.py (FBX, .blend), api.py
+Action), retarget_rig.py (SMPL action -> any armature), bone_automap.py (bone maps
+for rigs no preset knows), export.py (FBX, .blend), api.py
 (``vmdm_blender.api`` for scripts), compat.py (F-curves across Blender versions), runtime.py
 (finding the vmdm module and models).
 """
@@ -24,7 +25,7 @@ if "bpy" in locals():  # "Reload Scripts" (F8): reload the sub-modules too, depe
     import importlib
     import sys
 
-    for _name in ("runtime", "compat", "stage", "mannequin", "rig", "bake", "retarget_rig", "export", "api", "props", "operators", "panel"):
+    for _name in ("runtime", "compat", "stage", "mannequin", "rig", "bake", "bone_automap", "retarget_rig", "export", "api", "props", "operators", "panel"):
         if f"{__name__}.{_name}" in sys.modules:
             importlib.reload(sys.modules[f"{__name__}.{_name}"])
 

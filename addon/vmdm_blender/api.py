@@ -28,6 +28,15 @@ from . import stage as _stage
 create_smpl_rig = _rig.create_smpl_rig
 is_smpl_rig = _rig.is_smpl_rig
 bone_map_presets = _retarget.bone_map_presets
+save_bone_map = _retarget.save_bone_map  # (bones {smpl joint: bone}, name) -> path of the user preset
+
+
+def auto_bone_map(armature):
+    """The automatic bone map of ``armature`` (bone_automap.py): {"bones", "matched",
+    "unmatched_joints", "unmapped_bones", "notes"}."""
+    from . import bone_automap
+
+    return bone_automap.auto_bone_map(armature)
 save_blend = _export.save_blend
 create_mannequin = _mannequin.create_mannequin
 find_mannequin = _mannequin.find_mannequin
@@ -133,12 +142,13 @@ def export_fbx(path, rig=None, mannequin=False, **overrides):
     return _export.export_fbx(path, rig, mannequin=mannequin, **overrides)
 
 
-def retarget_to_rig(source_rig, target_rig, bone_map="auto", twist=False):
+def retarget_to_rig(source_rig, target_rig, bone_map="auto", twist=False, plant_feet=True):
     """Transfers the SMPL rig's current action onto ``target_rig`` (see retarget_rig.py).
-    bone_map: 'auto', a preset name ('rigify_metarig', 'mixamo'), a .json path or a dict;
-    twist: also copy each bone's twist from SMPL (default: swing only, twist from the parent).
-    Returns (action, info)."""
-    result = _retarget.retarget_to_rig(source_rig, target_rig, bone_map, twist=twist)
+    bone_map: 'auto', a preset name ('rigify_generated', 'rigify_metarig', 'mixamo', 'unreal',
+    'vrm', or one saved with Save Bone Map), a .json path or a dict; twist: also copy each bone's
+    twist from SMPL (default: swing only, twist from the parent); plant_feet: hold the feet still
+    where the SMPL rig's touch the floor (leg IK).  Returns (action, info)."""
+    result = _retarget.retarget_to_rig(source_rig, target_rig, bone_map, twist=twist, plant_feet_on=plant_feet)
     push_undo("vMDM: retarget to rig")
     return result
 

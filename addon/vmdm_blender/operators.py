@@ -565,12 +565,83 @@ class VMDM_OT_retarget_to_rig(bpy.types.Operator):
             bone_map = self.bone_map or settings.bone_map
             action, info = retarget_rig.retarget_to_rig(
                 source, target, bpy.path.abspath(bone_map) if bone_map.endswith(".json") else bone_map,
-                twist=settings.retarget_twist)
+                twist=settings.retarget_twist, plant_feet_on=settings.retarget_plant_feet)
         except Exception as e:
             return report_error(self, e, "Retarget to rig")
+        from . import bone_automap
+
         missing = f"; not in the rig: {', '.join(info['missing'])}" if info["missing"] else ""
-        self.report({"INFO"}, f"Retargeted onto '{target.name}' as '{action.name}' "
-                              f"({len(info['mapped'])} bones{missing})")
+        auto = f"; {bone_automap.describe(info['auto'])}" if "auto" in info else ""
+        planted = (f"; feet planted on {'/'.join(str(n) for n in info['planted'].values())} frames"
+                   if info["planted"] else "")
+        self.report({"INFO"}, f"Retargeted onto '{target.name}' as '{action.name}' with the {info['map']} map "
+                              f"({len(info['mapped'])} joints{missing}{auto}{planted})")
+        return {"FINISHED"}
+
+
+def _target_armature(context):
+    """The active armature that is not an SMPL rig, else a selected one, else None."""
+    from . import rig
+
+    for obj in [context.active_object, *context.selected_objects]:
+        if obj is not None and obj.type == "ARMATURE" and not rig.is_smpl_rig(obj):
+            return obj
+    return None
+
+
+class VMDM_OT_auto_bone_map(bpy.types.Operator):
+    """Find which bones of the active armature are SMPL's joints from the bone names and the chains
+    from the hips, and report what was matched and what was not"""
+    bl_idname = "vmdm.auto_bone_map"
+    bl_label = "Detect Bone Map"
+    bl_options = {"REGISTER"}
+
+    def execute(self, context):
+        from . import bone_automap
+
+        try:
+            target = _target_armature(context)
+            if target is None:
+                raise ValueError("select your armature (not an SMPL rig) as the active object")
+            report = bone_automap.auto_bone_map(target)
+        except Exception as e:
+            return report_error(self, e, "Detect bone map")
+        matched = ", ".join(f"{j}={b}" for j, b in report["matched"])
+        level = {"INFO"} if not report["unmatched_joints"] else {"WARNING"}
+        self.report(level, f"'{target.name}': {bone_automap.describe(report)}. Matched: {matched or 'nothing'}")
+        return {"FINISHED"}
+
+
+class VMDM_OT_save_bone_map(bpy.types.Operator):
+    """Save the automatic bone map of the active armature as a preset of your own (user presets
+    folder); it is then in the Bone Map list"""
+    bl_idname = "vmdm.save_bone_map"
+    bl_label = "Save Bone Map as Preset"
+    bl_options = {"REGISTER"}
+
+    name: StringProperty(name="Preset Name", default="", description="The preset's name (empty: the armature's)")
+
+    def invoke(self, context, event):
+        target = _target_armature(context)
+        if target is not None and not self.name:
+            self.name = target.name
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        from . import bone_automap, retarget_rig
+
+        try:
+            target = _target_armature(context)
+            if target is None:
+                raise ValueError("select your armature (not an SMPL rig) as the active object")
+            report = bone_automap.auto_bone_map(target)
+            if "pelvis" not in report["bones"]:
+                raise ValueError(f"'{target.name}': {bone_automap.describe(report)}; nothing to save")
+            path = retarget_rig.save_bone_map(report["bones"], self.name or target.name,
+                                              f"Automatic map of '{target.name}'")
+        except Exception as e:
+            return report_error(self, e, "Save bone map")
+        self.report({"INFO"}, f"Saved {len(report['bones'])} joints to {path}")
         return {"FINISHED"}
 
 
@@ -640,6 +711,8 @@ classes = (
     VMDM_OT_reload_model,
     VMDM_OT_import_bvh_retargeted,
     VMDM_OT_retarget_to_rig,
+    VMDM_OT_auto_bone_map,
+    VMDM_OT_save_bone_map,
     VMDM_OT_export_fbx,
     VMDM_OT_export_blend,
 )

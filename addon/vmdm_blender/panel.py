@@ -133,7 +133,11 @@ class VMDM_PT_import_retarget(SubPanel, bpy.types.Panel):
         box.label(text="Retarget to Rig (your armature active)")
         box.prop(settings, "retarget_source")
         box.prop(settings, "bone_map")
+        row = box.row(align=True)
+        row.operator("vmdm.auto_bone_map", icon="VIEWZOOM")
+        row.operator("vmdm.save_bone_map", icon="PRESET_NEW")
         box.prop(settings, "retarget_twist")
+        box.prop(settings, "retarget_plant_feet")
         box.operator("vmdm.retarget_to_rig", icon="CON_ARMATURE")
 
 

@@ -45,11 +45,12 @@ def _prefs_changed(self, context):
 def bone_map_items(self, context):
     from . import retarget_rig
 
-    key = "bone_maps"
+    presets = retarget_rig.bone_map_presets()
+    key = ("bone_maps", tuple(presets.items()))  # a saved preset makes a new list (the old stays alive)
     if key not in _items_keepalive:
-        out = [("auto", "Auto-detect", "The preset whose bone names fit the target best")]
-        out += [(name, name.replace("_", " ").title(), f"bone_maps/{name}.json")
-                for name in retarget_rig.bone_map_presets()]
+        out = [("auto", "Auto-detect", "The preset that fits the target's bone names, else the automatic map "
+                                       "(bone names and the chains from the hips)")]
+        out += [(name, name.replace("_", " ").title(), path) for name, path in presets.items()]
         _items_keepalive[key] = out
     return _items_keepalive[key]
 
@@ -100,6 +101,10 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
     retarget_twist: BoolProperty(name="Transfer Twist", default=False,
                                  description="Also copy each bone's twist about its own axis from SMPL (head turns, "
                                              "forearm roll); off: only bone directions, twist follows the parent")
+    retarget_plant_feet: BoolProperty(name="Plant Feet", default=True,
+                                      description="Hold the feet still where the SMPL rig's feet touch the floor "
+                                                  "(contacts as vmdm.foot_contacts finds them; leg IK on your rig), "
+                                                  "so other leg proportions do not make them slide")
     add_mannequin: BoolProperty(name="Mannequin", default=True,
                                 description="Give new SMPL rigs a mannequin body (one rigid part per bone), so the "
                                             "motion can be seen and rendered")
