@@ -28,17 +28,16 @@ one pass and control rigs a few.  A map can also set switches ("properties", e.g
 ``IK_FK`` = 1 for FK), which are set and keyed with the action.
 
 Unmapped bones between mapped ones are set to their rest pose (they are not keyed).  The root
-(what pelvis maps to, or the map's "root" control) also follows SMPL's pelvis path, placed relative
-to the target object's origin, its pelvis at its own rest height when SMPL's is at its rest height,
-and scaled so that the target's own legs keep pace with it (``stride_scale``: the scale that keeps
-the target's toes still where SMPL's are in contact, least squares; the ratio of the rigs' leg
-lengths when the motion does not travel in contact).
+(what pelvis maps to, or the map's "root" control) also follows SMPL's pelvis path, scaled by the
+ratio of the rigs' leg lengths (hip joints' heights above the feet) and placed relative to the
+target object's origin, its pelvis at its own rest height when SMPL's is at its rest height.
 
 Feet (``plant_feet=True``, the default): leg proportions differ, so the feet of a rig that follows
 SMPL's directions slide where SMPL's stood.  The contacts are found on the SMPL source with the
 project's one detector (``vmdm.foot_contacts``: low and vertically still); during each contact the
-touching point (toe, else ankle) is held still, and a two-bone IK per leg (analytic, the knee kept in
-its plane) moves hip and knee to reach it, faded in and out over a few frames; between contacts a
+touching point (toe, else ankle) is held still, where it changes the foot least, and a two-bone IK
+per leg (analytic, the knee kept in its plane) moves hip and knee to reach it, faded in and out over
+a few frames; between contacts a
 foot that would pass lower over the floor than SMPL's is lifted to SMPL's clearance.  The foot keeps
 its world rotation.
 """
@@ -358,10 +357,10 @@ def _contact_runs(flags, min_frames=2):
 
 
 def _pin_offsets(ankle, toe, ankle_contact, toe_contact, blend):
-    """(F, 3) offsets that hold the touching point of one foot still during each contact: the toe
-    where it touches (else the ankle), held still (a switch from heel to toe keeps the offset
-    continuous) at the place that changes the foot least over the contact, faded out over
-    ``blend`` frames either side; and the (F,) weights."""
+    """(F, 3) offsets that hold the touching point of one foot (``ankle``, ``toe``: (F, 3)) still
+    during each contact: the toe where it touches (else the ankle), held at the place that changes
+    the foot least over the contact (a switch from heel to toe keeps the offset continuous), faded
+    out over ``blend`` frames either side; and the (F,) weights."""
     F = len(ankle)
     delta, weight = np.zeros((F, 3)), np.zeros(F)
     points = {"toe": toe, "ankle": ankle}
@@ -377,7 +376,8 @@ def _pin_offsets(ankle, toe, ankle_contact, toe_contact, blend):
             weight[t] = 1.0
         delta[s:e + 1] -= delta[s:e + 1].mean(axis=0)  # held at the run's mean place: the least change
         for k in range(1, blend + 1):
-            w = 1.0 - k / (blend + 1.0)
+            x = k / (blend + 1.0)
+            w = 1.0 - x * x * (3.0 - 2.0 * x)  # smoothstep: the foot leaves (and lands) slowly
             for t, ref in ((s - k, s), (e + k, e)):
                 if 0 <= t < F and weight[t] < w:
                     delta[t], weight[t] = w * delta[ref], w
@@ -403,13 +403,14 @@ def two_bone_ik(hip, knee, ankle, goal, l1, l2, side):
     return new_knee, hip + d[:, None] * u
 
 
-def plant_feet(W, X, bmap, heads, contacts, M, source_toe_z, scale, blend=PLANT_BLEND_FRAMES):
-    """Holds each foot still where the source's foot is in contact (see the module docstring), and
-    between contacts lifts it where it would pass lower over the floor than SMPL's toe (times the
-    root scale: other leg proportions swing the foot lower, and a foot skimming the floor is a
-    contact that slides).  Changes the world rotations ``W`` of the hips and knees in place.
-    contacts (F, 4) bool in FOOT_JOINTS order; M (4, 4) the target's world matrix; source_toe_z
-    (F, 2) the world heights of SMPL's toes.  Returns {leg's hip joint: frames changed}."""
+def plant_feet(W, X, bmap, heads, contacts, M, source_feet, scale, blend=PLANT_BLEND_FRAMES):
+    """Plants the target's feet where the source's are in contact (see the module docstring): the
+    touching point is held still however the legs' proportions differ; between contacts a foot that
+    would pass lower
+    over the floor than SMPL's toe (times the scale) is lifted to that clearance (a foot skimming
+    the floor is a contact that slides).  Changes the world rotations ``W`` of the hips and knees
+    in place.  contacts (F, 4) bool and source_feet (F, 4, 3) world positions of SMPL's feet, both
+    in FOOT_JOINTS order; M (4, 4) the target's world matrix.  Returns {hip joint: frames changed}."""
     done = {}
     side = None
     if "left_hip" in X and "right_hip" in X:
@@ -425,7 +426,7 @@ def plant_feet(W, X, bmap, heads, contacts, M, source_toe_z, scale, blend=PLANT_
         toe_contact = contacts[:, 2 + k] if toe in X else np.zeros(len(contacts), bool)
         delta, weight = _pin_offsets(X[ankle], toe_pos, contacts[:, k], toe_contact, blend)
         if toe in X:
-            src_h = source_toe_z[:, k] - source_toe_z[:, k].min()
+            src_h = source_feet[:, 2 + k, 2] - source_feet[:, 2 + k, 2].min()
             tgt_z = to_world_z(toe_pos)
             lift = np.maximum(0.0, scale * src_h - (tgt_z - tgt_z.min()))
             delta += ((1.0 - weight) * lift)[:, None] * up_arm
@@ -442,31 +443,6 @@ def plant_feet(W, X, bmap, heads, contacts, M, source_toe_z, scale, blend=PLANT_
         W[knee][f] = rotation_between(_normalize(X[ankle][f] - X[knee][f]), _normalize(reached - new_knee)) @ W[knee][f]
         done[hip] = int(f.sum())
     return done
-
-
-def stride_scale(W, bmap, heads, M3, pelvis_path, contacts, fallback):
-    """The root path's scale that keeps the target's toes still where SMPL's touch the floor: over
-    the frame pairs in toe contact, SMPL's pelvis steps dp (world, horizontal) and the target's toe
-    moves by dL relative to its pelvis (the target's joint directions, world axes); the least-squares
-    s of s dp + dL = 0.  ``fallback`` (the leg-length ratio) when the pelvis travels less than 10 cm
-    in contact or the fit is off by more than a factor 1.5 from it."""
-    toes = [(k, j) for k, j in ((2, "left_foot"), (3, "right_foot")) if j in bmap]
-    if not toes:
-        return fallback
-    F = len(pelvis_path)
-    X = joint_positions(W, bmap, heads, np.zeros((F, 3)))
-    num = den = travel = 0.0
-    for k, j in toes:
-        both = contacts[:-1, k] & contacts[1:, k]
-        dL = np.diff(X[j] @ M3.T, axis=0)[both, :2]
-        dp = np.diff(pelvis_path, axis=0)[both, :2]
-        num -= float(np.sum(dL * dp))
-        den += float(np.sum(dp * dp))
-        travel += float(np.linalg.norm(dp, axis=-1).sum())
-    if travel < 0.1 or den <= 0.0:
-        return fallback
-    fit = num / den
-    return fit if fallback / 1.5 <= fit <= fallback * 1.5 else fallback
 
 
 def _solve_locals(W_control, parent_pose, rest, parent_rest):
@@ -558,12 +534,10 @@ def retarget_to_rig(source, target, bone_map="auto", name=None, scene=None, twis
         rest_z = tgt_rest["pelvis"][2] - scale * (src_rest["pelvis"][2] - src_floor)  # SMPL's floor: its origin
     else:
         scale, rest_z = 1.0, Mt[2, 3]  # no feet to measure: same heights above the origins
-    leg_scale = scale
     contacts = None
     if F >= 2:
         fps = scene.render.fps / scene.render.fps_base
         contacts = np.asarray(vmdm.foot_contacts(axes.points_from_blender(P), fps), dtype=bool)
-        scale = stride_scale(W, bmap, H, Mt[:3, :3], P[:, 0], contacts, leg_scale)
     desired = np.empty((F, 3))
     desired[:, :2] = Mt[:2, 3] + scale * (P[:, 0, :2] - Ms[:2, 3])
     desired[:, 2] = rest_z + scale * (P[:, 0, 2] - Ms[2, 3])
@@ -572,7 +546,7 @@ def retarget_to_rig(source, target, bone_map="auto", name=None, scene=None, twis
     planted = {}
     if plant_feet_on and contacts is not None:
         X = joint_positions(W, bmap, H, desired_arm)
-        planted = plant_feet(W, X, bmap, H, contacts, Mt, P[:, [idx["left_foot"], idx["right_foot"]], 2], scale)
+        planted = plant_feet(W, X, bmap, H, contacts, Mt, P[:, [idx[n] for n in FOOT_JOINTS]], scale)
 
     # Controls, parents first; first as a plain hierarchy (unmapped bones between them at rest).
     order = [b.name for b in tb if b.name in controls]  # Blender lists parents before children
@@ -609,8 +583,7 @@ def retarget_to_rig(source, target, bone_map="auto", name=None, scene=None, twis
 
     passes = _refine(target, channels, order, Wc, quats, root, loc, bmap["pelvis"], desired_arm, frames, scene)
     action["vmdm_retarget_source"] = src_action.name
-    info = {"mapped": sorted(bmap), "missing": missing, "scale": float(scale), "leg_scale": float(leg_scale),
-            "map": rmap["origin"],
+    info = {"mapped": sorted(bmap), "missing": missing, "scale": float(scale), "map": rmap["origin"],
             "controls": order, "planted": planted, "passes": passes}
     if "auto" in rmap:
         info["auto"] = rmap["auto"]

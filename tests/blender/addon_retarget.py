@@ -30,7 +30,7 @@ from mathutils import Matrix, Vector
 import vmdm
 import vmdm_blender
 from vmdm import axes
-from vmdm_blender import api, bone_automap, retarget_rig
+from vmdm_blender import api, bone_automap, compat, retarget_rig
 from vmdm_blender.rig import main_child, smpl_skeleton
 
 argv = sys.argv[sys.argv.index("--") + 1:]
@@ -340,34 +340,40 @@ def wanted(key):
     return not only or key in only
 
 
+PLANTS = (False, True)  # every rig: directions alone, then with planted feet (the default)
 if wanted("rigify_metarig"):
     bpy.ops.object.armature_human_metarig_add()
     metarig = bpy.context.active_object
     metarig.location = (-1.5, 2.0, 0.0)
-    for twist in (False, True):
-        run("rigify_metarig" + ("_twist" if twist else ""), metarig, "rigify_metarig", twist=twist)
+    for plant in PLANTS:
+        run("rigify_metarig" + ("" if plant else "_unplanted"), metarig, "rigify_metarig", plant=plant)
+    run("rigify_metarig_twist", metarig, "rigify_metarig", twist=True, plant=False)
 if wanted("rigify_generated"):
     rig = rigify_generated()
     deform = {j: b.replace("ORG-", "DEF-") for j, b in retarget_rig.resolve_bone_map(rig, "rigify_generated")[0].items()}
-    for plant in (False, True):
-        action, info = run("rigify_generated" + ("" if plant else "_unplanted"), rig, "auto", measure_map=deform,
-                           plant=plant)
+    for plant in PLANTS:
+        run("rigify_generated" + ("" if plant else "_unplanted"), rig, "auto", measure_map=deform, plant=plant)
     results["rigify_generated"]["ik_fk"] = {b: float(rig.pose.bones[b]["IK_FK"]) for b in
                                             ("thigh_parent.L", "thigh_parent.R", "upper_arm_parent.L", "upper_arm_parent.R")}
+    results["rigify_generated"]["ik_fk_keyed"] = sorted(fc.data_path for fc in compat.all_fcurves(rig.animation_data.action)
+                                                        if fc.data_path.endswith('["IK_FK"]'))
 if wanted("mixamo"):
     mixamo = mixamo_rig(namespace=True, yup_cm=True)
-    for twist in (False, True):
-        run("mixamo" + ("_twist" if twist else ""), mixamo, "auto", twist=twist)  # found through 'mixamorig:'
+    for plant in PLANTS:
+        run("mixamo" + ("" if plant else "_unplanted"), mixamo, "auto", plant=plant)  # found through 'mixamorig:'
+    run("mixamo_twist", mixamo, "auto", twist=True, plant=False)
 if wanted("mixamo_plain"):
-    run("mixamo_plain", mixamo_rig(namespace=False, yup_cm=False), "auto")
+    plain = mixamo_rig(namespace=False, yup_cm=False)
+    for plant in PLANTS:
+        run("mixamo_plain" + ("" if plant else "_unplanted"), plain, "auto", plant=plant)
 if wanted("unreal"):
     ue = unreal_rig()
-    for plant in (False, True):
-        run("unreal" + ("" if plant else "_unplanted"), ue, "auto")
+    for plant in PLANTS:
+        run("unreal" + ("" if plant else "_unplanted"), ue, "auto", plant=plant)
 if wanted("vrm"):
     vr = vrm_rig()
-    for plant in (False, True):
-        run("vrm" + ("" if plant else "_unplanted"), vr, "auto")
+    for plant in PLANTS:
+        run("vrm" + ("" if plant else "_unplanted"), vr, "auto", plant=plant)
 if wanted("auto"):
     renamed = unreal_rig(renamed=True)
     report = api.auto_bone_map(renamed)
@@ -399,7 +405,8 @@ if wanted("auto"):
     results["auto_map"]["saved_bones"] = retarget_rig.resolve_bone_map(renamed, "my_renamed_rig")[0] \
         if "my_renamed_rig" in presets else {}
     os.remove(presets["my_renamed_rig"]) if "my_renamed_rig" in presets else None
-    run("auto", renamed, "auto")
+    for plant in PLANTS:
+        run("auto" + ("" if plant else "_unplanted"), renamed, "auto", plant=plant)
     # A rig nothing can read: the error names the presets and what the automatic map missed.
     junk = build_rig("Junk", [("a", None, Vector((0, 0, 0)), Vector((0, 0, 1))), ("b", "a", Vector((0, 0, 1)), None)])
     try:

@@ -45,27 +45,66 @@ def test_bake_matches_fk_and_survives_fbx(any_blender, tiny_model, clip, tmp_pat
         assert r["fps"] == [30, 1.0]
 
 
-def test_retarget_onto_rigify_metarig_and_mixamo_rig(any_blender, clip, tmp_path):
-    """Direction matching as Blender evaluates both rigs, for the swing (default) and with twist.
-    The Mixamo rig is A-posed, scaled 1.15, Y-up centimetres under a rotated object."""
+LEG_JOINTS = {f"{s}_{j}" for s in ("left", "right") for j in ("hip", "knee")}
+RIGS = ("rigify_metarig", "rigify_generated", "mixamo", "mixamo_plain", "unreal", "vrm", "auto")
+
+
+def test_retarget_onto_the_rigs_people_have(any_blender, clip, tmp_path):
+    """Issue 26: a real clip (Bandai-Namco BVH -> SMPL) retargeted onto Rigify's meta-rig and the
+    rig Rigify generates from it (keyed on its FK controls, IK/FK switched to FK, measured on the
+    DEF- bones), a Mixamo rig as its FBX arrives (Y-up centimetres under 0.01, 'mixamorig:') and
+    one without the namespace, an Unreal (UE5) and a VRoid (VRM) skeleton of other proportions,
+    and an unknown rig only the automatic map reads; all built in the test, A-posed, random rolls.
+    Directions alone: every mapped bone within 2 degrees of SMPL's direction on every frame.
+    Planted feet (the default): foot skating (vmdm.foot_skating, the metric's measure, in the
+    source's size) at most 1.2x the source's, arms, spine and head still within 2 degrees; hips
+    and knees move as the leg IK needs (printed)."""
     out = tmp_path / "retarget.json"
-    run_blender(any_blender, BLENDER_TESTS / "addon_retarget.py", clip, out)
+    run_blender(any_blender, BLENDER_TESTS / "addon_retarget.py", clip, out, tmp_path)
     results = json.loads(out.read_text())
-    assert set(results) == {"rigify_metarig", "rigify_metarig_twist", "mixamo", "mixamo_twist"}
-    for name, r in results.items():
-        print(f"retarget onto {name}: mean bone-direction error {r['mean_deg']:.4f} deg, max {r['max_deg']:.4f} deg "
-              f"({r['bones']} bones x {r['frames']} frames), hips facing max {r['facing_max_deg']:.3f} deg, "
-              f"bone twist vs SMPL mean {r['twist_mean_deg']:.1f} deg, root scale {r['scale']:.3f}")
-        assert r["missing"] == []
-        assert r["bones"] == 24
-        assert r["mean_deg"] <= 5.0
-        assert r["max_deg"] <= 5.0
-        assert r["facing_max_deg"] <= 5.0
-        if name.endswith("_twist"):
-            assert r["twist_mean_deg"] <= 5.0
-        travel_target, travel_smpl = r["pelvis_travel"]
-        assert travel_target == pytest.approx(travel_smpl * r["scale"], rel=0.02)
+    source = results["source_skating"]["speed"]
+    print(f"SMPL source: foot skating {source:.4f} m/s (contact fraction {results['source_skating']['contact_fraction']:.2f})")
+    for rig in RIGS:
+        free, planted = results[f"{rig}_unplanted"], results[rig]
+        legs = max(v for n, v in planted["per_bone_max_deg"].items() if n in LEG_JOINTS)
+        rest = max(v for n, v in planted["per_bone_max_deg"].items() if n not in LEG_JOINTS)
+        print(f"retarget onto {rig} ({planted['map']} map, {planted['bones']} joints x {planted['frames']} frames, "
+              f"{planted['passes']} pass(es), {planted['seconds']:.1f} s): bone-direction error max {free['max_deg']:.4f} deg "
+              f"(directions alone); planted feet: skating {planted['skating']['speed']:.4f} m/s = "
+              f"{planted['skating']['speed'] / source:.2f}x the source's (directions alone "
+              f"{free['skating']['speed'] / source:.2f}x), arms/spine/head max {rest:.4f} deg, hips/knees max {legs:.1f} deg, "
+              f"root scale {planted['scale']:.3f}")
+        for name, r in ((f"{rig}_unplanted", free), (rig, planted)):
+            assert r["missing"] == [], name
+            assert r["bones"] == 24, name
+            assert r["facing_max_deg"] <= 2.0, name
+            travel_target, travel_smpl = r["pelvis_travel"]
+            assert travel_target == pytest.approx(travel_smpl * r["scale"], rel=0.02), name
+        assert free["max_deg"] <= 2.0, (rig, free["worst_bone"], free["per_bone_max_deg"])
+        assert rest <= 2.0, (rig, planted["per_bone_max_deg"])
+        assert planted["skating"]["speed"] <= 1.2 * source, (rig, planted["skating"], source)
+        assert planted["planted"] and min(planted["planted"].values()) > 0
+    for name in ("rigify_metarig_twist", "mixamo_twist"):
+        assert results[name]["max_deg"] <= 2.0 and results[name]["twist_mean_deg"] <= 5.0, name
     assert results["mixamo"]["scale"] == pytest.approx(1.15, rel=1e-3)  # the test rig is SMPL scaled by 1.15
+    assert results["mixamo"]["map"] == results["mixamo_plain"]["map"] == "mixamo"
+    assert (results["unreal"]["map"], results["vrm"]["map"]) == ("unreal", "vrm")
+    gen = results["rigify_generated"]
+    assert gen["map"] == "rigify_generated"  # chosen by 'auto'
+    assert gen["ik_fk"] == {"thigh_parent.L": 1.0, "thigh_parent.R": 1.0, "upper_arm_parent.L": 1.0,
+                            "upper_arm_parent.R": 1.0}  # FK: the motion plays when the file is opened
+    assert len(gen["ik_fk_keyed"]) == 4
+    assert {"torso", "spine_fk", "thigh_fk.L", "shin_fk.L", "foot_fk.L", "upper_arm_fk.R", "forearm_fk.R", "hand_fk.R",
+            "neck", "head"} <= set(gen["keyed"])
+    assert not [b for b in gen["keyed"] if b.startswith(("DEF-", "ORG-", "MCH-"))]
+    auto = results["auto_map"]
+    print(f"auto map of the renamed rig: {auto['described']}")
+    assert auto["bones"] == auto["expected"] and auto["unmatched_joints"] == []
+    assert {"Prop_Sword", "Cape"} <= set(auto["unmapped_bones"])
+    assert auto["detect_op"] == ["FINISHED"] and auto["save_op"] == ["FINISHED"]
+    assert auto["saved_preset"] and auto["saved_bones"] == auto["expected"]
+    assert results["auto"]["map"] == "auto map"
+    assert "no bone-map preset fits" in results["junk_error"] and "automatic map found only 0 of 24" in results["junk_error"]
 
 
 def test_operators_succeed_and_report_errors(any_blender, tiny_model, clip, tmp_path):
