@@ -138,9 +138,9 @@ def _foot_parts(bm, ankle, toe, tip):
 
 
 def _parts(bm, bones):
-    """{bone name: [verts]} for an SMPL armature's bones (rest, armature space)."""
-    head = {b.name: b.head_local.copy() for b in bones}
-    tail = {b.name: b.tail_local.copy() for b in bones}
+    """{SMPL joint: [verts]} for the bones {SMPL joint: bone} (rest, armature space)."""
+    head = {n: b.head_local.copy() for n, b in bones.items()}
+    tail = {n: b.tail_local.copy() for n, b in bones.items()}
     parts = {}
     hips = (head["left_hip"] + head["right_hip"]) * 0.5
     hip_width = (head["left_hip"] - head["right_hip"]).length
@@ -169,23 +169,27 @@ def is_mannequin(obj):
     return obj is not None and obj.type == "MESH" and MANNEQUIN_TAG in obj
 
 
-def create_mannequin(rig, name=None):
+def create_mannequin(rig, name=None, bones=None, groups=None):
     """Builds the mannequin for the SMPL armature ``rig`` and returns the mesh object: a child of
     ``rig`` in the rig's collections, deformed by an Armature modifier, one vertex group per bone.
-    Does nothing but return it when ``rig`` already has one."""
+    Does nothing but return it when ``rig`` already has one.  Another rig: ``bones`` {SMPL joint:
+    bone} gives the parts' rest geometry (a bone map's "bones") and ``groups`` {SMPL joint: deform
+    bone} the vertex groups (default: the same bones)."""
     existing = find_mannequin(rig)
     if existing is not None:
         return existing
     from . import rig as rigmod, stage
 
-    bone_names = rigmod.smpl_skeleton()[0]
-    missing = [n for n in bone_names if n not in rig.data.bones]
+    joint_names = rigmod.smpl_skeleton()[0]
+    bones = bones or {n: n for n in joint_names}
+    groups = groups or bones
+    missing = [n for n in joint_names if bones.get(n) not in rig.data.bones or groups.get(n) not in rig.data.bones]
     if missing:
         raise ValueError(f"'{rig.name}' is not an SMPL armature (missing bones: {', '.join(missing[:5])})")
     bm = bmesh.new()
     deform = bm.verts.layers.deform.verify()
-    parts = _parts(bm, [rig.data.bones[n] for n in bone_names])
-    for index, bone_name in enumerate(bone_names):
+    parts = _parts(bm, {n: rig.data.bones[bones[n]] for n in joint_names})
+    for index, bone_name in enumerate(joint_names):
         verts = parts[bone_name]
         slot = _side(bone_name)
         for vert in verts:
@@ -203,8 +207,8 @@ def create_mannequin(rig, name=None):
 
     obj = bpy.data.objects.new(mesh.name, mesh)
     obj[MANNEQUIN_TAG] = rig.name
-    for bone_name in bone_names:  # group index = bone index, as the deform layer above assumed
-        obj.vertex_groups.new(name=bone_name)
+    for bone_name in joint_names:  # group index = bone index, as the deform layer above assumed
+        obj.vertex_groups.new(name=groups[bone_name])
     for collection in rig.users_collection:
         collection.objects.link(obj)
     obj.parent = rig
