@@ -217,14 +217,27 @@ def rigify_generated():
 
 # --- measures -------------------------------------------------------------------------------------
 
+_cache = {}
+
+
 def world_points(obj, frames, bone_names, attr="head"):
-    out = np.empty((len(frames), len(bone_names), 3))
-    for k, f in enumerate(frames):
-        scene.frame_set(int(f))
-        ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-        M = ev.matrix_world
-        out[k] = [M @ getattr(ev.pose.bones[b], attr) for b in bone_names]
-    return out
+    """World heads (or tails) (F, B, 3) of ``bone_names`` as Blender evaluates ``obj``; one pass over
+    the frames gives both (kept until the next retarget), the SMPL rig's for the whole run."""
+    key = (obj.name, tuple(bone_names), tuple(frames))
+    if key not in _cache:
+        nb = len(obj.pose.bones)
+        index = [obj.pose.bones.find(b) for b in bone_names]
+        buf = np.empty(nb * 3, dtype=np.float32)
+        heads, tails = np.empty((len(frames), len(bone_names), 3)), np.empty((len(frames), len(bone_names), 3))
+        for k, f in enumerate(frames):
+            scene.frame_set(int(f))
+            ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            M = np.array(ev.matrix_world)
+            for name, out in (("head", heads), ("tail", tails)):
+                ev.pose.bones.foreach_get(name, buf)
+                out[k] = buf.reshape(nb, 3)[index].astype(np.float64) @ M[:3, :3].T + M[:3, 3]
+        _cache[key] = {"head": heads, "tail": tails}
+    return _cache[key][attr]
 
 
 def world_axis(obj, frames, bone_names, axis):
@@ -321,6 +334,8 @@ results = {"source_skating": skating(smpl, frames_all, {n: n for n in names}, 1.
 def run(key, target, preset, measure_map=None, twist=False, plant=True):
     import time
 
+    for k in [k for k in _cache if k[0] != smpl.name]:
+        del _cache[k]
     t = time.perf_counter()
     action, info = api.retarget_to_rig(smpl, target, preset, twist=twist, plant_feet=plant)
     seconds = time.perf_counter() - t

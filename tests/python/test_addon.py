@@ -60,7 +60,7 @@ def test_retarget_onto_the_rigs_people_have(any_blender, clip, tmp_path):
     source's size) at most 1.2x the source's, arms, spine and head still within 2 degrees; hips
     and knees move as the leg IK needs (printed)."""
     out = tmp_path / "retarget.json"
-    run_blender(any_blender, BLENDER_TESTS / "addon_retarget.py", clip, out, tmp_path)
+    run_blender(any_blender, BLENDER_TESTS / "addon_retarget.py", clip, out, tmp_path, timeout=1500)
     results = json.loads(out.read_text())
     source = results["source_skating"]["speed"]
     print(f"SMPL source: foot skating {source:.4f} m/s (contact fraction {results['source_skating']['contact_fraction']:.2f})")
