@@ -406,9 +406,8 @@ def two_bone_ik(hip, knee, ankle, goal, l1, l2, side):
 def plant_feet(W, X, bmap, heads, contacts, M, source_feet, scale, blend=PLANT_BLEND_FRAMES):
     """Plants the target's feet where the source's are in contact (see the module docstring): the
     touching point is held still however the legs' proportions differ; between contacts a foot that
-    would pass lower
-    over the floor than SMPL's toe (times the scale) is lifted to that clearance (a foot skimming
-    the floor is a contact that slides).  Changes the world rotations ``W`` of the hips and knees
+    would pass lower over the floor than SMPL's toe (times the scale) is lifted to that clearance
+    (a foot skimming the floor is a contact that slides).  Changes the world rotations ``W`` of the hips and knees
     in place.  contacts (F, 4) bool and source_feet (F, 4, 3) world positions of SMPL's feet, both
     in FOOT_JOINTS order; M (4, 4) the target's world matrix.  Returns {hip joint: frames changed}."""
     done = {}
