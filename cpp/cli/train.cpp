@@ -68,10 +68,11 @@ void add_train_command(CLI::App& app) {
         ->capture_default_str()->check(number_in(0, 0.999999));
     cmd->add_flag("--contact-channels", c->contact_channels,
                   "the model also predicts foot contacts (4 channels), which sampling's foot lock then uses");
-    cmd->add_flag("--mirror", c->mirror, "add left-right mirrored copies of the training windows (labels kept)");
+    cmd->add_flag("--mirror", c->mirror, "add left-right mirrored copies of the training windows (sided labels swapped)");
     cmd->add_flag("--resume", c->resume, "continue the run in --out from its checkpoint");
     cmd->add_option("--init", c->init,
-                    "fine-tune: start from this trained model's network, weights and normalisation (fresh optimizer, step 0)")
+                    "fine-tune: start from this trained model's network, weights and normalisation (fresh optimizer, step 0); "
+                    "with --contact-channels, a model without them grows them, zero-initialised")
         ->check(CLI::ExistingFile);
     cmd->add_flag("--distributed", c->distributed,
                   "data-parallel training over the ranks the launcher environment describes (Gloo on CPU, NCCL on CUDA)");

@@ -519,6 +519,62 @@ TEST(Trainer, InitStartsFromTheModelAndKeepsItsNormalisation) {
     fs::remove_all(dir);
 }
 
+// --init --contact-channels from a model without them: the widened network computes what the model
+// computed (its representation part, whatever the new input channels hold; the new outputs are 0,
+// the contacts' mean), keeps the model's normalisation for the old features, and then trains.
+TEST(Trainer, InitGrowsContactChannelsKeepingWhatTheModelComputes) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_init_contacts";
+    fs::remove_all(dir);
+    auto data = bandai_windows(dir);
+    if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    TrainConfig c = tiny_x0_config(data, "rpmjr");
+    c.checkpoint_every = 0;
+    c.out_dir = (dir / "base").string();
+    c.steps = 4;
+    train(c);
+    const auto base_path = (dir / "base" / "checkpoint.pt").string();
+    auto base = MotionModel::load(base_path);
+    c.init = base_path;
+    c.contact_channels = true;
+    c.out_dir = (dir / "grown").string();
+    c.steps = 0;
+    train(c);
+    auto grown = MotionModel::load((dir / "grown" / "checkpoint.pt").string());
+    const int64_t F = base->meta.net.feature_dim;
+    ASSERT_EQ(grown->meta.contact_channels, 4);
+    ASSERT_EQ(grown->meta.net.feature_dim, F + 4);
+    EXPECT_TRUE(grown->mean.narrow(0, 0, F).equal(base->mean));
+    EXPECT_TRUE(grown->std.narrow(0, 0, F).equal(base->std));
+    const auto contact_mean = grown->mean.narrow(0, F, 4);
+    EXPECT_TRUE((contact_mean > 0.05).all().item<bool>() && (contact_mean < 0.95).all().item<bool>()) << contact_mean;
+    base->net->train(false);
+    grown->net->train(false);
+    at::manual_seed(3);
+    const int64_t W = base->meta.window;
+    auto x = at::randn({3, W, F + 4});
+    auto t = at::tensor({10, 400, 900}, at::kLong);
+    auto labels = at::zeros({3, static_cast<int64_t>(base->meta.label_fields.size())}, at::kLong);
+    {
+        at::NoGradGuard ng;
+        auto before = base->net->forward(x.narrow(-1, 0, F), t, labels);
+        auto after = grown->net->forward(x, t, labels);
+        EXPECT_LT((after.narrow(-1, 0, F) - before).abs().max().item<double>(), 1e-5);
+        EXPECT_EQ(after.narrow(-1, F, 4).abs().max().item<double>(), 0.0);
+    }
+    c.out_dir = (dir / "tuned").string();
+    c.steps = 3;
+    train(c);  // and it trains from there
+    auto tuned = MotionModel::load((dir / "tuned" / "checkpoint.pt").string());
+    EXPECT_EQ(tuned->meta.step, 3);
+    tuned->net->train(false);
+    EXPECT_GT(tuned->net->forward(x, t, labels).detach().narrow(-1, F, 4).abs().max().item<double>(), 0.0);
+    c.init = (dir / "tuned" / "checkpoint.pt").string();  // a model with contacts cannot start a run without
+    c.contact_channels = false;
+    c.out_dir = (dir / "other").string();
+    EXPECT_THROW(train(c), std::invalid_argument);
+    fs::remove_all(dir);
+}
+
 // Mirroring on real clips: twice is the identity (bit for bit for poses and trans), the mirrored
 // FK equals the mirrored positions to the SMPL rest skeleton's asymmetry, and the contact rule
 // finds a left-foot contact of the clip as a right-foot contact of its mirror.

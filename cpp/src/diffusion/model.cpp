@@ -26,6 +26,30 @@ void MotionModel::to(const at::Device& device) {
     std = std.to(device);
 }
 
+std::unique_ptr<MotionModel> with_contact_channels(const MotionModel& model, const at::Tensor& extra_mean,
+                                                   const at::Tensor& extra_std) {
+    if (model.meta.contact_channels != 0) throw std::invalid_argument("with_contact_channels: the model has contact channels already");
+    const int64_t F = model.meta.net.feature_dim, C = extra_mean.numel();
+    ModelMeta meta = model.meta;
+    meta.net.feature_dim = F + C;
+    meta.contact_channels = C;
+    const auto cpu = [](const at::Tensor& t) { return t.detach().to(at::kCPU, at::kFloat); };
+    auto wide = std::make_unique<MotionModel>(meta, at::cat({cpu(model.mean), cpu(extra_mean)}),
+                                              at::cat({cpu(model.std), cpu(extra_std)}));
+    // The same network but for the input's columns and the output's rows (registration order):
+    // each old tensor goes into the leading block of the new one, the rest is zero.
+    at::NoGradGuard no_grad;
+    const auto from = model.net->parameters();
+    auto to = wide->net->parameters();
+    for (size_t i = 0; i < to.size(); ++i) {
+        auto block = to[i];
+        block.zero_();
+        for (int64_t d = 0; d < block.dim(); ++d) block = block.narrow(d, 0, from[i].size(d));
+        block.copy_(from[i]);
+    }
+    return wide;
+}
+
 std::string content_checksum(const std::string& text, const std::vector<at::Tensor>& tensors) {
     uLong crc = crc32(0L, Z_NULL, 0);
     auto feed = [&](const unsigned char* p, size_t n) {

@@ -348,6 +348,12 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         if (writer) truncate_log(log_path, start);
     } else if (!config.init.empty()) {
         model = MotionModel::load(config.init, device);
+        // A model without contact channels grows them (zero-initialised) for a --contact-channels run.
+        const int64_t C = enc.features.size(2) - model->meta.net.feature_dim;
+        if (config.contact_channels && model->meta.contact_channels == 0 && C == 4) {
+            model = with_contact_channels(*model, mean.narrow(0, mean.size(0) - C, C), std.narrow(0, std.size(0) - C, C));
+            model->to(device);
+        }
         const auto& m = model->meta;
         const auto refuse = [&](const std::string& what) {
             throw std::invalid_argument(config.init + ": --init needs a model trained like this run: " + what);

@@ -54,6 +54,14 @@ public:
     static ModelMeta read_meta(const std::string& path);
 };
 
+// `model` (no contact channels) with `extra_mean.numel()` channels appended to its features, for
+// `vmdm train --init --contact-channels`: every weight is kept, the input's new columns and the
+// output's new rows start at zero, so the widened network computes what `model` computed (the new
+// channels are read as nothing and predicted as their mean). extra_mean/extra_std: (C) statistics
+// of the new channels.
+std::unique_ptr<MotionModel> with_contact_channels(const MotionModel& model, const at::Tensor& extra_mean,
+                                                   const at::Tensor& extra_std);
+
 // A training checkpoint's "train_weights" entry (the optimizer's weights beside their moving
 // average, trainer.h), in parameter order; empty when the entry is absent (EMA off). For `extra`.
 std::vector<at::Tensor> read_train_weights(torch::serialize::InputArchive& archive);
