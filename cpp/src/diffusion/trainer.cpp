@@ -370,8 +370,6 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         model->meta.step = 0;
         model->meta.cond_dropout = config.cond_dropout;
         model->meta.train_config = config.to_json();
-        optimizer = make_optimizer(*model);
-        if (writer) std::ofstream(log_path, std::ios::trunc);
     } else {
         ModelMeta meta;
         meta.representation = rep;
@@ -396,6 +394,8 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         at::manual_seed(config.seed);  // initial weights
         model = std::make_unique<MotionModel>(meta, mean, std);
         model->to(device);
+    }
+    if (!optimizer) {  // a new run (fresh or --init): fresh optimizer, empty log
         optimizer = make_optimizer(*model);
         if (writer) std::ofstream(log_path, std::ios::trunc);
     }
