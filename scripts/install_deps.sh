@@ -9,7 +9,7 @@ python3-pytest python3-numpy python3-matplotlib ffmpeg blender xz-utils \
 libgloo-dev iproute2 \
 clang libclang-rt-14-dev \
 python3-hypothesis \
-assimp-utils"
+assimp-utils patchelf"
 missing=""
 for p in $PACKAGES; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

@@ -4,6 +4,9 @@ The add-on must register and draw its panel even when ``vmdm`` cannot be importe
 panel can say what is wrong; everything that needs ``vmdm`` calls :func:`get_vmdm` when it runs.
 
 Where ``vmdm`` comes from, in order:
+0. the extension's own ``bundle/python`` (the zip ``make extension`` builds, scripts/build_extension.py:
+   the module with its libraries and ``bundle/models/default.pt``), first when present: it was built
+   with this add-on and is the only one an installed extension can rely on;
 1. the add-on preference "vmdm python path", when set to something other than its default
    (the preference exists when the add-on is enabled through Preferences > Add-ons);
 2. the environment variable ``VMDM_PYTHON_PATH``;
@@ -19,8 +22,11 @@ import threading
 
 ADDON_DIR = os.path.dirname(os.path.realpath(__file__))
 REPO_DIR = os.path.dirname(os.path.dirname(ADDON_DIR))
-DEFAULT_VMDM_PATH = os.path.join(REPO_DIR, "build", "python")
-DEFAULT_MODEL_PATH = os.path.join(REPO_DIR, "models", "default.pt")
+BUNDLE_DIR = os.path.join(ADDON_DIR, "bundle")  # inside the extension zip only
+BUNDLED_VMDM_PATH = os.path.join(BUNDLE_DIR, "python")
+BUNDLED = os.path.isdir(BUNDLED_VMDM_PATH)
+DEFAULT_VMDM_PATH = BUNDLED_VMDM_PATH if BUNDLED else os.path.join(REPO_DIR, "build", "python")
+DEFAULT_MODEL_PATH = os.path.join(BUNDLE_DIR if BUNDLED else REPO_DIR, "models", "default.pt")
 BONE_MAP_DIR = os.path.join(ADDON_DIR, "bone_maps")
 
 ADDON_PACKAGE = __package__ or "vmdm_blender"
@@ -32,6 +38,8 @@ class VmdmUnavailable(RuntimeError):
 
 def preferred_vmdm_path():
     """The folder that should hold the ``vmdm`` package (see the module docstring)."""
+    if BUNDLED:
+        return BUNDLED_VMDM_PATH
     try:
         import bpy
 
