@@ -8,7 +8,7 @@ export OMP_WAIT_POLICY ?= PASSIVE
 # ccache hits across clones in other folders (CI builds a fresh clone).
 export CCACHE_BASEDIR ?= $(CURDIR)
 
-.PHONY: all deps configure build bpy test test-cpp test-python test-sanitize fuzz fuzz-build fuzz-smoke bench demo clean
+.PHONY: all deps configure build bpy extension test test-cpp test-python test-sanitize fuzz fuzz-build fuzz-smoke bench demo clean
 
 all: build
 
@@ -32,6 +32,15 @@ BPY_SERIES ?= 4.5 5.0
 bpy:
 	@for s in $(BPY_SERIES); do sh scripts/setup_bpy.sh $$s >/dev/null || \
 	    echo "bpy $$s not installed: its add-on tests will be skipped"; done
+
+# The Blender 4.2+ extension for linux-x64: out/extension/vmdm_blender-VERSION-linux_x64.zip, the add-on
+# with vmdm, its shared libraries (LibTorch's included, RPATH $ORIGIN) and the default model inside,
+# made by Blender's own builder from the bpy 5.0 wheel and checked by its validator
+# (scripts/build_extension.py; README "Blender add-on", "Extension"). About a minute.
+EXTENSION_OUT ?= out/extension
+extension: build
+	@sh scripts/setup_bpy.sh 5.0 >/dev/null
+	$(PYTHON) scripts/build_extension.py --build $(BUILD) --out $(EXTENSION_OUT)
 
 test: build bpy
 	cd $(BUILD) && ctest --output-on-failure -j $(JOBS) --timeout 900

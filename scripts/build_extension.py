@@ -126,6 +126,17 @@ def check_closure(bundle_dir):
     return len(objects)
 
 
+def system_requirements(objects):
+    """The newest glibc / libstdc++ symbol versions the bundle asks of the system ({"GLIBC": "2.35", ...})."""
+    newest = {}
+    for obj in objects:
+        for tag, version in re.findall(r"\((GLIBC|GLIBCXX|CXXABI)_([0-9.]+)\)", run(["objdump", "-T", obj])):
+            key = tuple(map(int, version.split(".")))
+            if key > newest.get(tag, ((),))[0]:
+                newest[tag] = (key, version)
+    return {tag: version for tag, (_, version) in sorted(newest.items())}
+
+
 def find_blender_ext(python):
     site = os.path.join(os.path.dirname(os.path.dirname(python)), "lib")
     tools = sorted(glob.glob(os.path.join(site, "python3.*", "site-packages", "bpy", "*", "scripts", "addons_core",
@@ -151,6 +162,7 @@ def main():
                     help="python of a bpy 5.0 or 4.5 venv (default: .cache/venv-bpy-5.0, then 4.5)")
     ap.add_argument("--keep-stage", action="store_true", help="keep the staged folder (OUT/stage)")
     args = ap.parse_args()
+    args.build, args.out, args.model = map(os.path.abspath, (args.build, args.out, args.model))
     t0 = time.time()
 
     candidates = [args.blender_python] if args.blender_python else [
@@ -163,7 +175,7 @@ def main():
     cores = glob.glob(os.path.join(args.build, "python", "vmdm", "_core*.so"))
     if len(cores) != 1:
         sys.exit(f"build_extension: no single _core*.so in {args.build}/python/vmdm (build first: make)")
-    for tool in ("readelf", "patchelf", "ldd"):
+    for tool in ("readelf", "objdump", "patchelf", "ldd"):
         if shutil.which(tool) is None:
             sys.exit(f"build_extension: {tool} not found (scripts/install_deps.sh installs patchelf)")
 
@@ -218,6 +230,9 @@ def main():
                                                                      if drop else ""))
     print(f"build_extension: {len(libs)} shared objects ({lib_bytes / 2**20:.0f} MiB in bundle/lib), ldd-checked "
           f"{checked} in an empty environment: nothing outside the extension but {', '.join(sorted(BASE))}")
+    needs = system_requirements(glob.glob(os.path.join(lib_dir, "*")) + glob.glob(os.path.join(py_dir, "*.so")))
+    print("build_extension: asks of the system " + ", ".join(f"{k} {v}" for k, v in needs.items()) +
+          " (glibc and libstdc++'s symbol versions)")
     print(f"build_extension: Blender's builder ({os.path.relpath(blender_ext, ROOT)}) and validator: OK")
     print(f"build_extension: {zip_path}: {os.path.getsize(zip_path) / 2**20:.0f} MiB, {count} files, "
           f"{unpacked / 2**20:.0f} MiB installed ({time.time() - t0:.0f} s)")
