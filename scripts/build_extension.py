@@ -175,6 +175,9 @@ def main():
     cores = glob.glob(os.path.join(args.build, "python", "vmdm", "_core*.so"))
     if len(cores) != 1:
         sys.exit(f"build_extension: no single _core*.so in {args.build}/python/vmdm (build first: make)")
+    with open(cores[0], "rb") as fh:
+        if fh.read(4) != b"\x7fELF":
+            sys.exit(f"build_extension: {cores[0]} is not a shared object yet (is the build being linked?)")
     for tool in ("readelf", "objdump", "patchelf", "ldd"):
         if shutil.which(tool) is None:
             sys.exit(f"build_extension: {tool} not found (scripts/install_deps.sh installs patchelf)")
