@@ -68,8 +68,11 @@ def get_vmdm():
         import vmdm
     except Exception as e:  # ImportError, or an OSError from a missing shared library
         where = path if os.path.isdir(path) else f"{path} (does not exist)"
-        msg = (f"Cannot import the vmdm module: {e}. Looked in {where}. Build the project (make) or set "
-               f"Preferences > Add-ons > vMDM > 'vmdm python path' to the build's python folder.")
+        hint = ("This extension's module is built for Linux x86-64 (glibc 2.35+, libstdc++ of GCC 12+) and "
+                "Blender 4.2-5.0 (Python 3.11)." if BUNDLED else
+                "Build the project (make) or set Preferences > Add-ons > vMDM > 'vmdm python path' to the "
+                "build's python folder.")
+        msg = f"Cannot import the vmdm module: {e}. Looked in {where}. {hint}"
         _import_failure[path] = msg
         raise VmdmUnavailable(msg) from None
     return vmdm
