@@ -201,6 +201,17 @@ def _request(settings):
                 **_sampling(settings))
 
 
+def frame_new_rigs(context, rigs):
+    """Frame New Rig (view.py): the 3D views that do not show the new rigs are moved to; a failure
+    there is printed and never fails the operator (the motion is baked by then)."""
+    try:
+        from . import view
+
+        view.frame_new_rigs(context, rigs)
+    except Exception:
+        traceback.print_exc()
+
+
 def _tag_redraw(context):
     """Redraws the sidebars (where the progress shows), not the whole 3D views."""
     for window in context.window_manager.windows:
@@ -344,10 +355,13 @@ class VMDM_OT_generate_motion(SamplingOperator, bpy.types.Operator):
         target = bpy.data.objects.get(self._rig_name) if self._rig_name else None
         if len(job.motions) > 1 and settings.takes_layout == "SIDE_BY_SIDE":
             return self._lay_out_takes(context, job.motions, target if rig.is_smpl_rig(target) else None)
-        if target is None or not rig.is_smpl_rig(target):
+        new_rig = target is None or not rig.is_smpl_rig(target)
+        if new_rig:
             target = rig.create_smpl_rig(**settings.rig_options())
         actions = [bake.bake(m, target) for m in job.motions]
         target.animation_data.action = actions[0]
+        if new_rig:
+            frame_new_rigs(context, [target])
         names = ", ".join(a.name for a in actions)
         self.report({"INFO"}, f"Baked {len(actions)} motion(s) onto '{target.name}': {names}")
         return {"FINISHED"}
@@ -367,6 +381,7 @@ class VMDM_OT_generate_motion(SamplingOperator, bpy.types.Operator):
             if settings.take_target is None:
                 settings.take_target = target
         rigs = takes.lay_out(motions, origin, spacing, settings.rig_options())
+        frame_new_rigs(context, rigs)
         self.report({"INFO"}, f"Laid out {len(rigs)} takes ({', '.join(r.name for r in rigs)}): select one and "
                               f"press Keep This Take")
         return {"FINISHED"}
@@ -435,10 +450,13 @@ class ControlOperator(SamplingOperator):
         target = bpy.data.objects.get(self._rig_name) if self._rig_name else None
         if self._rig_name and not rig.is_smpl_rig(target):  # deleted or changed while sampling
             raise ValueError(f"the SMPL rig '{self._rig_name}' is gone")
-        if target is None:  # a new rig (pose mode, where poses are keyed, stays otherwise)
+        new_rig = target is None
+        if new_rig:  # a new rig (pose mode, where poses are keyed, stays otherwise)
             _ensure_object_mode(context)
             target = rig.create_smpl_rig(**context.scene.vmdm.rig_options())
         action = self._task.bake(job.motions, target)
+        if new_rig:
+            frame_new_rigs(context, [target])
         self.report({"INFO"}, f"{self._done} '{action.name}' onto '{target.name}' "
                               f"(frames {int(action.frame_range[0])}-{int(action.frame_range[1])})")
         return {"FINISHED"}

@@ -74,10 +74,18 @@ def _engine_items():
 class VMDM_PG_settings(bpy.types.PropertyGroup):
     model_path: StringProperty(name="Model", subtype="FILE_PATH", default=runtime.DEFAULT_MODEL_PATH,
                                description="A vMDM checkpoint (checkpoint.pt written by 'vmdm train')")
-    label_0: EnumProperty(name="Label 1", items=_label_items(0))
-    label_1: EnumProperty(name="Label 2", items=_label_items(1))
-    label_2: EnumProperty(name="Label 3", items=_label_items(2))
-    label_3: EnumProperty(name="Label 4", items=_label_items(3))
+    label_0: EnumProperty(name="Label 1", items=_label_items(0),
+                          description="The value of the model's first label field (content, style, ...) the "
+                                      "motions are made with; any: unconditioned")
+    label_1: EnumProperty(name="Label 2", items=_label_items(1),
+                          description="The value of the model's second label field (content, style, ...) the "
+                                      "motions are made with; any: unconditioned")
+    label_2: EnumProperty(name="Label 3", items=_label_items(2),
+                          description="The value of the model's third label field (content, style, ...) the "
+                                      "motions are made with; any: unconditioned")
+    label_3: EnumProperty(name="Label 4", items=_label_items(3),
+                          description="The value of the model's fourth label field (content, style, ...) the "
+                                      "motions are made with; any: unconditioned")
     length: FloatProperty(name="Length", default=0.0, min=0.0, max=600.0, soft_max=60.0, step=50, precision=2,
                           unit="TIME_ABSOLUTE",
                           description="Seconds per motion (0 = the model's window, 2.1 s at 30 fps); longer motions "
@@ -101,7 +109,8 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
     seed: IntProperty(name="Seed", default=0, min=0,
                       description="Variation i draws the noise of (seed, i); two seeds share no variation")
     smooth_auto: BoolProperty(name="Model's Smoothing", default=True,
-                              description="Smooth as the model's evaluation chose (its stored filter sigma)")
+                              description="Smooth as the model's evaluation chose (its stored filter sigma); "
+                                          "off: the Smoothing value beside it")
     smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=5.0,
                           description="Temporal Gaussian filter sigma in frames (0 = off)")
     foot_lock: BoolProperty(name="Foot Lock", default=True,
@@ -119,10 +128,14 @@ class VMDM_PG_settings(bpy.types.PropertyGroup):
                                                   "so other leg proportions do not make them slide")
     add_mannequin: BoolProperty(name="Mannequin", default=True,
                                 description="Give new SMPL rigs a mannequin body (one rigid part per bone), so the "
-                                            "motion can be seen and rendered")
+                                            "motion can be seen and rendered.  The + beside it gives the selected "
+                                            "SMPL rigs one")
     add_ground: BoolProperty(name="Ground Plane", default=True,
                              description="With a new SMPL rig, add a checkered ground plane at the motions' floor "
                                          "(z = 0), once per scene")
+    frame_new_rig: BoolProperty(name="Frame New Rig", default=True,
+                                description="After Generate, move the 3D view to show the new rig when it is "
+                                            "outside the view (the view's direction is kept)")
     retarget_source: PointerProperty(name="SMPL Rig", type=bpy.types.Object, poll=_is_armature,
                                      description="The SMPL armature whose action is transferred (empty: the selected SMPL rig)")
     loop: BoolProperty(name="Loop", default=False,
