@@ -231,6 +231,11 @@ scene.vmdm.num, scene.vmdm.steps, scene.vmdm.label_0 = 2, 5, "walk"
 status = sorted(bpy.ops.vmdm.generate_motion())
 results["generate"] = status
 scene.vmdm.takes_layout = "SIDE_BY_SIDE"
+from vmdm_blender import rig as rigmod, view  # noqa: E402
+
+takes = [o for o in bpy.data.objects if rigmod.is_smpl_rig(o)]
+results["frame_without_window"] = dict(rigs=len(takes), moved=len(view.frame_new_rigs(bpy.context, takes)),
+                                       background=bpy.app.background)
 check("after_generate_takes", bpy.context)
 scene.vmdm.length, scene.vmdm.schedule, scene.vmdm.loop = 12.0, "0:content=walk,4:content=run", True
 check("long_schedule_loop", bpy.context)
@@ -258,5 +263,5 @@ runtime.vmdm_status = status_fn
 
 json.dump(results, open(out_path, "w"), indent=1)
 for k, r in results.items():
-    if isinstance(r, dict):
+    if isinstance(r, dict) and "failures" in r:
         print(f"{k}: {r['checked']} items, {len(r['failures'])} failures {r['failures'][:5]}")

@@ -307,6 +307,58 @@ def test_control_modal_in_ui(any_blender, tmp_path):
     assert r["esc"] and r["cancelled"] and r["unchanged_after_cancel"]
 
 
+def test_panel_fits_the_default_sidebar(any_blender, root_dir, tmp_path):
+    """Issue 25, "the panel at its default width": every label, button, field name and menu item
+    of the vMDM panels fits the sidebar at its default width (220 px at UI scale 1), measured with
+    blf in this Blender's UI font, in a fresh scene, after a Generate of takes, while sampling,
+    with no model file and with vmdm missing (long messages wrapped); every property and operator
+    drawn has a tooltip; Frame New Rig is a no-op without a window."""
+    out = tmp_path / "fit.json"
+    run_blender(any_blender, BLENDER_TESTS / "addon_panel_fit.py", root_dir / "models" / "default.pt", out)
+    r = json.loads(out.read_text())
+    scenes = {k: v for k, v in r.items() if isinstance(v, dict) and "failures" in v}
+    print(f"panel fit in {r['blender']} (UI scale {r['scale']:g}, {r['content_width']:.0f} px for items): "
+          + ", ".join(f"{k} {v['checked']} items" for k, v in scenes.items()))
+    assert r["generate"] == ["FINISHED"]
+    assert len(scenes) == 6 and all(v["checked"] >= 30 for v in scenes.values())
+    assert {k: v["failures"] for k, v in scenes.items() if v["failures"]} == {}
+    assert r["frame_without_window"] == dict(rigs=2, moved=0, background=True)
+
+
+def test_panel_width_and_frame_new_rig_in_ui(any_blender, root_dir, tmp_path):
+    """In Blender with a window (Xvfb at 96 dpi: UI scale 1): the sidebar opens 220 px wide and the
+    panel draws at that width; Generate (EXEC_DEFAULT and modal) frames the new rig when the view
+    looks elsewhere, not when Frame New Rig is off, not when the rig is in view, not in a camera view."""
+    import shutil
+
+    _need_window(any_blender)
+    xvfb = shutil.which("xvfb-run")
+    if xvfb is None:
+        pytest.skip("SKIPPED: xvfb-run not installed (apt-get install xvfb) - the panel is not tested in a window")
+    out = tmp_path / "panel_ui.json"
+    env = dict(os.environ, TEMP=str(tmp_path), TMPDIR=str(tmp_path))
+    env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])
+    cmd = [xvfb, "-a", "-s", "-screen 0 1920x1080x24 -dpi 96", any_blender.exe, "--factory-startup", "-noaudio",
+           "--enable-event-simulate", "--python", str(BLENDER_TESTS / "addon_panel_ui.py"), "--",
+           str(root_dir / "models" / "default.pt"), str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, env=env)
+    assert out.exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["ok"], r.get("error")
+    print(f"sidebar default width {r['sidebar_width']} px at UI scale {r['ui_scale']:g} "
+          f"({r['content_width']:.0f} px for the panel's items); Frame New Rig moved the view from "
+          f"{r['exec']['away'][0]} to {[round(v, 2) for v in r['exec']['after']]}")
+    assert r["ui_scale"] == 1.0 and r["sidebar_width"] == r["expected_width"] == 220
+    assert r["draw_widths"] == [220]
+    for key in ("exec", "modal"):
+        assert r[key]["rigs"] == 1 and r[key]["shows_rig"], (key, r[key])
+        assert r[key]["after"] != r[key]["away"][0], key
+    assert r["modal_invoke"] == ["RUNNING_MODAL"]
+    assert r["off"]["rigs"] == 1 and not r["off"]["shows_rig"] and r["off"]["after"] == r["off"]["away"]
+    assert r["in_view"]["shows_rig"] and r["in_view"]["after"] == r["in_view"]["before"]
+    assert r["camera"]["rigs"] == 1 and r["camera"]["after"] == r["camera"]["before"]
+
+
 def _assimp_animations(assimp, path):
     """The animation (take) names `assimp info` lists for ``path``."""
     proc = subprocess.run([assimp, "info", str(path)], capture_output=True, text=True, timeout=120)
