@@ -212,7 +212,8 @@ class VMDM_PT_generate(SidebarPanel, bpy.types.Panel):
         job = SampleJob.current
         if job is not None:
             col = layout.column(align=True)
-            wrap(context, col, f"{job.what.capitalize()}: {100 * job.fraction:.0f}%", icon="TIME")
+            what = getattr(job, "what", "sampling")
+            wrap(context, col, f"{what[:1].upper()}{what[1:]}: {100 * job.fraction:.0f}%", icon="TIME")
             col.operator("vmdm.cancel_generation", text="Cancel (Esc)", icon="CANCEL")
         else:
             row = layout.row()

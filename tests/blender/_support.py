@@ -147,7 +147,7 @@ class CheckingLayout:
     def row(self, **kw):
         return CheckingLayout(self.log)
 
-    column = box = row
+    column = box = split = row
 
     def label(self, text="", **kw):
         self._icon(kw)
