@@ -6,7 +6,7 @@ bundled model (models/default.pt); opens the sidebar on the vMDM tab (Blender 3.
 for the active tab: the mouse wheel over the tab strip, through --enable-event-simulate) and writes
 PNGs cropped to the sidebar's panels:
 
-    xvfb-run -a -s "-screen 0 1280x1400x24 -dpi 96" blender --factory-startup -noaudio \\
+    xvfb-run -a -s "-screen 0 1280x1800x24 -dpi 96" blender --factory-startup -noaudio \\
         --enable-event-simulate --python scripts/panel_screenshots.py -- [OUT_DIR] [--subpanels]
 
 OUT_DIR defaults to docs/img.  Shots: ``panel_default.png``, the Generate Motion panel as a fresh
@@ -80,10 +80,10 @@ def shot(name, what="UI"):
     os.remove(full)
     r = region(area, "UI") if what == "UI" else area
     crop = px[r.y:r.y + r.height, r.x:r.x + r.width]
-    if what == "UI":  # panel rows: the panels' side margins (x 9..15 and w-36..w-29) in the panel colour
-        ref = crop[-20, 12, :3]
+    if what == "UI":  # below the last panel only the flat backdrop (see backdrop()) shows: trimmed
         sides = np.concatenate([crop[:, 9:16, :3], crop[:, r.width - 36:r.width - 29, :3]], axis=1)
-        rows = np.where(np.abs(sides - ref).max(axis=(1, 2)) < 0.004)[0]
+        rows = np.where(np.abs(sides - crop[20, 12, :3]).max(axis=(1, 2)) > 0.01)[0]
+        rows = rows[rows >= 20]  # (the region's bottom edge is drawn in another colour)
         if len(rows):
             crop = crop[max(rows.min() - 8, 0):]
     else:
@@ -96,6 +96,33 @@ def shot(name, what="UI"):
     out.save()
     bpy.data.images.remove(out)
     print(f"panel_screenshots: wrote {os.path.join(OUT, name + '.png')} ({cw} x {ch})")
+
+
+SHOWN = ("mesh", "armature", "curve", "font", "camera", "light", "empty")
+_saved = {}
+
+
+def backdrop(on):
+    """A flat backdrop behind the sidebar for its shots (the sidebar overlaps the 3D view, Region
+    Overlap being on by default): one colour, no objects, no overlays, so the shot can be trimmed
+    below the last panel.  off: the scene as it was."""
+    win, area = view3d()
+    space = area.spaces.active
+    theme = bpy.context.preferences.themes[0].view_3d.space.gradients
+    if on:
+        _saved.update(overlays=space.overlay.show_overlays, bg=theme.background_type, colour=tuple(theme.high_gradient),
+                      shown={k: getattr(space, f"show_object_viewport_{k}") for k in SHOWN})
+        space.overlay.show_overlays = False
+        theme.background_type, theme.high_gradient = "SINGLE_COLOR", (0.16, 0.17, 0.2)
+        for k in SHOWN:
+            setattr(space, f"show_object_viewport_{k}", False)
+    else:
+        space.overlay.show_overlays = _saved["overlays"]
+        theme.background_type, theme.high_gradient = _saved["bg"], _saved["colour"]
+        for k, v in _saved["shown"].items():
+            setattr(space, f"show_object_viewport_{k}", v)
+    area.tag_redraw()
+    return 0.5
 
 
 def prepare():
@@ -130,7 +157,7 @@ def open_tab():
 
 def default_shot():
     shot("panel_subpanels" if SUBPANELS else "panel_default")
-    return 0.1
+    return backdrop(False)
 
 
 def look_away():
@@ -157,11 +184,16 @@ def generate():
 
 def after_shots():
     shot("panel_after_generate")
+    return backdrop(False)
+
+
+def view_shot():
     shot("panel_view_after_generate", what="AREA")
     return 0.1
 
 
-STEPS = [prepare, open_tab, default_shot] + ([] if SUBPANELS else [look_away, generate, after_shots])
+STEPS = [prepare, open_tab, lambda: backdrop(True), default_shot] + \
+    ([] if SUBPANELS else [look_away, generate, lambda: backdrop(True), after_shots, view_shot])
 
 
 def run():

@@ -99,21 +99,29 @@ def menu_width(data, prop, names=None, scale=1.0):
     return max((text_width(n, scale) for n in names), default=0.0) + MENU_EXTRA * scale
 
 
-def field(context, layout, data, prop, text, factor=FIELD_SPLIT, boxes=0, names=None, **kw):
-    """A property that shows a name beside its value (menus, text, objects): the name right-aligned
-    in the first ``factor`` of the width, the value in the rest, as Blender's property split does.
-    When the longest value (a menu's items, ``names`` for menus made at draw time) would not fit
-    there, the split moves to just past the name; when it still does not, the name goes above.
-    (``layout.prop`` gives these a label that a narrow sidebar cuts.)"""
+def split_factor(context, data, prop, text, factor=FIELD_SPLIT, boxes=0, names=None):
+    """The split at which name and longest value both fit (``factor`` when they fit there, else
+    just past the name), or None when they do not fit side by side."""
     scale = ui_scale(context)
     width = content_width(context, boxes)
     label = text_width(text, scale) + TEXT_MARGIN * scale
     value = menu_width(data, prop, names, scale)
     if label <= factor * width and value <= (1 - factor) * width:
-        pass
-    elif label + value <= width:
-        factor = min(label / width + 0.02, 0.6)
-    else:
+        return factor
+    if label + value <= width:
+        return min(label / width + 0.02, 0.6)
+    return None
+
+
+def field(context, layout, data, prop, text, factor=FIELD_SPLIT, boxes=0, names=None, stacked=None, **kw):
+    """A property that shows a name beside its value (menus, text, objects): the name right-aligned
+    in the first ``factor`` of the width, the value in the rest, as Blender's property split does.
+    When the longest value (a menu's items, ``names`` for menus made at draw time) would not fit
+    there, the split moves to just past the name; when it still does not (or ``stacked``, for
+    fields shown together), the name goes above.  (``layout.prop`` gives these a label that a
+    narrow sidebar cuts.)"""
+    factor = None if stacked else split_factor(context, data, prop, text, factor, boxes, names)
+    if factor is None:
         col = layout.column(align=True)
         col.label(text=text)
         col.prop(data, prop, text="", **kw)
@@ -124,6 +132,13 @@ def field(context, layout, data, prop, text, factor=FIELD_SPLIT, boxes=0, names=
     row.label(text=text)
     split.prop(data, prop, text="", **kw)
     return split
+
+
+def fields(context, layout, specs, boxes=0):
+    """Several ``field``s, (data, prop, text, names) each, all beside their names or all above."""
+    stacked = any(split_factor(context, d, p, t, boxes=boxes, names=n) is None for d, p, t, n in specs)
+    for data, prop, text, names in specs:
+        field(context, layout, data, prop, text, boxes=boxes, names=names, stacked=stacked)
 
 
 class SidebarPanel:
@@ -167,9 +182,9 @@ class VMDM_PT_generate(SidebarPanel, bpy.types.Panel):
         if meta is not None:  # the file's name: the path above is elided in the middle when long
             wrap(context, layout, f"{os.path.basename(path)}: {meta['representation']} / {meta['objective']}, "
                                   f"{meta['fps']:g} fps", icon="INFO")
-            col = layout.column(align=True)
-            for slot, (name, values) in enumerate(props.label_fields(settings)):
-                field(context, col, settings, f"label_{slot}", name.capitalize(), names=["any", *values])
+            fields(context, layout.column(align=True),
+                   [(settings, f"label_{slot}", name.capitalize(), ["any", *values])
+                    for slot, (name, values) in enumerate(props.label_fields(settings))])
         col = layout.column(align=True)
         col.prop(settings, "length")
         if meta is not None:
@@ -261,9 +276,9 @@ class VMDM_PT_import_retarget(SubPanel, bpy.types.Panel):
         layout.operator("vmdm.import_bvh_retargeted", icon="IMPORT")
         box = layout.box()
         wrap(context, box, "Retarget onto the active armature:", boxes=1)
-        field(context, box, settings, "retarget_source", "Source", boxes=1)
-        field(context, box, settings, "bone_map", "Bone Map", boxes=1,
-              names=[n for _, n, *_ in props.bone_map_items(settings, context)])
+        fields(context, box, [(settings, "retarget_source", "Source", None),
+                              (settings, "bone_map", "Bone Map", [n for _, n, *_ in props.bone_map_items(settings, context)])],
+               boxes=1)
         row = box.row(align=True)
         row.operator("vmdm.auto_bone_map", text="Detect", icon="VIEWZOOM")
         row.operator("vmdm.save_bone_map", text="Save", icon="PRESET_NEW")
@@ -279,8 +294,7 @@ class VMDM_PT_export(SubPanel, bpy.types.Panel):
     def draw(self, context):
         settings = context.scene.vmdm
         col = self.layout.column(align=True)
-        field(context, col, settings, "root_motion", "Root Motion")
-        field(context, col, settings, "engine", "Engine")
+        fields(context, col, [(settings, "root_motion", "Root Motion", None), (settings, "engine", "Engine", None)])
         col = self.layout.column(align=True)
         col.operator("vmdm.export_fbx", icon="EXPORT")
         col.operator("vmdm.export_blend", icon="FILE_BLEND")
