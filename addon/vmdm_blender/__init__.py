@@ -7,7 +7,8 @@ Layout (as Blender's io_anim_bvh): this file registers; props.py (settings), ope
 Action), retarget_rig.py (SMPL action -> any armature), bone_automap.py (bone maps
 for rigs no preset knows), export.py (FBX, .blend), api.py
 (``vmdm_blender.api`` for scripts), compat.py (F-curves across Blender versions), runtime.py
-(finding the vmdm module and models).
+(finding the vmdm module and models, choosing the engine), engine.py (the engine as a separate
+process: ``vmdm sample``), npgeom.py (numpy geometry for that mode).
 """
 
 bl_info = {
@@ -25,7 +26,7 @@ if "bpy" in locals():  # "Reload Scripts" (F8): reload the sub-modules too, depe
     import importlib
     import sys
 
-    for _name in ("runtime", "compat", "stage", "mannequin", "rig", "bake", "bone_automap", "retarget_rig", "export", "api", "props", "operators", "panel"):
+    for _name in ("runtime", "npgeom", "engine", "compat", "stage", "mannequin", "rig", "bake", "bone_automap", "retarget_rig", "export", "api", "props", "operators", "panel"):
         if f"{__name__}.{_name}" in sys.modules:
             importlib.reload(sys.modules[f"{__name__}.{_name}"])
 
@@ -43,6 +44,11 @@ def register():
 
 
 def unregister():
+    import sys
+
+    engine = sys.modules.get(f"{__name__}.engine")
+    if engine is not None:
+        engine.stop_server()  # the separate-process engine's resident server, if it runs
     props.unregister_props()
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)

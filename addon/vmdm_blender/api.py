@@ -83,6 +83,10 @@ def parse_schedule(text, fps, frames=None, labels=None):
     entry at fault."""
     if not fps or fps <= 0:
         raise ValueError(f"the label schedule needs the model's frame rate, got fps={fps!r}")
+    if runtime.out_of_process():  # the syntax read here, order and range by `vmdm sample` (engine.py)
+        from . import engine
+
+        return engine.parse_schedule(text, fps, frames, labels)
     segments = runtime.get_vmdm().parse_label_schedule(str(text), int(frames or 0), float(fps))
     return [(frame, {**(labels or {}), **entry_labels}) for frame, entry_labels in segments]
 
@@ -101,7 +105,16 @@ def generate(model_path=None, labels=None, num=1, seed=0, frames=0, sampler="ddi
     "bf16"; foot_lock pins feet in contact (``vmdm.foot_lock``).  ``loop``: cyclic motions
     (``Model.generate_loop``; ``travelling`` False: each comes back to its spot), which
     :func:`bake` makes cyclic actions; a loop has one set of labels, no schedule.  Runs without
-    Blender data: safe to call from a worker thread."""
+    Blender data: safe to call from a worker thread.  With the engine out of process
+    (runtime.engine_mode()), ``vmdm sample`` makes them (engine.py; no loops there)."""
+    if runtime.out_of_process():
+        from . import engine
+
+        return engine.generate(model_path or DEFAULT_MODEL_PATH, labels=labels, num=num, seed=seed, frames=frames,
+                               sampler=sampler, steps=steps, eta=eta, guidance=guidance, smooth=smooth,
+                               progress=progress, cancel=cancel, precision=precision, schedule=schedule,
+                               overlap=overlap, foot_lock=foot_lock, first_row=first_row, loop=loop,
+                               travelling=travelling)
     model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
     labels = check_labels(model, labels)
     sampling = dict(num=num, sampler=sampler, steps=steps, eta=eta, guidance=guidance, seed=seed, smooth=smooth,
@@ -232,6 +245,10 @@ class ControlTask:
 
 
 def _controlled(method, model_path, labels, sampling, *args, **kw):
+    if runtime.out_of_process():
+        from . import engine
+
+        return engine.controlled(method, model_path or DEFAULT_MODEL_PATH, labels, sampling, *args, **kw)
     model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
     sampling = dict(sampling, precision=runtime.resolve_precision(sampling.get("precision", "auto")))
     motions = getattr(model, method)(*args, labels=check_labels(model, labels), **kw, **sampling)
@@ -310,7 +327,7 @@ def curve_path(curve, frames, rig=None, depsgraph=None):
     its last at equal steps of its length on the floor, as floor positions (x, z) in vMDM axes
     relative to ``rig``'s armature (the world without one): the root path of ``follow_path``, so
     the rig's pelvis walks along the curve wherever the rig stands.  Heights are dropped."""
-    from vmdm import axes
+    axes = runtime.geometry().axes
 
     if curve is None or curve.type != "CURVE":
         raise ValueError("select a Curve object (the path to follow)")
@@ -378,7 +395,7 @@ def follow_curve(curve, rig=None, model_path=None, labels=None, frames=0, progre
 def action_motion(rig, frames=None, scene=None):
     """The action ``rig`` (an SMPL rig) plays, read back as a vmdm.Motion at the scene's frame rate,
     over ``frames`` (Blender frames; default: every frame of the action's range)."""
-    vmdm = runtime.get_vmdm()
+    geometry = runtime.geometry()
     if not is_smpl_rig(rig):
         raise ValueError("select the SMPL rig whose action is to be edited")
     action = rig.animation_data.action if rig.animation_data else None
@@ -392,25 +409,29 @@ def action_motion(rig, frames=None, scene=None):
         labels = dict(json.loads(action.get("vmdm_labels", "{}")))
     except (TypeError, ValueError):
         labels = {}
-    return vmdm.Motion(poses=poses, trans=trans, fps=scene_fps(scene), labels=labels,
-                       source=f"Blender action '{action.name}'")
+    return geometry.Motion(poses=poses, trans=trans, fps=scene_fps(scene), labels=labels,
+                           source=f"Blender action '{action.name}'")
 
 
 def edit(model_path, source, keep_joints="legs", labels=None, progress=None, cancel=None, **sampling):
     """Keeps ``keep_joints`` (indices or names / groups: "legs" keeps the pelvis, so the root path,
     too) of ``source`` (a vmdm.Motion at the model's frame rate) at every frame and regenerates the
     rest with ``labels`` (``vmdm.Model.edit``).  No Blender data: thread-safe."""
-    model = runtime.load_model(model_path or DEFAULT_MODEL_PATH)
-    if abs(float(source.fps) - model.meta["fps"]) > 1e-3:
-        raise ValueError(f"the source motion runs at {source.fps:g} fps, the model at {model.meta['fps']:g}")
+    model_fps = runtime.model_meta(model_path or DEFAULT_MODEL_PATH)["fps"]
+    if abs(float(source.fps) - model_fps) > 1e-3:
+        raise ValueError(f"the source motion runs at {source.fps:g} fps, the model at {model_fps:g}")
     return _controlled("edit", model_path, labels, sampling, source, keep_joints, progress=progress, cancel=cancel)
 
 
 def regenerate_task(rig, model_path=None, labels=None, keep="legs", scene=None, **sampling):
     """The ControlTask that keeps ``keep`` of the action ``rig`` plays and regenerates the rest."""
-    vmdm = runtime.get_vmdm()
     model_path = model_path or DEFAULT_MODEL_PATH
-    keep_joints = vmdm._core.joints_from_names(keep) if isinstance(keep, str) else [int(j) for j in keep]
+    if not isinstance(keep, str):
+        keep_joints = [int(j) for j in keep]
+    elif runtime.out_of_process():
+        keep_joints = keep  # names and groups: `vmdm sample --keep-joints` reads them
+    else:
+        keep_joints = runtime.get_vmdm()._core.joints_from_names(keep)
     source = action_motion(rig, scene=scene)
     if source.num_frames < 2:
         raise ValueError(f"the action '{rig.animation_data.action.name}' is a single frame; edit a motion")

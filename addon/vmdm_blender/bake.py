@@ -100,8 +100,8 @@ def pose_channels(obj, poses, trans):
     """The pose-bone channels that play an SMPL motion on the SMPL armature ``obj``: (quaternions
     (F, 24, 4) wxyz in SMPL order, signs continuous over time; the pelvis location (F, 3)), for
     poses (F, 24, 3) axis-angle and trans (F, 3) in the armature's units (Y up)."""
-    vmdm = runtime.get_vmdm()
-    from vmdm import axes
+    geo = runtime.geometry()  # vmdm's conversions, or npgeom's with the engine out of process
+    axes = geo.axes
 
     names = smpl_bones(obj)
     poses = np.asarray(poses, dtype=np.float64)
@@ -110,9 +110,9 @@ def pose_channels(obj, poses, trans):
         raise ValueError(f"motion poses have shape {poses.shape}, expected (frames, {len(names)}, 3)")
     bones = [obj.data.bones[n] for n in names]
     B = np.array([np.array(b.matrix_local.to_3x3()) for b in bones])  # (24, 3, 3) rest orientations
-    R = axes.rotations_to_blender(vmdm.axis_angle_to_matrix(poses))  # (F, 24, 3, 3)
+    R = axes.rotations_to_blender(geo.axis_angle_to_matrix(poses))  # (F, 24, 3, 3)
     Q = np.swapaxes(B, -1, -2)[None] @ R @ B[None]
-    quats = vmdm.quaternion_continuity(vmdm.matrix_to_quaternion(Q), time_dim=0)  # no sign flips between keys
+    quats = geo.quaternion_continuity(geo.matrix_to_quaternion(Q), time_dim=0)  # no sign flips between keys
     root_head = np.array(bones[0].head_local)
     loc = (axes.points_to_blender(trans) - root_head) @ B[0]  # B^T v for row vectors
     return quats, loc
@@ -145,7 +145,7 @@ def bake(motion, obj, name=None, frame_start=1, scene=None, seed=None):
     every F-curve (the pelvis location repeating with offset when the loop travels), so it plays
     on for ever; the scene's range is its F frames, the action's manual frame range the F + 1
     keys (what an engine expects of a looping clip: the last key is the first one again)."""
-    from vmdm import axes
+    axes = runtime.geometry().axes
 
     names = smpl_bones(obj)
     scene = scene or bpy.context.scene
@@ -229,18 +229,18 @@ def _channel(curves, pb, prop, size, frames):
 
 def _rotation_matrices(curves, pb, frames):
     """(F, 3, 3) rotations of the pose bone (relative to its rest) over ``frames``, in any rotation mode."""
-    vmdm = runtime.get_vmdm()
+    geo = runtime.geometry()
     mode = pb.rotation_mode
     if mode == "QUATERNION":
         q = _channel(curves, pb, "rotation_quaternion", 4, frames)
         norm = np.linalg.norm(q, axis=1, keepdims=True)
         q = np.where(norm > 1e-12, q / np.maximum(norm, 1e-12), [1.0, 0.0, 0.0, 0.0])
-        return vmdm.quaternion_to_matrix(q)
+        return geo.quaternion_to_matrix(q)
     if mode == "AXIS_ANGLE":
         aa = _channel(curves, pb, "rotation_axis_angle", 4, frames)
         axis = aa[:, 1:]
         norm = np.linalg.norm(axis, axis=1, keepdims=True)
-        return vmdm.axis_angle_to_matrix(np.where(norm > 1e-12, axis / np.maximum(norm, 1e-12), 0.0) * aa[:, :1])
+        return geo.axis_angle_to_matrix(np.where(norm > 1e-12, axis / np.maximum(norm, 1e-12), 0.0) * aa[:, :1])
     from mathutils import Euler
 
     e = _channel(curves, pb, "rotation_euler", 3, frames)
@@ -252,8 +252,8 @@ def read_motion(obj, frames):
     motion that the action ``obj`` plays shows at ``frames`` (Blender frame numbers).  Channels
     without F-curves hold the bone's current value; bone locations other than the root's, bone
     scales, constraints and NLA strips are not part of an SMPL motion and are ignored."""
-    vmdm = runtime.get_vmdm()
-    from vmdm import axes
+    geo = runtime.geometry()
+    axes = geo.axes
 
     names = smpl_bones(obj)
     frames = [float(f) for f in frames]
@@ -264,7 +264,7 @@ def read_motion(obj, frames):
     R_blender = B[None] @ Q @ np.swapaxes(B, -1, -2)[None]
     C = axes.YUP_TO_BLENDER
     R = C.T @ R_blender @ C
-    poses = vmdm.matrix_to_axis_angle(np.ascontiguousarray(R))
+    poses = geo.matrix_to_axis_angle(np.ascontiguousarray(R))
     loc = _channel(curves, obj.pose.bones[names[0]], "location", 3, frames)
     trans = axes.points_from_blender(loc @ B[0].T + np.array(bones[0].head_local))
     return np.asarray(poses, dtype=np.float64), trans

@@ -148,9 +148,8 @@ class SampleJob:
     current = None  # the running job, for the panel (progress, Cancel button)
 
     def __init__(self, request=None, work=None, unit=None, what="sampling"):
-        vmdm = runtime.get_vmdm()
         self.request, self.work, self.what = request, work, what
-        self.token = vmdm.CancelToken()
+        self.token = runtime.cancel_token()  # vmdm's, or engine.py's (which stops the child process)
         steps = request.get("steps", 50) if request and request.get("sampler", "ddim") == "ddim" else 1000
         self.unit = unit or ("steps" if work is None else "windows")
         self.done, self.total = 0, max(1, steps if self.unit == "steps" else 1)
@@ -164,13 +163,13 @@ class SampleJob:
         """The sampling itself: the thread's body, or run in place (``blender -b``, EXEC_DEFAULT)."""
         from . import api
 
-        vmdm = runtime.get_vmdm()
+        cancelled = runtime.cancelled_errors()
         try:
             if self.work is not None:
                 self.motions = self.work(progress=self._progress, cancel=self.token)
             else:
                 self.motions = api.generate(progress=self._progress, cancel=self.token, **self.request)
-        except vmdm.SamplingCancelled:
+        except cancelled:
             self.cancelled = True
         except Exception as e:  # handed to the main thread, which reports it
             self.error = e
@@ -534,7 +533,7 @@ class VMDM_OT_reload_model(bpy.types.Operator):
         try:
             # every weight, not just the meta data the panel reads: a checkpoint corrupt past its
             # header fails its checksum here rather than at the next Generate
-            runtime.load_model(path)
+            runtime.verify_model(path)  # in Blender, or by the engine's process (vmdm info)
         except Exception as e:
             return report_error(self, e, "Reload model")
         self.report({"INFO"}, f"Loaded '{path}'")

@@ -172,9 +172,28 @@ class VMDM_AddonPreferences(bpy.types.AddonPreferences):
         name="vmdm python path", subtype="DIR_PATH", default=runtime.DEFAULT_VMDM_PATH, update=_prefs_changed,
         description="Folder that contains the vmdm package (the build's python folder, <repo>/build/python)")
 
+    engine: EnumProperty(
+        name="Engine", default="AUTO", update=_prefs_changed,
+        items=[("AUTO", "Auto", "In Blender when the vmdm module imports here, else a separate process"),
+               ("IN_BLENDER", "In Blender", "vmdm imported into Blender's Python; sampling in a thread"),
+               ("PROCESS", "Separate Process", "vmdm sample run as a child process (any Blender Python; an engine "
+                                               "crash cannot take Blender down)")],
+        description="Where motions are sampled (engine.py)")
+    vmdm_cli: StringProperty(
+        name="vmdm executable", subtype="FILE_PATH", default="", update=_prefs_changed,
+        description="The vmdm command for the separate-process engine (empty: $VMDM_CLI, <repo>/build/bin/vmdm, PATH)")
+    keep_engine_loaded: BoolProperty(
+        name="Keep Engine Loaded", default=False,
+        description="Separate process: start a private 'vmdm serve' at the first generation, so later ones skip "
+                    "the engine's start-up (it stops with Blender, or after 30 idle minutes)")
+
     def draw(self, context):
         layout = self.layout
         layout.prop(self, "vmdm_python_path")
+        layout.prop(self, "engine")
+        col = layout.column()
+        col.prop(self, "vmdm_cli")
+        col.prop(self, "keep_engine_loaded")
         ok, msg = runtime.vmdm_status()
         layout.label(text=msg if ok else "vmdm not found (see the vMDM panel)", icon="CHECKMARK" if ok else "ERROR")
         if not os.path.isdir(bpy.path.abspath(self.vmdm_python_path)):

@@ -23,11 +23,9 @@ def smpl_skeleton():
     """(names, parents, rest joints in Blender axes (24, 3))."""
     global _skeleton
     if _skeleton is None:
-        vmdm = runtime.get_vmdm()
-        from vmdm import axes
-
-        s = vmdm.skeleton("smpl24")
-        _skeleton = (list(s.names), list(s.parents), axes.points_to_blender(s.rest_joints))
+        geo = runtime.geometry()  # vmdm, or npgeom (numpy, smpl24.json) with the engine out of process
+        s = geo.skeleton("smpl24")
+        _skeleton = (list(s.names), list(s.parents), geo.axes.points_to_blender(s.rest_joints))
     return _skeleton
 
 

@@ -12,6 +12,12 @@ Where ``vmdm`` comes from, in order:
 4. whatever is already importable (``PYTHONPATH``).
 The folder is put at the front of ``sys.path``.  A compiled module cannot be reloaded: after
 pointing the preference elsewhere, restart Blender.
+
+Where the engine runs (:func:`engine_mode`): "IN_BLENDER" (``vmdm`` imported into Blender's Python,
+sampling in a thread) or "PROCESS" (engine.py: ``vmdm sample`` as a child process, nothing of
+``vmdm`` imported).  The preference "Engine" (Auto / In Blender / Separate Process) chooses, else
+``$VMDM_ENGINE`` (auto, blender, process); Auto is In Blender when ``vmdm`` imports, else a
+separate process.  :func:`geometry` gives the conversions for either (vmdm's, or npgeom.py's).
 """
 import os
 import sys
@@ -72,9 +78,83 @@ def forget_import_failure():
     _import_failure.clear()
 
 
+ENGINE_ENV = {"auto": "AUTO", "blender": "IN_BLENDER", "in_blender": "IN_BLENDER", "process": "PROCESS"}
+
+
+def preferred_engine():
+    """"AUTO", "IN_BLENDER" or "PROCESS": the preference when not Auto, else $VMDM_ENGINE, else Auto."""
+    try:
+        import bpy
+
+        addon = bpy.context.preferences.addons.get(ADDON_PACKAGE)
+        choice = getattr(addon.preferences, "engine", "AUTO") if addon is not None and addon.preferences else "AUTO"
+        if choice != "AUTO":
+            return choice
+    except (ImportError, AttributeError):
+        pass
+    value = os.environ.get("VMDM_ENGINE", "auto").strip().lower() or "auto"
+    if value not in ENGINE_ENV:
+        raise VmdmUnavailable(f"VMDM_ENGINE='{value}': expected auto, blender or process")
+    return ENGINE_ENV[value]
+
+
+def engine_mode():
+    """"IN_BLENDER" or "PROCESS" (see the module docstring)."""
+    choice = preferred_engine()
+    if choice != "AUTO":
+        return choice
+    if "vmdm" in sys.modules:
+        return "IN_BLENDER"
+    try:
+        get_vmdm()
+    except VmdmUnavailable:
+        return "PROCESS"
+    return "IN_BLENDER"
+
+
+def out_of_process():
+    return engine_mode() == "PROCESS"
+
+
+def geometry():
+    """The conversions, skeleton, axes and Motion class the add-on uses in Blender: ``vmdm``
+    itself in Blender's Python, npgeom.py (numpy only) when the engine runs out of process."""
+    if out_of_process():
+        from . import npgeom
+
+        return npgeom
+    vmdm = get_vmdm()
+    import vmdm.axes  # noqa: F401  (vmdm.axes as an attribute)
+
+    return vmdm
+
+
+def cancel_token():
+    """A cancel token for the engine in use."""
+    if out_of_process():
+        from . import engine
+
+        return engine.CancelToken()
+    return get_vmdm().CancelToken()
+
+
+def cancelled_errors():
+    """The exceptions a cancelled sampling raises (either engine's)."""
+    from . import engine
+
+    vmdm = sys.modules.get("vmdm")
+    return (engine.SamplingCancelled,) + ((vmdm.SamplingCancelled,) if vmdm is not None else ())
+
+
 def vmdm_status():
     """(ok, message) for the panel."""
     try:
+        if out_of_process():
+            from . import engine
+
+            cli = engine.find_cli()
+            why = "" if preferred_engine() == "PROCESS" else f" ({_import_failure.get(os.path.normpath(preferred_vmdm_path()), 'vmdm does not import here')})"
+            return True, f"vMDM engine: separate process, {cli}{why}"
         vmdm = get_vmdm()
     except VmdmUnavailable as e:
         return False, str(e)
@@ -89,6 +169,10 @@ def resolve_precision(precision="auto"):
     elsewhere, where bf16 would be refused; "fp32" and "bf16" are kept as asked."""
     if precision != "auto":
         return precision
+    if out_of_process():
+        from . import engine
+
+        return engine.resolve_precision(precision)
     return "bf16" if get_vmdm().has_fast_bf16() else "fp32"
 
 
@@ -108,9 +192,15 @@ def model_meta(path):
                               f"or set the model path; the bundled default is {DEFAULT_MODEL_PATH}.")
     key = _file_key(path)
     if key not in _meta_cache:
-        vmdm = get_vmdm()
         try:
-            _meta_cache[key] = vmdm._core.read_model_meta(path)
+            if out_of_process():
+                from . import engine
+
+                _meta_cache[key] = engine.read_model_meta(path)
+            else:
+                _meta_cache[key] = get_vmdm()._core.read_model_meta(path)
+        except VmdmUnavailable:
+            raise
         except Exception as e:  # CheckpointError and friends: not a model file
             raise VmdmUnavailable(f"'{path}' is not a vMDM model: {e}") from None
     return _meta_cache[key]
@@ -129,6 +219,17 @@ def load_model(path):
             _model_cache.clear()
             _model_cache[key] = get_vmdm().load_model(path)
         return _model_cache[key]
+
+
+def verify_model(path):
+    """The whole model file read and checked (every weight's checksum), by the engine in use."""
+    model_meta(path)
+    if out_of_process():
+        from . import engine
+
+        engine.verify_model(path)
+    else:
+        load_model(path)
 
 
 def clear_caches():

@@ -5,6 +5,9 @@ measured as Blender evaluates the rig; their user errors; cancel (nothing change
 step restores the previous action).  Headless Blender runs the operators in place (no modal loop),
 so cancel is exercised by cancelling the job's token from its progress report, as Esc does.
 
+Runs with either engine: in Blender's Python, or as a separate process with VMDM_ENGINE=process
+(test_addon.py runs both).
+
 Usage: blender -b --python addon_control.py -- MODEL OUT.json
 """
 import json
@@ -19,7 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tests/blender:
 import vmdm_blender  # noqa: E402
 from _support import (call, cancelling, draw_panels, expect_error, fcurves, results, select, undo_step,  # noqa: E402
                       write_results)
-from vmdm_blender import api, bake, operators, rig as rigmod  # noqa: E402
+from vmdm_blender import api, bake, operators, rig as rigmod, runtime  # noqa: E402
 
 model, out_path = sys.argv[sys.argv.index("--") + 1:][:2]
 bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -89,6 +92,12 @@ results["undo_in_bl_options"] = dict(ok=all("UNDO" in getattr(operators, c).bl_o
     "VMDM_OT_inbetween_keys", "VMDM_OT_follow_path", "VMDM_OT_regenerate_upper_body")))
 
 # --- the panel: length in seconds and a label schedule (seconds) --------------------------------
+# With the engine out of process (VMDM_ENGINE=process) the schedule's order and range are checked
+# by `vmdm sample --schedule`, which speaks in frames: PROCESS_FRAGMENTS are its words.
+OUT_OF_PROCESS = runtime.out_of_process()
+results["engine_mode"] = dict(ok=True, message=runtime.engine_mode())
+PROCESS_FRAGMENTS = {"schedule_not_at_0": "must start at frame 0", "schedule_past_end": "past the motion's end (90 frames)",
+                     "schedule_same_frame": "frames must increase (frame 0 follows frame 0)"}
 s.label_0 = "walk"
 s.length = 3.0
 for key, schedule, fragment in [
@@ -102,7 +111,7 @@ for key, schedule, fragment in [
         # read by the core's parser (vmdm.parse_label_schedule), as `vmdm sample --schedule`
         ("schedule_same_frame", "0:content=walk,0.01:content=run", "times must increase, at least one frame apart")]:
     s.schedule = schedule
-    expect_error(key, "generate_motion", fragment)
+    expect_error(key, "generate_motion", PROCESS_FRAGMENTS.get(key, fragment) if OUT_OF_PROCESS else fragment)
 results["schedule_errors_made_nothing"] = dict(ok=not bpy.data.actions and not bpy.data.objects)
 
 s.schedule = "0:content=walk,1.6:content=run"
