@@ -3,7 +3,8 @@ Preferences > Add-ons does it (addon_utils, from a scripts folder where it is sy
 nothing about vmdm on PYTHONPATH.
 
 Usage: blender -b --python addon_find_vmdm.py -- OUT.json [VMDM_PYTHON_PATH_PREFERENCE]
-With a preference given (a wrong folder), vmdm must not import and the operators must say so.
+With a preference given (a wrong folder), vmdm must not import: with VMDM_ENGINE=blender the
+operators must say so; with Auto (the default) the engine runs as a separate process (engine.py).
 """
 import json
 import sys
@@ -22,8 +23,8 @@ result["default_pref"] = prefs.vmdm_python_path
 if pref is not None:
     prefs.vmdm_python_path = pref
 ok, msg = runtime.vmdm_status()
-result.update(vmdm_ok=ok, message=msg)
-if ok:
+result.update(vmdm_ok=ok, message=msg, engine_mode=runtime.engine_mode() if ok else None)
+if ok and result["engine_mode"] == "IN_BLENDER":
     import vmdm
 
     result["vmdm_file"] = vmdm._core.__file__
@@ -32,6 +33,7 @@ try:
     result["create_rig"] = "FINISHED"
 except RuntimeError as e:
     result["create_rig"] = str(e)
+result["vmdm_imported"] = "vmdm" in sys.modules
 result["bl_info_blender"] = list(mod.bl_info["blender"]) if mod else None
 json.dump(result, open(out_path, "w"), indent=1)
 print(result)

@@ -122,12 +122,13 @@ def blender():
     return Blender("blender", exe, False)
 
 
-def run_blender(blender, script, *args, timeout=600):
-    """Runs a check script in ``blender`` (a Blender) with the build's package and the add-on importable."""
+def run_blender(blender, script, *args, timeout=600, env=None):
+    """Runs a check script in ``blender`` (a Blender) with the build's package and the add-on importable
+    (``env``: variables to set, e.g. VMDM_ENGINE=process for the separate-process engine)."""
     import subprocess
 
     proc = subprocess.run(blender.command(script, *args), capture_output=True, text=True, timeout=timeout,
-                          env=blender.env())
+                          env=dict(blender.env(), **(env or {})))
     if proc.returncode != 0:
         raise AssertionError(f"{blender.name} failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
     return proc

@@ -16,6 +16,7 @@ from conftest import BUILD_PY, ROOT, run_blender
 
 BLENDER_TESTS = ROOT / "tests" / "blender"
 CLIP = "dataset-1_walk-left_happy_001.bvh"  # 149 frames at 30 fps, sideways steps and arm swings
+ENGINES = ["blender", "process"]  # VMDM_ENGINE: in Blender's Python, or `vmdm sample` as a child process (engine.py)
 
 
 @pytest.fixture(scope="session")
@@ -108,9 +109,11 @@ def test_retarget_onto_the_rigs_people_have(any_blender, clip, tmp_path):
     assert "no bone-map preset fits" in results["junk_error"] and "automatic map found only 0 of 24" in results["junk_error"]
 
 
-def test_operators_succeed_and_report_errors(any_blender, tiny_model, clip, tmp_path):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_operators_succeed_and_report_errors(any_blender, tiny_model, clip, tmp_path, engine):
     out = tmp_path / "ops.json"
-    run_blender(any_blender, BLENDER_TESTS / "addon_operators.py", tiny_model, clip, tmp_path, out)
+    run_blender(any_blender, BLENDER_TESTS / "addon_operators.py", tiny_model, clip, tmp_path, out,
+                env={"VMDM_ENGINE": engine})
     results = json.loads(out.read_text())
     failed = {k: r for k, r in results.items() if not r["ok"]}
     assert not failed, json.dumps(failed, indent=1)
@@ -119,11 +122,13 @@ def test_operators_succeed_and_report_errors(any_blender, tiny_model, clip, tmp_
     assert len(results) >= 20
 
 
-@pytest.mark.parametrize("vmdm_path", [None, "/nonexistent/vmdm/python"])
-def test_addon_installs_and_finds_vmdm(any_blender, tmp_path, vmdm_path):
+@pytest.mark.parametrize("vmdm_path,engine", [(None, "auto"), ("/nonexistent/vmdm/python", "blender"),
+                                              ("/nonexistent/vmdm/python", "auto")])
+def test_addon_installs_and_finds_vmdm(any_blender, tmp_path, vmdm_path, engine):
     """Enabled as Preferences does it, from a user scripts folder where the add-on is a symlink,
     with vmdm NOT on PYTHONPATH: the default preference (<repo>/build/python) finds it; a wrong
-    preference gives the panel's message and the operators report it."""
+    preference with the engine In Blender gives the panel's message and the operators report it;
+    with Auto the add-on falls back to the separate-process engine and works without vmdm."""
     addons = tmp_path / "scripts" / "addons"
     addons.mkdir(parents=True)
     (addons / "vmdm_blender").symlink_to(ROOT / "addon" / "vmdm_blender")
@@ -131,6 +136,7 @@ def test_addon_installs_and_finds_vmdm(any_blender, tmp_path, vmdm_path):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VMDM_PYTHON_PATH")}
     env = any_blender.env(env, pythonpath=[])
     env["BLENDER_USER_SCRIPTS"] = str(tmp_path / "scripts")
+    env["VMDM_ENGINE"] = engine
     if BUILD_PY.resolve() != (ROOT / "build" / "python").resolve():
         env["VMDM_PYTHON_PATH"] = str(BUILD_PY)  # VMDM_BUILD elsewhere: the default would not be it
     cmd = any_blender.command(BLENDER_TESTS / "addon_find_vmdm.py", out, *([vmdm_path] if vmdm_path else []))
@@ -140,12 +146,117 @@ def test_addon_installs_and_finds_vmdm(any_blender, tmp_path, vmdm_path):
     assert r["enabled"] and r["bl_info_blender"] == [3, 4, 0]
     if vmdm_path is None:
         assert r["vmdm_ok"], r["message"]
+        assert r["engine_mode"] == "IN_BLENDER"
         assert r["vmdm_file"].startswith(str(BUILD_PY.resolve())) or r["vmdm_file"].startswith(str(BUILD_PY))
         assert r["create_rig"] == "FINISHED"
+    elif engine == "auto":  # _core cannot be imported: the engine runs as a separate process
+        assert r["vmdm_ok"] and r["engine_mode"] == "PROCESS", r["message"]
+        assert "separate process" in r["message"] and vmdm_path in r["message"]
+        assert r["create_rig"] == "FINISHED" and not r["vmdm_imported"]
     else:
         assert not r["vmdm_ok"]
         assert vmdm_path in r["message"] and "vmdm python path" in r["message"]
         assert r["create_rig"].startswith("Error:") and "Traceback" not in r["create_rig"]
+
+
+def test_engine_separate_process(any_blender, tmp_path):
+    """Issue 25, "an engine outside Blender's Python": the add-on where vmdm._core cannot be imported
+    (its module path an empty folder, build/python off PYTHONPATH), so Auto runs `vmdm sample` as a
+    child process.  Every sampling operator (Generate, a long scheduled Generate, In-between,
+    Follow Path, Regenerate Upper Body), cancel (the child stopped, nothing changed), a child killed
+    mid-run and a corrupt model (error reports, the scene unchanged), Reload Model, Loop refused,
+    the resident server; vmdm never imported.  The motions baked equal the same seeds sampled with
+    the Python API (FK positions within 0.1 mm: the npz's float32 and the F-curves' float32)."""
+    import numpy as np
+
+    vmdm = pytest.importorskip("vmdm")
+    model = ROOT / "models" / "default.pt"
+    if not model.is_file():
+        pytest.skip(f"SKIPPED: {model} not found")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    out = tmp_path / "process.json"
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VMDM_ENGINE", "VMDM_ENGINE_SERVE")}
+    env = any_blender.env(env, pythonpath=[ROOT / "addon"])
+    env["VMDM_PYTHON_PATH"] = str(empty)
+    t = time.perf_counter()
+    proc = subprocess.run(any_blender.command(BLENDER_TESTS / "addon_separate_process.py", model, tmp_path, out),
+                          capture_output=True, text=True, timeout=600, env=env)
+    seconds = time.perf_counter() - t
+    assert out.exists(), proc.stdout[-4000:] + proc.stderr[-4000:]
+    r = json.loads(out.read_text())
+    failed = {k: v for k, v in r.items() if not v["ok"]}
+    assert not failed, json.dumps(failed, indent=1)
+    assert len(r) >= 21
+    served = r["resident_server"]["seconds"]
+    print(f"separate-process engine in {any_blender.name}: {len(r)} checks in {seconds:.1f} s; resident server: "
+          f"first generate {served[0]:.2f} s (start + warm-up), next {served[1]:.2f} s; {r['child_killed_is_an_error']['message']}")
+
+    motions = json.loads((tmp_path / "motions.json").read_text())
+    m = vmdm.load_model(model)
+    same = dict(steps=10, seed=3)
+    expect = {"walk_seed3": m.sample(num=2, labels={"content": "walk"}, **same)[0],
+              "walk_seed3_v1": m.sample(num=2, labels={"content": "walk"}, **same)[1],
+              "long": m.generate_long(90, schedule=[(0, {"content": "walk"}), (48, {"content": "run"})],
+                                      labels={"content": "walk"}, **same)[0]}
+    expect["served"] = expect["walk_seed3"]
+    for key, motion in expect.items():
+        got = vmdm.fk(np.array(motions[key]["poses"]), np.array(motions[key]["trans"]))
+        err = float(np.abs(got - motion.positions).max())
+        print(f"  {key}: baked out of process vs Model.sample in Python, max joint difference {err * 1000:.4f} mm")
+        assert err < 1e-4, key
+
+
+def test_numpy_geometry_matches_the_core():
+    """npgeom.py (the separate-process mode's numpy conversions, skeleton and meta reader) against
+    vmdm's C++ ones: rotations at random, zero and near-pi angles, the SMPL-24 skeleton, a
+    checkpoint's meta data."""
+    import importlib.util
+    import sys
+    import types
+
+    import numpy as np
+
+    vmdm = pytest.importorskip("vmdm")
+    pkg = types.ModuleType("vmdm_blender_np")  # the two modules without the add-on's bpy-importing package
+    pkg.__path__ = [str(ROOT / "addon" / "vmdm_blender")]
+    sys.modules["vmdm_blender_np"] = pkg
+    try:
+        loaded = {}
+        for name in ("runtime", "npgeom", "engine"):
+            spec = importlib.util.spec_from_file_location(f"vmdm_blender_np.{name}",
+                                                          ROOT / "addon" / "vmdm_blender" / f"{name}.py")
+            loaded[name] = importlib.util.module_from_spec(spec)
+            sys.modules[spec.name] = loaded[name]
+            spec.loader.exec_module(loaded[name])
+        g, engine = loaded["npgeom"], loaded["engine"]
+        rng = np.random.default_rng(0)
+        aa = rng.normal(size=(400, 24, 3))
+        aa[0, :3] = 0.0
+        aa[1, 0], aa[1, 1], aa[1, 2] = [np.pi, 0, 0], [0, 1e-9, 0], [0, 0, np.pi - 1e-7]
+        R = vmdm.axis_angle_to_matrix(aa)
+        assert np.abs(g.axis_angle_to_matrix(aa) - R).max() < 1e-12
+        q = vmdm.matrix_to_quaternion(R)
+        assert np.abs(g.matrix_to_quaternion(R) - q).max() < 1e-12
+        assert np.abs(g.quaternion_to_matrix(q) - vmdm.quaternion_to_matrix(q)).max() < 1e-12
+        assert np.abs(g.axis_angle_to_matrix(g.matrix_to_axis_angle(R)) - R).max() < 1e-12
+        assert np.abs(g.matrix_to_axis_angle(R[2:]) - vmdm.matrix_to_axis_angle(R[2:])).max() < 1e-9
+        flipped = q * np.where(rng.random((400, 24, 1)) < 0.5, -1.0, 1.0)
+        assert np.array_equal(g.quaternion_continuity(flipped, 0), vmdm.quaternion_continuity(flipped, time_dim=0))
+        s, c = g.skeleton("smpl24"), vmdm.skeleton("smpl24")
+        assert s.names == list(c.names) and s.parents == list(c.parents)
+        assert np.array_equal(s.rest_joints, np.asarray(c.rest_joints))
+        assert g.axes.YUP_TO_BLENDER is not None and np.array_equal(g.axes.points_to_blender([[1, 2, 3]]), [[1, -3, 2]])
+        model = ROOT / "models" / "default.pt"
+        if model.is_file():
+            ours, core = engine.read_model_meta(str(model)), vmdm._core.read_model_meta(str(model))
+            assert {k: v for k, v in ours.items() if k != "net"} == {k: v for k, v in core.items() if k != "net"}
+            assert json.loads(ours["net"]) == json.loads(core["net"])
+        with pytest.raises(ValueError, match="not a readable vMDM checkpoint"):
+            engine.read_model_meta(__file__)
+    finally:
+        for name in [n for n in sys.modules if n.startswith("vmdm_blender_np")]:
+            del sys.modules[name]
 
 
 def _need_window(blender):
@@ -154,7 +265,8 @@ def _need_window(blender):
                     "so the modal path (timers between events, Esc) runs in Debian's Blender only")
 
 
-def test_generate_modal_in_ui(any_blender, tiny_model, tmp_path):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_generate_modal_in_ui(any_blender, tiny_model, tmp_path, engine):
     """The Generate button's path in Blender with a window: the modal operator samples in a thread
     while the UI runs (timer ticks on the main thread), shows progress, bakes at the end, and Esc
     cancels without baking.  Needs a display: runs under xvfb-run (Debian package xvfb)."""
@@ -165,7 +277,7 @@ def test_generate_modal_in_ui(any_blender, tiny_model, tmp_path):
     if xvfb is None:
         pytest.skip("SKIPPED: xvfb-run not installed (apt-get install xvfb) - the modal UI path is not tested")
     out = tmp_path / "modal.json"
-    env = dict(os.environ, TEMP=str(tmp_path), TMPDIR=str(tmp_path))
+    env = dict(os.environ, TEMP=str(tmp_path), TMPDIR=str(tmp_path), VMDM_ENGINE=engine)
     env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])
     cmd = [xvfb, "-a", any_blender.exe, "--factory-startup", "-noaudio", "--enable-event-simulate",
            "--python", str(BLENDER_TESTS / "addon_modal_ui.py"), "--", str(tiny_model), str(out)]
@@ -249,7 +361,8 @@ def test_blend_samples_open_and_are_small(any_blender, tmp_path):
         assert path.name in readme
 
 
-def test_control_operators(any_blender, tmp_path):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_control_operators(any_blender, tmp_path, engine):
     """Issue 12 in Blender, with the bundled model (DDIM 10 steps): the panel's length and label
     schedule; In-between Keyed Poses on three poses keyed on a rig (keys kept within 2 cm, every
     frame between filled); Follow Path along a Bezier curve (the pelvis within 10 cm of it on
@@ -260,11 +373,13 @@ def test_control_operators(any_blender, tmp_path):
         pytest.skip(f"SKIPPED: {model} not found")
     out = tmp_path / "control.json"
     t = time.perf_counter()
-    run_blender(any_blender, BLENDER_TESTS / "addon_control.py", model, out, timeout=300)
+    run_blender(any_blender, BLENDER_TESTS / "addon_control.py", model, out, timeout=300, env={"VMDM_ENGINE": engine})
     seconds = time.perf_counter() - t
     r = json.loads(out.read_text())
     failed = {k: v for k, v in r.items() if not v["ok"]}
     assert not failed, json.dumps(failed, indent=1)
+    assert r["engine_mode"]["message"] == {"blender": "IN_BLENDER", "process": "PROCESS"}[engine]
+    print(f"engine: {r['engine_mode']['message']}")
     ib, fp, ub = r["inbetween"], r["follow_path"], r["regenerate_upper_body"]
     print(f"control in Blender ({seconds:.1f} s with start-up): in-between of 3 keys over 81 frames: joint error at "
           f"the keys mean {[round(e * 1000, 4) for e in ib['key_error_mean_m']]} mm, max {ib['key_error_max_m'] * 1000:.4f} "
@@ -281,7 +396,8 @@ def test_control_operators(any_blender, tmp_path):
     assert len(r) >= 30
 
 
-def test_control_modal_in_ui(any_blender, tmp_path):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_control_modal_in_ui(any_blender, tmp_path, engine):
     """In-between Keyed Poses from its button (INVOKE_DEFAULT, Blender with a window under Xvfb):
     modal with progress while the UI runs, baked at the end; Esc cancels and the scene is unchanged."""
     import shutil
@@ -294,7 +410,7 @@ def test_control_modal_in_ui(any_blender, tmp_path):
     if not model.is_file():
         pytest.skip(f"SKIPPED: {model} not found")
     out = tmp_path / "control_modal.json"
-    env = dict(os.environ, TEMP=str(tmp_path), TMPDIR=str(tmp_path))
+    env = dict(os.environ, TEMP=str(tmp_path), TMPDIR=str(tmp_path), VMDM_ENGINE=engine)
     env["PYTHONPATH"] = os.pathsep.join([str(BUILD_PY), str(ROOT / "addon"), env.get("PYTHONPATH", "")])
     cmd = [xvfb, "-a", any_blender.exe, "--factory-startup", "-noaudio", "--enable-event-simulate",
            "--python", str(BLENDER_TESTS / "addon_control_modal.py"), "--", str(model), str(out)]
