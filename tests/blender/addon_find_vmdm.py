@@ -22,6 +22,9 @@ prefs = bpy.context.preferences.addons["vmdm_blender"].preferences
 result["default_pref"] = prefs.vmdm_python_path
 if pref is not None:
     prefs.vmdm_python_path = pref
+else:  # bpy keeps a user folder per test session, whose saved preferences an earlier run may have set
+    prefs.property_unset("vmdm_python_path")
+    result["default_pref"] = prefs.vmdm_python_path
 ok, msg = runtime.vmdm_status()
 result.update(vmdm_ok=ok, message=msg, engine_mode=runtime.engine_mode() if ok else None)
 if ok and result["engine_mode"] == "IN_BLENDER":

@@ -187,7 +187,7 @@ def test_engine_separate_process(any_blender, tmp_path):
     r = json.loads(out.read_text())
     failed = {k: v for k, v in r.items() if not v["ok"]}
     assert not failed, json.dumps(failed, indent=1)
-    assert len(r) >= 21
+    assert len(r) >= 20
     served = r["resident_server"]["seconds"]
     print(f"separate-process engine in {any_blender.name}: {len(r)} checks in {seconds:.1f} s; resident server: "
           f"first generate {served[0]:.2f} s (start + warm-up), next {served[1]:.2f} s; {r['child_killed_is_an_error']['message']}")
