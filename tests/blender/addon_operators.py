@@ -143,14 +143,17 @@ import numpy as np  # noqa: E402
 import vmdm  # noqa: E402  (the add-on put it on sys.path)
 from vmdm_blender import runtime  # noqa: E402
 
-native, has_fast_bf16 = vmdm.has_fast_bf16(), vmdm.has_fast_bf16
+from vmdm_blender import engine  # noqa: E402  (the separate-process engine reads the CPU's flags itself)
+
+native, has_fast_bf16, engine_has_fast_bf16 = vmdm.has_fast_bf16(), vmdm.has_fast_bf16, engine.has_fast_bf16
 resolved = {}
 try:
     for fake in (True, False):
-        vmdm.has_fast_bf16 = lambda fake=fake: fake
+        vmdm.has_fast_bf16 = engine.has_fast_bf16 = lambda fake=fake: fake
         resolved[str(fake)] = [runtime.resolve_precision(p) for p in ("auto", "fp32", "bf16")]
 finally:
-    vmdm.has_fast_bf16 = has_fast_bf16
+    vmdm.has_fast_bf16, engine.has_fast_bf16 = has_fast_bf16, engine_has_fast_bf16
+results["engine_has_fast_bf16_agrees"] = dict(ok=engine.has_fast_bf16() == native, native=native)
 auto = api.generate(model, num=1, seed=3, steps=3)[0]
 explicit = api.generate(model, num=1, seed=3, steps=3, precision="bf16" if native else "fp32")[0]
 results["precision_auto"] = dict(
