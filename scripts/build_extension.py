@@ -11,6 +11,8 @@ Blender; scripts/setup_bpy.sh 5.0 installs it) and checked by its validator, fro
     vmdm_blender/                       the add-on (addon/vmdm_blender), manifest + platforms
     vmdm_blender/bundle/python/vmdm/    the vmdm package with _core (runtime.py looks here first)
     vmdm_blender/bundle/lib/            libvmdm_core, LibTorch and what it needs, RPATH $ORIGIN
+    vmdm_blender/bundle/bin/            the vmdm CLI (launcher + vmdm-core), RPATH $ORIGIN/../lib: the
+                                        add-on's separate-process engine where _core cannot load
     vmdm_blender/bundle/models/default.pt
 
 The library closure is walked with ``readelf`` and resolved as ``ldd`` resolves it here. A
@@ -77,10 +79,11 @@ def version_needs(path):
     return set(re.findall(r"File: (\S+)", run(["readelf", "-V", "-W", path])))
 
 
-def bundle_libraries(core_so, py_dir, lib_dir):
-    """Copies `core_so` into py_dir and its closure into lib_dir; returns {soname: (source, pruned)}."""
+def bundle_libraries(roots, lib_dir):
+    """Copies each of `roots` ((source, destination, rpath)) and their closure into lib_dir;
+    returns {name: (source, pruned, destination)}."""
     libs = {}
-    queue = [(core_so, os.path.join(py_dir, os.path.basename(core_so)), "$ORIGIN/../../lib")]
+    queue = list(roots)
     while queue:
         src, dst, rpath = queue.pop(0)
         shutil.copyfile(src, dst)  # the real file (symlinks followed), named by its soname
@@ -88,7 +91,7 @@ def bundle_libraries(core_so, py_dir, lib_dir):
         drop = unused(src) - BASE - version_needs(src)
         where = resolved(src)
         keep = [n for n in needed(src) if n not in drop]
-        libs[os.path.basename(dst)] = (os.path.realpath(src), sorted(drop))
+        libs[os.path.basename(dst)] = (os.path.realpath(src), sorted(drop), dst)
         for name in sorted(drop):
             run(["patchelf", "--remove-needed", name, dst])
         run(["patchelf", "--remove-rpath", dst])
@@ -106,7 +109,8 @@ def check_closure(bundle_dir):
     """ldd in an empty environment: every dependency of every bundled object inside the bundle or BASE."""
     bundle_dir = os.path.realpath(bundle_dir)
     objects = sorted(glob.glob(os.path.join(bundle_dir, "lib", "*.so*")) +
-                     glob.glob(os.path.join(bundle_dir, "python", "vmdm", "*.so")))
+                     glob.glob(os.path.join(bundle_dir, "python", "vmdm", "*.so")) +
+                     glob.glob(os.path.join(bundle_dir, "bin", "*")))
     bad = []
     for obj in objects:
         out = subprocess.run(["/usr/bin/ldd", obj], capture_output=True, text=True, env={"PATH": "/usr/bin:/bin"}).stdout
@@ -199,7 +203,17 @@ def main():
     for name in sorted(os.listdir(src_py)):
         if name.endswith(".py"):
             shutil.copyfile(os.path.join(src_py, name), os.path.join(py_dir, name))
-    libs = bundle_libraries(cores[0], py_dir, lib_dir)
+    # The CLI too (bundle/bin: the launcher and vmdm-core beside it, as in build/bin): the add-on's
+    # separate-process engine runs it where the bundled _core cannot load (another Python).
+    bin_dir = os.path.join(bundle, "bin")
+    os.makedirs(bin_dir)
+    roots = [(cores[0], os.path.join(py_dir, os.path.basename(cores[0])), "$ORIGIN/../../lib")]
+    for exe in ("vmdm", "vmdm-core"):
+        src = os.path.join(args.build, "bin", exe)
+        if not os.path.isfile(src):
+            sys.exit(f"build_extension: {src} not found (build first: make)")
+        roots.append((src, os.path.join(bin_dir, exe), "$ORIGIN/../lib"))
+    libs = bundle_libraries(roots, lib_dir)
     shutil.copyfile(args.model, os.path.join(bundle, "models", "default.pt"))
     checked = check_closure(bundle)
     smoke = subprocess.run(  # the bundle loads in an empty environment, from nowhere else
@@ -210,6 +224,10 @@ def main():
         capture_output=True, text=True, env={"PATH": "/usr/bin:/bin"}, cwd="/")
     if smoke.returncode != 0:
         sys.exit("build_extension: the bundled vmdm does not import:\n" + smoke.stdout[-2000:] + smoke.stderr[-2000:])
+    smoke = subprocess.run([os.path.join(bin_dir, "vmdm"), "info", os.path.join(bundle, "models", "default.pt")],
+                           capture_output=True, text=True, env={"PATH": "/usr/bin:/bin"}, cwd="/")
+    if smoke.returncode != 0:
+        sys.exit("build_extension: the bundled vmdm CLI does not run:\n" + smoke.stdout[-2000:] + smoke.stderr[-2000:])
 
     os.makedirs(args.out, exist_ok=True)
     for old in glob.glob(os.path.join(args.out, "vmdm_blender-*.zip")):
@@ -227,13 +245,14 @@ def main():
         unpacked = sum(i.file_size for i in zf.infolist())
         count = len(zf.infolist())
     lib_bytes = sum(os.path.getsize(os.path.join(lib_dir, n)) for n in os.listdir(lib_dir))
-    for name, (src, drop) in sorted(libs.items()):
-        size = os.path.getsize(os.path.join(lib_dir if name in os.listdir(lib_dir) else py_dir, name))
+    for name, (src, drop, dst) in sorted(libs.items()):
+        size = os.path.getsize(dst)
         print(f"  {name:40s} {size / 2**20:7.1f} MiB  from {src}" + (f"  (dropped unused: {', '.join(drop)})"
                                                                      if drop else ""))
     print(f"build_extension: {len(libs)} shared objects ({lib_bytes / 2**20:.0f} MiB in bundle/lib), ldd-checked "
           f"{checked} in an empty environment: nothing outside the extension but {', '.join(sorted(BASE))}")
-    needs = system_requirements(glob.glob(os.path.join(lib_dir, "*")) + glob.glob(os.path.join(py_dir, "*.so")))
+    needs = system_requirements(glob.glob(os.path.join(lib_dir, "*")) + glob.glob(os.path.join(py_dir, "*.so")) +
+                                glob.glob(os.path.join(bin_dir, "*")))
     print("build_extension: asks of the system " + ", ".join(f"{k} {v}" for k, v in needs.items()) +
           " (glibc and libstdc++'s symbol versions)")
     print(f"build_extension: Blender's builder ({os.path.relpath(blender_ext, ROOT)}) and validator: OK")

@@ -25,8 +25,9 @@ option), BVH import (``vmdm.retarget``).
 The model's meta data (labels, fps, window: the panel's dropdowns) is read from the checkpoint's
 ``data.pkl`` with ``pickletools`` (the opcodes are listed, nothing is unpickled).
 
-The CLI is found (find_cli): the preference "vmdm executable", ``$VMDM_CLI``, ``<repo>/build/bin/vmdm``,
-then ``vmdm`` on PATH.  With the preference "Keep Engine Loaded" the add-on starts its own
+The CLI is found (find_cli): the preference "vmdm executable", ``$VMDM_CLI``, the extension's
+``bundle/bin/vmdm`` (in the extension) or ``<repo>/build/bin/vmdm``, then ``vmdm`` on PATH.
+With the preference "Keep Engine Loaded" the add-on starts its own
 ``vmdm serve`` (a private socket, ``--idle-exit``; stopped with the add-on or Blender), so that
 later generations skip the CLI's ~1 s start-up.
 """
@@ -97,7 +98,9 @@ def _terminate(proc):
 
 # --- finding the CLI -------------------------------------------------------------------------------
 
-DEFAULT_CLI = os.path.join(runtime.REPO_DIR, "build", "bin", "vmdm")
+# In the extension its own bundle/bin/vmdm (built with this add-on, beside its libraries), else the checkout's.
+DEFAULT_CLI = os.path.join(runtime.BUNDLE_DIR, "bin", "vmdm") if runtime.BUNDLED else \
+    os.path.join(runtime.REPO_DIR, "build", "bin", "vmdm")
 
 
 def _preference(name, default=None):
@@ -110,6 +113,24 @@ def _preference(name, default=None):
     except (ImportError, AttributeError):
         pass
     return default
+
+
+def _restore_exec_bits(folder):
+    """Blender's extension installer unpacks the zip with Python's zipfile, which drops the mode
+    bits, so the bundled ``bin/vmdm`` and ``bin/vmdm-core`` arrive as plain files (0644).  They are
+    ours (inside the installed extension): give them back u+x, g+x, o+x where r is set."""
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return
+    for name in names:
+        path = os.path.join(folder, name)
+        try:
+            mode = os.stat(path).st_mode
+            if os.path.isfile(path) and not mode & 0o100:
+                os.chmod(path, mode | ((mode & 0o444) >> 2))
+        except OSError:
+            pass  # a read-only install: find_cli reports the path it could not run
 
 
 def find_cli():
@@ -125,6 +146,8 @@ def find_cli():
             path = bpy.path.abspath(path)
         except (ImportError, AttributeError):
             pass
+        if path == DEFAULT_CLI and runtime.BUNDLED:
+            _restore_exec_bits(os.path.dirname(path))
         if os.path.isfile(path) and os.access(path, os.X_OK):
             return path
         tried.append(path)

@@ -194,7 +194,7 @@ class VMDM_AddonPreferences(bpy.types.AddonPreferences):
         description="Where motions are sampled (engine.py)")
     vmdm_cli: StringProperty(
         name="vmdm executable", subtype="FILE_PATH", default="", update=_prefs_changed,
-        description="The vmdm command for the separate-process engine (empty: $VMDM_CLI, <repo>/build/bin/vmdm, PATH)")
+        description="The vmdm command for the separate-process engine (empty: $VMDM_CLI, the extension's bundle/bin/vmdm or <repo>/build/bin/vmdm, PATH)")
     keep_engine_loaded: BoolProperty(
         name="Keep Engine Loaded", default=False,
         description="Separate process: start a private 'vmdm serve' at the first generation, so later ones skip "

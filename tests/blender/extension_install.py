@@ -106,6 +106,16 @@ try:
     check("api_generate_and_bake", rig2.animation_data.action == action and keys >= motion.poses.shape[0] * 24,
           frames=int(motion.poses.shape[0]), fcurves=len(fcurves),
           keys=keys, seconds=time.time() - t0)
+    # The separate-process engine (what Auto falls back to where the bundled _core cannot load, as in a
+    # Blender on another Python): the extension's own bundle/bin/vmdm, nothing from the repository.
+    engine = importlib.import_module(name + ".engine")
+    bpy.context.preferences.addons[name].preferences.engine = "PROCESS"
+    t0 = time.time()
+    [motion] = api.generate(labels={"content": "walk"}, num=1, steps=5, seed=1)
+    action = api.bake(motion, api.create_smpl_rig())
+    cli = engine.find_cli()
+    check("separate_process_engine_from_the_extension", runtime.engine_mode() == "PROCESS" and under(cli, ext_dir)
+          and motion.poses.shape[0] > 0 and action is not None, cli=cli, seconds=time.time() - t0)
     check("nothing_else_on_sys_path", not leaks(), leaks=leaks())
 except BaseException:
     result["error"] = traceback.format_exc()

@@ -36,8 +36,8 @@ def extension_zip(tmp_path_factory):
 
 
 def test_extension_zip_contents(extension_zip):
-    """The zip holds the add-on, vmdm with _core, libvmdm_core and LibTorch's closure (RPATH
-    $ORIGIN, ldd-checked by the build in an empty environment) and the default model, for linux-x64."""
+    """The zip holds the add-on, vmdm with _core, the vmdm CLI, libvmdm_core and LibTorch's closure
+    (RPATH $ORIGIN, ldd-checked by the build in an empty environment) and the default model, for linux-x64."""
     zip_path, seconds = extension_zip
     size = zip_path.stat().st_size
     with zipfile.ZipFile(zip_path) as zf:
@@ -45,6 +45,7 @@ def test_extension_zip_contents(extension_zip):
         manifest = zf.read("blender_manifest.toml").decode()
         unpacked = sum(i.file_size for i in zf.infolist())
     assert {"__init__.py", "runtime.py", "bundle/lib/libtorch_cpu.so.1.13", "bundle/lib/libvmdm_core.so",
+            "bundle/bin/vmdm", "bundle/bin/vmdm-core",
             "bundle/models/default.pt", "bundle/python/vmdm/__init__.py"} <= names
     assert [n for n in names if n.startswith("bundle/python/vmdm/_core.cpython-311")]
     assert not [n for n in names if "__pycache__" in n or n.startswith("bundle/lib/libopencv")]
@@ -88,4 +89,5 @@ def test_extension_zip_installs_and_bakes(extension_zip, series, tmp_path):
           f"+ bake {checks['api_generate_and_bake']['seconds']:.1f} s ({checks['api_generate_and_bake']['keys']} "
           f"keys); {checks['libraries_from_the_extension']['loaded_from_bundle']} libraries mapped from the extension, "
           f"shared with the process: {checks['libraries_from_the_extension']['already_loaded_by_python']}; "
-          f"whole run {run_seconds:.1f} s")
+          f"separate-process engine (bundle/bin/vmdm) generate + bake "
+          f"{checks['separate_process_engine_from_the_extension']['seconds']:.1f} s; whole run {run_seconds:.1f} s")
