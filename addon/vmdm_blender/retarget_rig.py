@@ -28,13 +28,17 @@ one pass and control rigs a few.  A map can also set switches ("properties", e.g
 ``IK_FK`` = 1 for FK), which are set and keyed with the action.
 
 Unmapped bones between mapped ones are set to their rest pose (they are not keyed).  The root
-(what pelvis maps to, or the map's "root" control) also follows SMPL's pelvis path, scaled by the
+(what pelvis maps to, or the map's "root" control) also follows SMPL's pelvis path (with Plant Feet,
+corrected by the feet as below), scaled by the
 ratio of the rigs' leg lengths (hip joints' heights above the feet) and placed relative to the
 target object's origin, its pelvis at its own rest height when SMPL's is at its rest height.
 
 Feet (``plant_feet=True``, the default): leg proportions differ, so the feet of a rig that follows
 SMPL's directions slide where SMPL's stood.  The contacts are found on the SMPL source with the
-project's one detector (``vmdm.foot_contacts``: low and vertically still); during each contact the
+project's one detector (``vmdm.foot_contacts``: low and vertically still).  First the root follows
+the feet (root_following_feet): it moves so that the foot that is down stays still with the legs
+posed exactly as SMPL's, which plants single support without bending a joint.  What is left
+(double support, heights) is closed by the legs: during each contact the
 touching point (toe, else ankle) is held still, where it changes the foot least, and a two-bone IK
 per leg (analytic, the knee kept in its plane) moves hip and knee to reach it, faded in and out over
 a few frames; between contacts a
@@ -59,6 +63,7 @@ CHARACTER_AXES = (np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0]), np.arra
 PRESET_FOLDER = "vmdm_bone_maps"  # user presets: <user scripts>/presets/vmdm_bone_maps/*.json
 MAX_PASSES = 16  # evaluated refinement passes (a control rig's hierarchy depth, plus one to verify)
 PLANT_BLEND_FRAMES = 6
+ROOT_FOLLOW_SIGMA = 2.0  # frames: the root's offset smoothed where contacts begin and end
 
 
 # --- bone maps ---------------------------------------------------------------------------------
@@ -403,6 +408,62 @@ def two_bone_ik(hip, knee, ankle, goal, l1, l2, side):
     return new_knee, hip + d[:, None] * u
 
 
+def _touching_point_steps(ankle, toe, toe_contact):
+    """(F, 3) per-frame steps of the point that touches the floor (the toe where it touches, else the
+    ankle; row 0 is zero), each from the same point on both frames so a heel-to-toe switch is no step."""
+    steps = np.zeros_like(ankle)
+    on_toe = toe_contact[1:]
+    steps[1:] = np.where(on_toe[:, None], toe[1:] - toe[:-1], ankle[1:] - ankle[:-1])
+    return steps
+
+
+def _gaussian_smooth(x, sigma):
+    """x (F, ...) filtered along frames by a Gaussian of ``sigma`` frames, edges held."""
+    r = int(3 * sigma + 0.5)
+    if r == 0 or len(x) < 2:
+        return x
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    padded = np.concatenate([np.repeat(x[:1], r, 0), x, np.repeat(x[-1:], r, 0)])
+    return sum(w * padded[i:i + len(x)] for i, w in enumerate(k))
+
+
+def root_following_feet(X, bmap, contacts, M, cyclic=False, sigma=ROOT_FOLLOW_SIGMA, blend=PLANT_BLEND_FRAMES):
+    """(F, 3) armature-space offsets of the root path that keep the feet in contact still with the
+    legs as SMPL's directions pose them.  Horizontally, on each frame a foot is down the root moves
+    back by the step its touching point would make (two feet down: their mean step) and keeps its
+    offset while both are in the air, so the character travels by its own legs' strides rather than
+    SMPL's scaled path (``cyclic``: the loop still closes).  Vertically it takes the height that
+    holds the touching point at its pin (two feet: their mean), not accumulated.  Smoothed over
+    ``sigma`` frames (no jolt where a contact starts).  What one root cannot do for two feet (double
+    support on legs of other proportions), the smoothing's remainder and the swing foot's clearance
+    are left to the leg IK (plant_feet).  Zero without both legs' ankles."""
+    F = len(contacts)
+    if not all(LEGS[k][2] in X for k in (0, 1)):
+        return np.zeros((F, 3))
+    M3 = M[:3, :3]
+    total, down = np.zeros((F, 3)), np.zeros(F)
+    height, weights = np.zeros(F), np.zeros(F)
+    for k, (_, _, ankle, toe) in enumerate(LEGS):
+        has_toe = toe in X
+        toe_contact = contacts[:, 2 + k] if has_toe else np.zeros(F, bool)
+        delta, w = _pin_offsets(X[ankle], X[toe] if has_toe else X[ankle], contacts[:, k], toe_contact, blend)
+        height += w * (delta @ M3.T)[:, 2]
+        weights += w
+        touching = (contacts[:, k] | toe_contact).astype(float)
+        touching[1:] *= touching[:-1]  # a step counts when the foot is down on both of its frames
+        touching[0] = 0.0
+        steps = _touching_point_steps(X[ankle], X[toe] if has_toe else X[ankle], toe_contact) @ M3.T  # world
+        total += touching[:, None] * steps
+        down += touching
+    world = -np.cumsum(total / np.maximum(1.0, down)[:, None], axis=0)
+    if cyclic and F > 1:  # a loop's last frame must come back to its first: the strides' excess spread evenly
+        world -= np.linspace(0.0, 1.0, F)[:, None] * world[-1]
+    world[:, 2] = height / np.maximum(1.0, weights)  # not accumulated: the floor stays where it is
+    world = _gaussian_smooth(world, sigma)
+    return world @ np.linalg.inv(M3).T
+
+
 def plant_feet(W, X, bmap, heads, contacts, M, source_feet, scale, blend=PLANT_BLEND_FRAMES):
     """Plants the target's feet where the source's are in contact (see the module docstring): the
     touching point is held still however the legs' proportions differ; between contacts a foot that
@@ -542,8 +603,12 @@ def retarget_to_rig(source, target, bone_map="auto", name=None, scene=None, twis
     desired[:, 2] = rest_z + scale * (P[:, 0, 2] - Ms[2, 3])
     desired_arm = (desired - Mt[:3, 3]) @ np.linalg.inv(Mt[:3, :3]).T  # the pelvis joint's path
 
-    planted = {}
+    planted, root_shift = {}, 0.0
     if plant_feet_on and contacts is not None:
+        offsets = root_following_feet(joint_positions(W, bmap, H, desired_arm), bmap, contacts, Mt,
+                                      cyclic=bool(src_action.get("vmdm_loop")))
+        desired_arm = desired_arm + offsets
+        root_shift = float(np.linalg.norm(offsets @ Mt[:3, :3].T, axis=-1).max())
         X = joint_positions(W, bmap, H, desired_arm)
         planted = plant_feet(W, X, bmap, H, contacts, Mt, P[:, [idx[n] for n in FOOT_JOINTS]], scale)
 
@@ -583,7 +648,7 @@ def retarget_to_rig(source, target, bone_map="auto", name=None, scene=None, twis
     passes = _refine(target, channels, order, Wc, quats, root, loc, bmap["pelvis"], desired_arm, frames, scene)
     action["vmdm_retarget_source"] = src_action.name
     info = {"mapped": sorted(bmap), "missing": missing, "scale": float(scale), "map": rmap["origin"],
-            "controls": order, "planted": planted, "passes": passes}
+            "controls": order, "planted": planted, "passes": passes, "root_shift": root_shift}
     if "auto" in rmap:
         info["auto"] = rmap["auto"]
     return action, info

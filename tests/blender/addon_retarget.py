@@ -319,6 +319,8 @@ def direction_errors(target, bmap, twist_check=False):
     out.update({"mean_deg": float(errs.mean()), "max_deg": float(errs.max()),
                 "worst_bone": max(per_bone, key=lambda n: per_bone[n].max()),
                 "per_bone_max_deg": {n: float(v.max()) for n, v in per_bone.items()},
+                "per_bone_p95_deg": {n: float(np.percentile(v, 95)) for n, v in per_bone.items()},
+                "per_bone_worst_frame": {n: int(frames[int(np.argmax(v))]) for n, v in per_bone.items()},
                 "facing_max_deg": float(angle(side_t, side_s).max()),
                 "frames": int(len(frames)), "bones": len(js),
                 "pelvis_travel": [float(np.linalg.norm(th[-1, 0] - th[0, 0])), float(np.linalg.norm(sh[-1, 0] - sh[0, 0]))]})
@@ -429,4 +431,24 @@ if wanted("auto"):
         results["junk_error"] = ""
     except ValueError as e:
         results["junk_error"] = str(e)
+# The root following the feet, on a closed-form case: a walk whose stance foot slides forward at
+# 0.2 m/frame-units while the other swings; single support gets all of the slide back through the
+# root, double support the mean of the two feet's steps; heights are pinned without accumulating;
+# a loop comes back to its start.
+F = 40
+t = np.arange(F, dtype=float)
+left_down = (t % 20) < 10
+X = {n: np.zeros((F, 3)) for n in ("left_ankle", "right_ankle")}
+X["left_ankle"][:, 1] = np.where(left_down, 0.2 * t, 10.0 * t)  # down: slides 0.2 per frame; up: swings
+X["right_ankle"][:, 1] = np.where(~left_down, 0.2 * t, 10.0 * t)
+contacts = np.zeros((F, 4), bool)
+contacts[:, 0], contacts[:, 1] = left_down, ~left_down
+bmap = {n: n for n in X}
+offsets = retarget_rig.root_following_feet(X, bmap, contacts, np.eye(4), sigma=0.0)
+held = list(range(1, 10))  # the first stance of the left foot (frames 0-9), on both frames of each step
+results["root_follow"] = {
+    "stance_drift": float(np.ptp((X["left_ankle"][held, 1] + offsets[held, 1]))),
+    "per_frame_back": float(-(offsets[held[-1], 1] - offsets[held[0], 1]) / (held[-1] - held[0])),
+    "cyclic_end": float(np.abs(retarget_rig.root_following_feet(X, bmap, contacts, np.eye(4), cyclic=True,
+                                                                   sigma=0.0)[-1, :2]).max())}
 json.dump(results, open(out_path, "w"), indent=1)

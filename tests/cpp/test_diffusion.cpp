@@ -469,6 +469,18 @@ TEST(Trainer, MirroringSwapsTheSideOfSidedLabels) {
     EXPECT_GT(swapped, 2);
 }
 
+// A tiny rpmjr model trained `steps` steps into dir/base; the config returned starts a run from it
+// (--init).
+TrainConfig init_from_a_tiny_model(const fs::path& dir, const std::string& data, int64_t steps) {
+    TrainConfig c = tiny_x0_config(data, "rpmjr");
+    c.checkpoint_every = 0;
+    c.out_dir = (dir / "base").string();
+    c.steps = steps;
+    train(c);
+    c.init = (dir / "base" / "checkpoint.pt").string();
+    return c;
+}
+
 // --init (fine-tuning): step 0 from a trained model is that model, weights and normalisation (which
 // --mirror would otherwise change), a step moves the weights, and a model of another representation
 // is refused by name.
@@ -477,14 +489,9 @@ TEST(Trainer, InitStartsFromTheModelAndKeepsItsNormalisation) {
     fs::remove_all(dir);
     auto data = bandai_windows(dir);
     if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
-    TrainConfig c = tiny_x0_config(data, "rpmjr");
-    c.checkpoint_every = 0;
-    c.out_dir = (dir / "base").string();
-    c.steps = 6;
-    train(c);
-    const auto base_path = (dir / "base" / "checkpoint.pt").string();
+    TrainConfig c = init_from_a_tiny_model(dir, data, 6);
+    const std::string base_path = c.init;
     auto base = MotionModel::load(base_path);
-    c.init = base_path;
     c.mirror = true;  // other feature statistics: the model's own must be kept
     c.out_dir = (dir / "zero").string();
     c.steps = 0;
@@ -527,14 +534,8 @@ TEST(Trainer, InitGrowsContactChannelsKeepingWhatTheModelComputes) {
     fs::remove_all(dir);
     auto data = bandai_windows(dir);
     if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
-    TrainConfig c = tiny_x0_config(data, "rpmjr");
-    c.checkpoint_every = 0;
-    c.out_dir = (dir / "base").string();
-    c.steps = 4;
-    train(c);
-    const auto base_path = (dir / "base" / "checkpoint.pt").string();
-    auto base = MotionModel::load(base_path);
-    c.init = base_path;
+    TrainConfig c = init_from_a_tiny_model(dir, data, 4);
+    auto base = MotionModel::load(c.init);
     c.contact_channels = true;
     c.out_dir = (dir / "grown").string();
     c.steps = 0;

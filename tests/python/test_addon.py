@@ -69,23 +69,30 @@ def test_retarget_onto_the_rigs_people_have(any_blender, clip, tmp_path):
     for rig in RIGS:
         free, planted = results[f"{rig}_unplanted"], results[rig]
         legs = max(v for n, v in planted["per_bone_max_deg"].items() if n in LEG_JOINTS)
+        legs_p95 = max(v for n, v in planted["per_bone_p95_deg"].items() if n in LEG_JOINTS)
         rest = max(v for n, v in planted["per_bone_max_deg"].items() if n not in LEG_JOINTS)
         print(f"retarget onto {rig} ({planted['map']} map, {planted['bones']} joints x {planted['frames']} frames, "
               f"{planted['passes']} pass(es), {planted['seconds']:.1f} s): bone-direction error max {free['max_deg']:.4f} deg "
               f"(directions alone); planted feet: skating {planted['skating']['speed']:.4f} m/s = "
               f"{planted['skating']['speed'] / source:.2f}x the source's (directions alone "
-              f"{free['skating']['speed'] / source:.2f}x), arms/spine/head max {rest:.4f} deg, hips/knees max {legs:.1f} deg, "
-              f"root scale {planted['scale']:.3f}")
+              f"{free['skating']['speed'] / source:.2f}x), arms/spine/head max {rest:.4f} deg, hips/knees max {legs:.1f} deg (p95 {legs_p95:.1f}), "
+              f"root scale {planted['scale']:.3f}, travel {planted['pelvis_travel'][0] / (planted['pelvis_travel'][1] * planted['scale']):.3f}x the scaled path")
         for name, r in ((f"{rig}_unplanted", free), (rig, planted)):
             assert r["missing"] == [], name
             assert r["bones"] == 24, name
             assert r["facing_max_deg"] <= 2.0, name
             travel_target, travel_smpl = r["pelvis_travel"]
-            assert travel_target == pytest.approx(travel_smpl * r["scale"], rel=0.02), name
+            # Directions alone the root follows SMPL's path scaled; with Plant Feet the target's own
+            # strides (root_following_feet), measured within 10% of that.
+            assert travel_target == pytest.approx(travel_smpl * r["scale"], rel=0.02 if r is free else 0.10), name
         assert free["max_deg"] <= 2.0, (rig, free["worst_bone"], free["per_bone_max_deg"])
         assert rest <= 2.0, (rig, planted["per_bone_max_deg"])
+        assert legs <= 8.0, (rig, planted["per_bone_max_deg"])  # 9-13 degrees before the root followed the feet
         assert planted["skating"]["speed"] <= 1.2 * source, (rig, planted["skating"], source)
         assert planted["planted"] and min(planted["planted"].values()) > 0
+    follow = results["root_follow"]
+    assert follow["stance_drift"] < 1e-9 and follow["per_frame_back"] == pytest.approx(0.2), follow
+    assert follow["cyclic_end"] < 1e-9, follow
     for name in ("rigify_metarig_twist", "mixamo_twist"):
         assert results[name]["max_deg"] <= 2.0 and results[name]["twist_mean_deg"] <= 5.0, name
     assert results["mixamo"]["scale"] == pytest.approx(1.15, rel=1e-3)  # the test rig is SMPL scaled by 1.15
