@@ -3,6 +3,8 @@ BUILD ?= build
 JOBS ?= $(shell nproc)
 PYTHON := /usr/bin/python3
 export PYTHONPATH := $(CURDIR)/$(BUILD)/python:$(CURDIR)/addon
+# The tests' CLI and module come from the same build (make test BUILD=build-torch2: the LibTorch 2.x one).
+export VMDM_BUILD := $(CURDIR)/$(BUILD)
 # LibTorch's OpenMP pool and OpenBLAS's pthread pool must not fight over the cores (SPEC §8).
 export OMP_WAIT_POLICY ?= PASSIVE
 # ccache hits across clones in other folders (CI builds a fresh clone).

@@ -1,7 +1,6 @@
 """`vmdm prepare` and `vmdm info` end to end, on fixtures written here (and on ../shared data when present)."""
 import json
 import math
-import os
 import pathlib
 import pickle
 import subprocess
@@ -11,8 +10,9 @@ import pytest
 
 import vmdm
 
+from conftest import VMDM  # $VMDM_CLI (make test-sanitize: the sanitized build's), else $VMDM_BUILD/bin/vmdm
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-VMDM = pathlib.Path(os.environ.get("VMDM_BUILD", ROOT / "build")) / "bin" / "vmdm"
 TRAINING_KEYS = {"format", "poses", "trans", "positions", "contacts", "split", "clip", "start", "clip_names",
                  "clip_split", "fps", "window", "stride", "skeleton", "meta"}
 
