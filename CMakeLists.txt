@@ -33,6 +33,14 @@ if(Torch_DIR AND NOT Caffe2_DIR AND EXISTS "${Torch_DIR}/../Caffe2/Caffe2Config.
 endif()
 find_package(Torch REQUIRED)
 message(STATUS "vmdm: LibTorch ${Torch_VERSION} from ${TORCH_INSTALL_PREFIX}")
+# PyPI's CUDA torch loads the CUDA libraries of the nvidia-* wheels beside it (its RUNPATH); the
+# linker must find those too, not the older ones of a system CUDA toolkit (NCCL's symbols differ).
+if(VMDM_TORCH_PREFIX)
+  file(GLOB VMDM_NVIDIA_LIB_DIRS LIST_DIRECTORIES true "${TORCH_INSTALL_PREFIX}/../nvidia/*/lib")
+  foreach(d ${VMDM_NVIDIA_LIB_DIRS})
+    add_link_options("LINKER:-rpath-link,${d}")
+  endforeach()
+endif()
 find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(nlohmann_json REQUIRED)
 find_package(Python3 REQUIRED COMPONENTS Interpreter Development)
@@ -43,29 +51,26 @@ find_package(CLI11 QUIET)
 find_package(ZLIB REQUIRED)  # checkpoints' CRC-32
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)  # .npz archives (Debian: libzip-dev)
-# oneDNN: the denoiser's matrix products (vmdm/diffusion/gemm.h); the same libdnnl LibTorch links.
-# The system's (NO_CMAKE_PATH: not the oneDNN headers another LibTorch may ship for its own static copy).
-find_path(DNNL_INCLUDE_DIR dnnl.hpp REQUIRED NO_CMAKE_PATH)
-find_library(DNNL_LIBRARY dnnl REQUIRED NO_CMAKE_PATH)
+# oneDNN: the denoiser's matrix products (vmdm/diffusion/gemm.h); the same libdnnl Debian's LibTorch
+# links. Another LibTorch (PyPI's 2.x) carries its own oneDNN inside libtorch_cpu, and the system's
+# beside it fails at execute, so that build takes ATen's products instead (VMDM_GEMM_ATEN, gemm.cpp).
+if(VMDM_TORCH_PREFIX)
+  set(VMDM_GEMM_ATEN ON)
+  message(STATUS "vmdm: matrix products through ATen (this LibTorch's own oneDNN/MKL)")
+else()
+  find_path(DNNL_INCLUDE_DIR dnnl.hpp REQUIRED)
+  find_library(DNNL_LIBRARY dnnl REQUIRED)
+endif()
 
 # ---- core library: files -> Motion -> features -> diffusion -> Motion ----
 file(GLOB_RECURSE VMDM_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/cpp/src/*.cpp)
 add_library(vmdm_core SHARED ${VMDM_CORE_SOURCES})
 target_include_directories(vmdm_core PUBLIC ${CMAKE_SOURCE_DIR}/cpp/include)
 target_link_libraries(vmdm_core PUBLIC ${TORCH_LIBRARIES} Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json ZLIB::ZLIB PkgConfig::LIBZIP ${DNNL_LIBRARY} gomp ${CMAKE_DL_LIBS})
-target_include_directories(vmdm_core PRIVATE ${DNNL_INCLUDE_DIR})
-if(VMDM_TORCH_PREFIX AND EXISTS "${TORCH_INSTALL_PREFIX}/include/dnnl.hpp")
-  # That LibTorch's include folder holds oneDNN headers of its own version; the linked libdnnl's must
-  # come first, and /usr/include itself cannot be put before it (an implicit folder), so a folder of
-  # links to them is.
-  set(VMDM_DNNL_SHIM "${CMAKE_BINARY_DIR}/dnnl-include")
-  file(MAKE_DIRECTORY "${VMDM_DNNL_SHIM}")
-  file(GLOB VMDM_DNNL_HEADERS "${DNNL_INCLUDE_DIR}/dnnl*.h" "${DNNL_INCLUDE_DIR}/dnnl*.hpp")
-  foreach(h ${VMDM_DNNL_HEADERS} "${DNNL_INCLUDE_DIR}/oneapi")
-    get_filename_component(n "${h}" NAME)
-    file(CREATE_LINK "${h}" "${VMDM_DNNL_SHIM}/${n}" SYMBOLIC)
-  endforeach()
-  target_include_directories(vmdm_core BEFORE PRIVATE "${VMDM_DNNL_SHIM}")
+if(VMDM_GEMM_ATEN)
+  target_compile_definitions(vmdm_core PRIVATE VMDM_GEMM_ATEN=1)
+else()
+  target_include_directories(vmdm_core PRIVATE ${DNNL_INCLUDE_DIR})
 endif()
 target_compile_definitions(vmdm_core PRIVATE VMDM_DEFAULT_PRESET_DIR="${CMAKE_SOURCE_DIR}/presets/retarget"
   VMDM_SOURCE_DIR_STR="${CMAKE_SOURCE_DIR}")

@@ -1,4 +1,5 @@
 // vmdm export: a training checkpoint -> a sampling-only model file (no optimizer state; ~1/3 the size).
+#include <ATen/core/grad_mode.h>  // at::NoGradGuard (not reached through ATen.h in LibTorch 2.x)
 #include <filesystem>
 #include <iostream>
 #include <memory>

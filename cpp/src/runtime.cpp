@@ -4,6 +4,7 @@
 #include <c10/core/CPUAllocator.h>
 #include <c10/core/impl/alloc_cpu.h>
 #include <c10/util/Exception.h>
+#include <torch/version.h>
 #include <dlfcn.h>
 #include <sys/mman.h>
 #include <sched.h>
@@ -70,6 +71,15 @@ struct Header {
     bool cached;
 };
 
+// c10::Allocator changed in LibTorch 2.3: allocate() is no longer const and copy_data() must be
+// defined (Debian's 1.13 and PyPI's 2.x are both built against).
+#if TORCH_VERSION_MAJOR > 2 || (TORCH_VERSION_MAJOR == 2 && TORCH_VERSION_MINOR >= 3)
+#define VMDM_ALLOCATOR_2_3 1
+#define VMDM_ALLOCATE_CONST
+#else
+#define VMDM_ALLOCATE_CONST const
+#endif
+
 class CachingCpuAllocator final : public c10::Allocator {
 public:
     CachingCpuAllocator() {
@@ -78,10 +88,13 @@ public:
         limit_ = std::min(ram / 4, std::size_t{4} << 30);
     }
 
-    c10::DataPtr allocate(std::size_t n) const override {
+    c10::DataPtr allocate(std::size_t n) VMDM_ALLOCATE_CONST override {
         void* data = acquire(n);
         return {data, data, &deleter, c10::Device(c10::DeviceType::CPU)};
     }
+#ifdef VMDM_ALLOCATOR_2_3
+    void copy_data(void* dest, const void* src, std::size_t count) const override { default_copy_data(dest, src, count); }
+#endif
     c10::DeleterFnPtr raw_deleter() const override { return &deleter; }
 
     static CachingCpuAllocator& instance() {

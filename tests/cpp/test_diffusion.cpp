@@ -1,4 +1,5 @@
 // Diffusion: schedule identities, samplers against oracle denoisers, checkpoints, training.
+#include <ATen/core/grad_mode.h>  // at::NoGradGuard (not reached through ATen.h in LibTorch 2.x)
 #include <gtest/gtest.h>
 
 #include <cmath>

@@ -92,7 +92,9 @@ TEST(LaunchEnv, ReadsTorchrunVariablesAndNamesWhatIsMissing) {
     }
     for (const char* v : {"WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_PORT"}) unsetenv(v);
     EXPECT_EQ(dist::LaunchEnv::from_environment().world_size, 1);
-    EXPECT_TRUE(dist::have_gloo());
+    // Debian's LibTorch build has gloo; a CUDA LibTorch without gloo's headers (PyPI's) has NCCL only.
+    EXPECT_TRUE(dist::have_gloo() || dist::have_nccl());
+    if (!dist::have_nccl()) EXPECT_TRUE(dist::have_gloo());
 }
 
 namespace {
@@ -130,6 +132,7 @@ struct TinyProblem {
 }  // namespace
 
 TEST(GradientSync, TwoRanksAverageToTheSingleProcessGradientEvenWithoutAGradientOnOneRank) {
+    if (!dist::have_gloo()) GTEST_SKIP() << "SKIPPED: this build has no Gloo (a CUDA LibTorch without its headers: NCCL only)";
     TinyProblem reference;
     reference.loss(0, 4).backward();  // one process, the whole global batch of 4
     for (bool overlap : {true, false}) {

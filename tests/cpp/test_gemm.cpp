@@ -1,6 +1,7 @@
 // The fast path of the denoiser: oneDNN products against ATen's, the hand-written Transformer layer
 // against LibTorch's nn::TransformerEncoder (values and gradients), bf16 against fp32, batched
 // seeds, and the caching CPU allocator.
+#include <ATen/core/grad_mode.h>  // at::NoGradGuard (not reached through ATen.h in LibTorch 2.x)
 #include <gtest/gtest.h>
 
 #include <ATen/ATen.h>

@@ -1,6 +1,7 @@
 // Data-parallel training on c10d: see vmdm/diffusion/distributed.h.
 #include "vmdm/diffusion/distributed.h"
 
+#include <ATen/core/grad_mode.h>  // at::NoGradGuard (not reached through ATen.h in LibTorch 2.x)
 #include <ATen/CPUGeneratorImpl.h>
 #include <arpa/inet.h>
 #include <netdb.h>

@@ -4,7 +4,9 @@
 #include <omp.h>
 
 #include <cstdlib>
+#ifndef VMDM_GEMM_ATEN
 #include <dnnl.hpp>
+#endif
 #include <memory>
 #include <mutex>
 #include <stdexcept>
@@ -12,6 +14,40 @@
 #include <unordered_map>
 
 namespace vmdm::gemm {
+
+namespace {
+void check_operands(const at::Tensor& a, const at::Tensor& b) {
+    if (a.dim() != b.dim() || (a.dim() != 2 && a.dim() != 3))
+        throw std::invalid_argument("gemm::matmul: expected (M, K) x (K, N) or (B, M, K) x (B, K, N)");
+    if (a.size(-1) != b.size(-2) || (a.dim() == 3 && a.size(0) != b.size(0)))
+        throw std::invalid_argument("gemm::matmul: shapes do not match");
+    if (a.scalar_type() != b.scalar_type()) throw std::invalid_argument("gemm::matmul: a and b must have the same dtype");
+    if (!a.device().is_cpu() || !b.device().is_cpu()) throw std::invalid_argument("gemm::matmul: CPU tensors only");
+    if (a.scalar_type() != at::kFloat && a.scalar_type() != at::kBFloat16)
+        throw std::invalid_argument(std::string("gemm: expected float32 or bfloat16 tensors, got ") + c10::toString(a.scalar_type()));
+}
+}  // namespace
+
+#ifdef VMDM_GEMM_ATEN
+// Another LibTorch (PyPI's 2.x) carries its own oneDNN and MKL inside libtorch_cpu; the system's
+// oneDNN 2.x in the same process fails at execute (status "unimplemented" for every matmul), so
+// that build takes ATen's products: the same contract (fp32 accumulation, fp32 bias, erf GELU, the
+// output type asked for), without the fused post-op.
+at::Tensor matmul(const at::Tensor& a, const at::Tensor& b, const at::Tensor& bias, PostOp post, at::ScalarType out_type) {
+    check_operands(a, b);
+    if (bias.defined() && (bias.dim() != 1 || bias.size(0) != b.size(-1)))
+        throw std::invalid_argument("gemm::matmul: bias must be (N)");
+    at::Tensor c = at::matmul(a, b);
+    if (c.scalar_type() != at::kFloat && (bias.defined() || post != PostOp::None)) c = c.to(at::kFloat);
+    if (bias.defined()) c.add_(bias.to(c.scalar_type()));
+    if (post == PostOp::Gelu) c = at::gelu(c);
+    return c.scalar_type() == out_type ? c : c.to(out_type);
+}
+
+std::string kernel_name(int64_t, int64_t, int64_t, at::ScalarType) { return "aten"; }
+
+bool has_fast_bf16() { return __builtin_cpu_supports("avx512bf16"); }
+#else
 
 namespace {
 using dnnl::memory;
@@ -109,12 +145,7 @@ std::string problem_key(const at::Tensor& a, const at::Tensor& b, bool bias, Pos
 }  // namespace
 
 at::Tensor matmul(const at::Tensor& a_in, const at::Tensor& b_in, const at::Tensor& bias, PostOp post, at::ScalarType out_type) {
-    if (a_in.dim() != b_in.dim() || (a_in.dim() != 2 && a_in.dim() != 3))
-        throw std::invalid_argument("gemm::matmul: expected (M, K) x (K, N) or (B, M, K) x (B, K, N)");
-    if (a_in.size(-1) != b_in.size(-2) || (a_in.dim() == 3 && a_in.size(0) != b_in.size(0)))
-        throw std::invalid_argument("gemm::matmul: shapes do not match");
-    if (a_in.scalar_type() != b_in.scalar_type()) throw std::invalid_argument("gemm::matmul: a and b must have the same dtype");
-    if (!a_in.device().is_cpu() || !b_in.device().is_cpu()) throw std::invalid_argument("gemm::matmul: CPU tensors only");
+    check_operands(a_in, b_in);
     at::Tensor a = dense_matrix(a_in) ? a_in : a_in.contiguous();
     at::Tensor b = dense_matrix(b_in) ? b_in : b_in.contiguous();
     auto sizes = a.sizes().vec();
@@ -146,15 +177,6 @@ at::Tensor matmul(const at::Tensor& a_in, const at::Tensor& b_in, const at::Tens
     return c;
 }
 
-at::Tensor linear(const at::Tensor& x, const at::Tensor& w, const at::Tensor& bias, PostOp post, at::ScalarType out_type) {
-    const int64_t K = x.size(-1), N = w.size(0);
-    if (w.dim() != 2 || w.size(1) != K)
-        throw std::invalid_argument("gemm::linear: weight must be (N, " + std::to_string(K) + ")");
-    auto out_sizes = x.sizes().vec();
-    out_sizes.back() = N;
-    return matmul(x.reshape({-1, K}), w.t(), bias, post, out_type).view(out_sizes);
-}
-
 std::string kernel_name(int64_t m, int64_t k, int64_t n, at::ScalarType type) {
     auto a = at::zeros({m, k}, at::TensorOptions().dtype(type)), b = at::zeros({n, k}, at::TensorOptions().dtype(type));
     auto key = problem_key(a, b.t(), false, PostOp::None, at::kFloat);
@@ -173,6 +195,17 @@ bool has_fast_bf16() {
         }
     }();
     return fast;
+}
+
+#endif  // VMDM_GEMM_ATEN
+
+at::Tensor linear(const at::Tensor& x, const at::Tensor& w, const at::Tensor& bias, PostOp post, at::ScalarType out_type) {
+    const int64_t K = x.size(-1), N = w.size(0);
+    if (w.dim() != 2 || w.size(1) != K)
+        throw std::invalid_argument("gemm::linear: weight must be (N, " + std::to_string(K) + ")");
+    auto out_sizes = x.sizes().vec();
+    out_sizes.back() = N;
+    return matmul(x.reshape({-1, K}), w.t(), bias, post, out_type).view(out_sizes);
 }
 
 }  // namespace vmdm::gemm

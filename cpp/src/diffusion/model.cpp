@@ -2,6 +2,7 @@
 
 #include "vmdm/io/atomic_file.h"
 
+#include <ATen/core/grad_mode.h>  // at::NoGradGuard (not reached through ATen.h in LibTorch 2.x)
 #include <torch/serialize.h>
 #include <zlib.h>
 

@@ -1,5 +1,6 @@
 #include "vmdm/diffusion/sampler.h"
 
+#include <ATen/core/grad_mode.h>  // at::NoGradGuard (not reached through ATen.h in LibTorch 2.x)
 #include <ATen/Parallel.h>
 
 #include <cmath>

@@ -1,5 +1,6 @@
 #include "vmdm/geometry/ik.h"
 
+#include <ATen/core/grad_mode.h>  // at::NoGradGuard (not reached through ATen.h in LibTorch 2.x)
 #include <array>
 #include <cmath>
 #include <stdexcept>
