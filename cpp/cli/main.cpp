@@ -1,17 +1,28 @@
 // vmdm: the command-line front end of the vMDM library (SPEC §7).
 
 #include <c10/util/Exception.h>
+#include <torch/version.h>
 
 #include <iostream>
 
 #include "commands.h"
+#include "vmdm/diffusion/distributed.h"
 #include "vmdm/runtime.h"
 
 namespace vmdm::cli {
 
 namespace {
 std::string g_command_line;
+
+// What this build was made with: scripts and tests ask it (e.g. whether more than one process can
+// train on the CPU, which needs Gloo).
+std::string version_text() {
+    std::string backends;
+    if (dist::have_gloo()) backends = "gloo";
+    if (dist::have_nccl()) backends += backends.empty() ? "nccl" : " nccl";
+    return std::string("vmdm 0.1.0 (LibTorch ") + TORCH_VERSION + "; distributed: " + (backends.empty() ? "none" : backends) + ")";
 }
+}  // namespace
 
 const std::string& command_line() { return g_command_line; }
 
@@ -27,7 +38,7 @@ void set_command_line(int argc, char** argv) {
 int run_command_line(int argc, char** argv) {
     CLI::App app{"vMDM: human-motion generation by diffusion (prepare, train, sample, info)", "vmdm"};
     app.require_subcommand(1);
-    app.set_version_flag("--version", "vmdm 0.1.0");
+    app.set_version_flag("--version", version_text());
     set_command_line(argc, argv);
     add_prepare_command(app);
     add_merge_command(app);

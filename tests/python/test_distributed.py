@@ -17,6 +17,22 @@ import pytest
 
 from conftest import VMDM
 
+
+def _distributed_backends():
+    """The backends this build has, from `vmdm --version` ("... distributed: gloo nccl)")."""
+    try:
+        out = subprocess.run([str(VMDM), "--version"], capture_output=True, text=True, timeout=60).stdout
+    except OSError:
+        return set()
+    return set(out.rsplit("distributed: ", 1)[-1].rstrip(")\n").split()) if "distributed: " in out else set()
+
+
+# CPU ranks talk over Gloo. Debian's LibTorch build always has it (a build without it fails these
+# tests); a CUDA LibTorch that ships no Gloo headers (PyPI's torch) is NCCL only: nothing to run on the CPU.
+_BACKENDS = _distributed_backends()
+pytestmark = pytest.mark.skipif("nccl" in _BACKENDS and "gloo" not in _BACKENDS,
+                                reason="SKIPPED: this build's distributed training is NCCL only (no Gloo): GPUs needed")
+
 STEPS = 60          # the must-show is 50 steps; 60 leaves room for the kill/resume test
 GLOBAL_BATCH = 8
 ARGS = ["--rep", "jp", "--preset", "tiny", "--no-plot", "--global-batch", str(GLOBAL_BATCH), "--max-windows", "256",
