@@ -244,7 +244,11 @@ def test_busy_server_and_hang_up(server, tmp_path):
     assert long.stderr.readline().startswith("sample [")
     server.proc.send_signal(signal.SIGTERM)
     server.proc.wait(timeout=60)
-    assert long.wait(timeout=30) == 1 and not (tmp_path / "long.npz").exists()
+    status = long.wait(timeout=30)
+    # Seen once in a CI run (issue 27): the server died here without unwinding; say how it ended.
+    assert status == 1 and not (tmp_path / "long.npz").exists(), (
+        f"client exit {status}, server exit {server.proc.returncode}; client stderr:\n{long.stderr.read()}\n"
+        f"server log:\n{server.text()}")
     assert "sampling cancelled" in long.stderr.read()
     assert server.text().count("(cancelled") == 2 and "stopping" in server.text()
 
