@@ -428,7 +428,7 @@ def _gaussian_smooth(x, sigma):
     return sum(w * padded[i:i + len(x)] for i, w in enumerate(k))
 
 
-def root_following_feet(X, bmap, contacts, M, cyclic=False, sigma=ROOT_FOLLOW_SIGMA, blend=PLANT_BLEND_FRAMES):
+def root_following_feet(X, contacts, M, cyclic=False, sigma=ROOT_FOLLOW_SIGMA, blend=PLANT_BLEND_FRAMES):
     """(F, 3) armature-space offsets of the root path that keep the feet in contact still with the
     legs as SMPL's directions pose them.  Horizontally, on each frame a foot is down the root moves
     back by the step its touching point would make (two feet down: their mean step) and keeps its
@@ -605,7 +605,7 @@ def retarget_to_rig(source, target, bone_map="auto", name=None, scene=None, twis
 
     planted, root_shift = {}, 0.0
     if plant_feet_on and contacts is not None:
-        offsets = root_following_feet(joint_positions(W, bmap, H, desired_arm), bmap, contacts, Mt,
+        offsets = root_following_feet(joint_positions(W, bmap, H, desired_arm), contacts, Mt,
                                       cyclic=bool(src_action.get("vmdm_loop")))
         desired_arm = desired_arm + offsets
         root_shift = float(np.linalg.norm(offsets @ Mt[:3, :3].T, axis=-1).max())

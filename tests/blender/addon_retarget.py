@@ -443,12 +443,11 @@ X["left_ankle"][:, 1] = np.where(left_down, 0.2 * t, 10.0 * t)  # down: slides 0
 X["right_ankle"][:, 1] = np.where(~left_down, 0.2 * t, 10.0 * t)
 contacts = np.zeros((F, 4), bool)
 contacts[:, 0], contacts[:, 1] = left_down, ~left_down
-bmap = {n: n for n in X}
-offsets = retarget_rig.root_following_feet(X, bmap, contacts, np.eye(4), sigma=0.0)
+offsets = retarget_rig.root_following_feet(X, contacts, np.eye(4), sigma=0.0)
 held = list(range(1, 10))  # the first stance of the left foot (frames 0-9), on both frames of each step
 results["root_follow"] = {
     "stance_drift": float(np.ptp((X["left_ankle"][held, 1] + offsets[held, 1]))),
     "per_frame_back": float(-(offsets[held[-1], 1] - offsets[held[0], 1]) / (held[-1] - held[0])),
-    "cyclic_end": float(np.abs(retarget_rig.root_following_feet(X, bmap, contacts, np.eye(4), cyclic=True,
+    "cyclic_end": float(np.abs(retarget_rig.root_following_feet(X, contacts, np.eye(4), cyclic=True,
                                                                    sigma=0.0)[-1, :2]).max())}
 json.dump(results, open(out_path, "w"), indent=1)
