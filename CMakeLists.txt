@@ -75,6 +75,8 @@ endif()
 target_compile_definitions(vmdm_core PRIVATE VMDM_DEFAULT_PRESET_DIR="${CMAKE_SOURCE_DIR}/presets/retarget"
   VMDM_SOURCE_DIR_STR="${CMAKE_SOURCE_DIR}")
 target_compile_options(vmdm_core PRIVATE -Wall -Wextra -Wno-unused-parameter)
+# runtime.cpp reaches every thread of oneDNN's OpenMP pool with a parallel region (DeferHandledSignals)
+set_source_files_properties(${CMAKE_SOURCE_DIR}/cpp/src/runtime.cpp PROPERTIES COMPILE_OPTIONS -fopenmp)
 # Data-parallel training (vmdm train --distributed) on LibTorch's c10d: ProcessGroupGloo's header
 # needs gloo's headers (Debian: libgloo-dev; LibTorch's own zip may ship them in its include dir)
 # and USE_C10D_GLOO; NCCL where LibTorch was built with CUDA (TORCH_CUDA_LIBRARIES set). Only

@@ -6,6 +6,8 @@
 #include <c10/util/Exception.h>
 #include <torch/version.h>
 #include <dlfcn.h>
+#include <omp.h>
+#include <pthread.h>
 #include <sys/mman.h>
 #include <sched.h>
 #include <unistd.h>
@@ -256,6 +258,45 @@ CpuAllocatorStats cpu_allocator_stats() {
 std::size_t cpu_allocator_block_bytes(std::size_t bytes) { return CachingCpuAllocator::block_bytes(bytes); }
 
 std::size_t set_cpu_allocator_cache_limit(std::size_t bytes) { return CachingCpuAllocator::instance().set_limit(bytes); }
+
+namespace {
+// The signals a process may take at any moment from outside (kill, a terminal, a timer, a child,
+// a profiler). Faults (SIGSEGV, SIGFPE, ...) happen where they happen and are not deferrable.
+sigset_t handled_async_signals() {
+    sigset_t set;
+    sigemptyset(&set);
+    static constexpr int kAsync[] = {SIGHUP, SIGINT, SIGQUIT, SIGTERM, SIGUSR1, SIGUSR2, SIGALRM, SIGCHLD, SIGCONT,
+                                     SIGTSTP, SIGTTIN, SIGTTOU, SIGURG, SIGXCPU, SIGXFSZ, SIGVTALRM, SIGPROF, SIGWINCH, SIGIO, SIGPWR};
+    auto add_if_handled = [&](int sig) {
+        struct sigaction now {};
+        if (::sigaction(sig, nullptr, &now) != 0) return;
+        const bool has_handler = (now.sa_flags & SA_SIGINFO) ? now.sa_sigaction != nullptr
+                                                             : (now.sa_handler != SIG_DFL && now.sa_handler != SIG_IGN);
+        if (has_handler) sigaddset(&set, sig);
+    };
+    for (int sig : kAsync) add_if_handled(sig);
+    for (int sig = SIGRTMIN; sig <= SIGRTMAX; ++sig) add_if_handled(sig);  // glibc keeps its own out of reach
+    return set;
+}
+}  // namespace
+
+DeferHandledSignals::DeferHandledSignals() {
+    const sigset_t set = handled_async_signals();
+    if (sigisemptyset(&set)) return;
+    blocked_ = ::pthread_sigmask(SIG_BLOCK, &set, &saved_) == 0;
+    // The OpenMP pool that runs oneDNN's kernels (libdnnl's #pragma omp, this thread's team), then
+    // LibTorch's own intra-op pool (OpenMP or its native one, per build): one item per worker, so each
+    // blocks them too (this thread's block is undone below). Workers made later by this thread
+    // inherit its mask.
+    const int team = std::max(omp_get_max_threads(), at::get_num_threads());
+#pragma omp parallel num_threads(team)
+    ::pthread_sigmask(SIG_BLOCK, &set, nullptr);
+    at::parallel_for(0, at::get_num_threads(), 1, [&set](int64_t, int64_t) { ::pthread_sigmask(SIG_BLOCK, &set, nullptr); });
+}
+
+DeferHandledSignals::~DeferHandledSignals() {
+    if (blocked_) ::pthread_sigmask(SIG_SETMASK, &saved_, nullptr);
+}
 
 void release_cached_memory() {
     if (allocator_installed) CachingCpuAllocator::instance().release();

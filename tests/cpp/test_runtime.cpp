@@ -1,12 +1,18 @@
 // The process-wide helpers of vmdm/runtime.h and vmdm/hash.h: the caching CPU allocator's block
-// sizes and cap, strict integer settings from the environment, the one splitmix64.
+// sizes and cap, strict integer settings from the environment, signals kept out of oneDNN's
+// kernels, the one splitmix64.
 #include <gtest/gtest.h>
 
 #include <ATen/ATen.h>
+#include <signal.h>
+#include <unistd.h>
 
+#include <atomic>
 #include <cstdlib>
 #include <string>
+#include <thread>
 
+#include "vmdm/diffusion/gemm.h"
 #include "vmdm/hash.h"
 #include "vmdm/runtime.h"
 
@@ -81,6 +87,51 @@ TEST(Runtime, EnvIntRefusesWhatIsNotAWholeNumberAndNamesTheVariable) {
     }
     unsetenv(name);
     EXPECT_GE(available_cpus(), 1);
+}
+
+namespace {
+std::atomic<long> g_handled{0};
+void count_signal(int) { ++g_handled; }
+
+bool blocked_here(int sig) {
+    sigset_t now;
+    pthread_sigmask(SIG_SETMASK, nullptr, &now);
+    return sigismember(&now, sig) == 1;
+}
+}  // namespace
+
+TEST(Runtime, HandledSignalsStayOutOfOneDnnsKernels) {
+    // Debian's oneDNN 2.6 points rsp at a heap buffer inside its generated f32 GEMM (this shape takes
+    // "gemm:jit" on AVX2), so every handled signal landing there wrote its frame into the heap:
+    // without the guard this loop aborted in free() within a second ("corrupted size vs. prev_size").
+    configure_runtime();
+    struct sigaction sa {}, before {};
+    sa.sa_handler = count_signal;
+    ASSERT_EQ(sigaction(SIGUSR1, &sa, &before), 0);
+    std::atomic<bool> stop{false};
+    const pid_t self = getpid();
+    std::thread storm([&] {  // this thread leaves SIGUSR1 open: the handler may run here
+        while (!stop) {
+            kill(self, SIGUSR1);
+            usleep(20);
+        }
+    });
+    auto x = at::randn({32, 512}), w = at::randn({512, 512}), b = at::randn({512});
+    at::Tensor expected = at::addmm(b, x, w.t());
+    {
+        const DeferHandledSignals defer;
+        EXPECT_TRUE(blocked_here(SIGUSR1));
+        EXPECT_FALSE(blocked_here(SIGTERM)) << "a signal at its default action stays deliverable (Ctrl-C ends a plain command)";
+        for (int i = 0; i < 4000; ++i) {
+            auto y = gemm::linear(x, w, b);
+            if (i % 1000 == 0) EXPECT_TRUE(at::allclose(y, expected, 1e-4, 1e-4));
+        }
+    }
+    EXPECT_FALSE(blocked_here(SIGUSR1)) << "the mask comes back when the scope ends";
+    stop = true;
+    storm.join();
+    sigaction(SIGUSR1, &before, nullptr);
+    EXPECT_GT(g_handled.load(), 0) << "the signals were handled, on another thread or after the scope";
 }
 
 TEST(Hash, Splitmix64IsTheReferenceSequence) {

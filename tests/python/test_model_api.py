@@ -1,5 +1,8 @@
 """End to end on a tiny model: vmdm prepare -> train -> sample (CLI and Python), retarget, errors."""
 import json
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -7,7 +10,7 @@ import numpy as np
 import pytest
 
 import vmdm
-from conftest import TINY_MODEL_STEPS, run_vmdm
+from conftest import BUILD_PY, TINY_MODEL_STEPS, run_vmdm
 
 run = run_vmdm
 
@@ -133,3 +136,36 @@ def test_every_command_has_help():
     for cmd in ([], ["prepare"], ["train"], ["sample"], ["serve"], ["retarget"], ["info"], ["bench"], ["bench", "train"]):
         p = run(*cmd, "--help")
         assert "Usage" in p.stdout or "usage" in p.stdout.lower()
+
+
+SIGNAL_STORM = r"""
+import os, signal, subprocess, sys
+import vmdm
+handled = []
+signal.signal(signal.SIGUSR1, lambda *a: handled.append(1))  # a Python handler, like its Ctrl-C one
+m = vmdm.load_model(sys.argv[1])
+storm = subprocess.Popen(["/bin/sh", "-c", f"while kill -USR1 {os.getpid()} 2>/dev/null; do :; done"])
+try:
+    for seed in range(3):
+        out = m.sample(num=32, steps=10, seed=seed)
+        assert len(out) == 32
+finally:
+    storm.kill()
+print("handled", len(handled))
+"""
+
+
+def test_a_handled_signal_during_sampling_leaves_the_heap_intact(root_dir, tmp_path):
+    """Debian's oneDNN 2.6 aims rsp at a heap buffer inside its generated GEMM kernels, so a signal
+    whose handler ran there (Python's Ctrl-C handler, Blender's, a profiler's, `vmdm serve`'s
+    SIGTERM) corrupted the heap: this script aborted in free() within seconds, or hung. sample() now keeps
+    handled signals off the threads that compute (runtime.h, DeferHandledSignals)."""
+    model = root_dir / "models" / "default.pt"
+    if not model.exists():
+        pytest.skip("needs models/default.pt")
+    script = tmp_path / "storm.py"
+    script.write_text(SIGNAL_STORM)
+    env = dict(os.environ, PYTHONPATH=str(BUILD_PY))
+    p = subprocess.run([sys.executable, str(script), str(model)], capture_output=True, text=True, timeout=240, env=env)
+    assert p.returncode == 0, f"exit {p.returncode}:\n{p.stderr[-2000:]}"
+    assert int(p.stdout.split()[-1]) > 0, "the handler ran (on another thread, or after each call)"

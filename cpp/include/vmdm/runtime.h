@@ -1,6 +1,8 @@
 // Process-wide runtime settings: thread pools, LibTorch's CPU allocator, and the two facts about the
 // process every part reads the same way (its CPUs, integer settings from the environment).
 #pragma once
+#include <signal.h>
+
 #include <cstddef>
 
 namespace vmdm {
@@ -46,5 +48,26 @@ void release_cached_memory();  // frees every idle block (no-op when the allocat
 std::size_t cpu_allocator_block_bytes(std::size_t bytes);
 // Sets the cap on idle bytes (idle blocks beyond it are freed as they come back); returns the old one.
 std::size_t set_cpu_allocator_cache_limit(std::size_t bytes);
+
+// Debian's oneDNN 2.6 (the denoiser's products, and LibTorch's own convolutions) runs its generated
+// GEMM kernels with the stack pointer aimed at a heap buffer, so a signal *handler* run on such a
+// thread writes its frame into the heap: free() aborts later ("corrupted size vs. prev_size").
+// oneDNN issue #4845, fixed in 3.11. It hit `vmdm serve` on SIGTERM, and would hit Python's Ctrl-C
+// handler, Blender's or a profiler's. For its scope, DeferHandledSignals blocks on the calling thread
+// the asynchronous signals that have a handler, and blocks them for good in the OpenMP workers (they
+// only compute): such a signal then runs its handler on another thread, or here when the scope ends.
+// Signals at their default action (Ctrl-C of a plain `vmdm` command) are left alone, so they still
+// end the process at once. Nests; sample(), train() and the evaluator hold one.
+class DeferHandledSignals {
+public:
+    DeferHandledSignals();
+    ~DeferHandledSignals();
+    DeferHandledSignals(const DeferHandledSignals&) = delete;
+    DeferHandledSignals& operator=(const DeferHandledSignals&) = delete;
+
+private:
+    sigset_t saved_;
+    bool blocked_ = false;
+};
 
 }  // namespace vmdm

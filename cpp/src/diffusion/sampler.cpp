@@ -165,6 +165,7 @@ std::vector<Motion> features_to_motions(const at::Tensor& features, Representati
 
 SampleResult sample(MotionModel& model, const SampleConfig& config, const SampleProgress& progress, const std::atomic<bool>* cancel) {
     if (config.num < 1) throw std::invalid_argument("--num must be >= 1");
+    const DeferHandledSignals defer_signals;  // a handler run inside oneDNN's GEMM corrupts the heap (runtime.h)
     const auto& meta = model.meta;
     const int64_t F = config.frames > 0 ? config.frames : meta.window;
     const int64_t D = meta.net.feature_dim;

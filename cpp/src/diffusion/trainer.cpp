@@ -279,6 +279,7 @@ void truncate_log(const fs::path& log, int64_t step) {
 
 TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     if (config.steps < 0 || config.batch < 1) throw std::invalid_argument("train: steps must be >= 0 and batch >= 1");
+    const DeferHandledSignals defer_signals;  // a handler run inside oneDNN's GEMM corrupts the heap (runtime.h)
     // --distributed: this process is one rank of a data-parallel job (vmdm/diffusion/distributed.h).
     const auto launch = config.distributed ? dist::LaunchEnv::from_environment() : dist::LaunchEnv{};
     const int64_t world = launch.world_size, rank = launch.rank;

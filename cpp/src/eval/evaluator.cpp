@@ -14,6 +14,7 @@
 #include <stdexcept>
 
 #include "vmdm/diffusion/model.h"  // CheckpointError
+#include "vmdm/runtime.h"
 
 namespace vmdm {
 
@@ -115,6 +116,7 @@ at::Tensor Evaluator::input_features(const at::Tensor& positions) {
 Evaluator::Output Evaluator::forward(const at::Tensor& positions, int64_t batch) {
     if (positions.dim() != 4 || positions.size(2) != num_joints)
         throw std::invalid_argument("evaluator: expected positions (N, W, " + std::to_string(num_joints) + ", 3)");
+    const DeferHandledSignals defer_signals;  // its convolutions run on oneDNN too (runtime.h)
     torch::NoGradGuard no_grad;
     const bool was_training = impl_->net->is_training();
     impl_->net->eval();
@@ -313,6 +315,7 @@ at::Tensor window_class_ids(const TrainingData& data, const EvaluatorHead& head)
 EvaluatorTrainResult train_evaluator(const TrainingData& data, const EvaluatorTrainConfig& config, const EvaluatorLog& log) {
     const auto t0 = std::chrono::steady_clock::now();
     if (config.steps < 1 || config.batch < 1) throw std::invalid_argument("train-evaluator: steps and batch must be >= 1");
+    const DeferHandledSignals defer_signals;
     std::vector<std::vector<std::string>> head_fields = config.heads;
     if (head_fields.empty())
         for (const auto& [field, ids] : data.labels) head_fields.push_back({field});
