@@ -10,7 +10,7 @@ export OMP_WAIT_POLICY ?= PASSIVE
 # ccache hits across clones in other folders (CI builds a fresh clone).
 export CCACHE_BASEDIR ?= $(CURDIR)
 
-.PHONY: all deps configure build bpy extension test test-cpp test-python test-sanitize fuzz fuzz-build fuzz-smoke bench demo clean
+.PHONY: all deps configure build bpy cuda-build extension test test-cpp test-python test-sanitize fuzz fuzz-build fuzz-smoke bench demo clean
 
 all: build
 
@@ -35,6 +35,24 @@ bpy:
 	@for s in $(BPY_SERIES); do sh scripts/setup_bpy.sh $$s >/dev/null || \
 	    echo "bpy $$s not installed: its add-on tests will be skipped"; done
 
+# The GPU path compiled and linked in every test run, so it cannot rot (issue 28): vmdm and vmdm-core
+# against PyPI's CUDA LibTorch 2.x in $(TORCH2_BUILD) (scripts/setup_torch.sh: ~1.2 GB of wheels the
+# first time, kept in .cache/; the CUDA toolkit from scripts/install_deps.sh). That is every
+# translation unit of the CLI and the core library, `--device cuda` and the NCCL process group
+# included; tests/python/test_cuda_build.py then checks what a machine without a GPU can (device
+# selection, the refusals, NCCL's selection logic). Without PyPI it says so and is skipped.
+TORCH2_BUILD ?= build-torch2
+cuda-build: deps
+	@start=$$(date +%s); \
+	if ! command -v nvcc >/dev/null && [ ! -x /usr/local/cuda/bin/nvcc ]; then \
+	    echo "cuda-build: SKIPPED: no CUDA toolkit (nvcc) on this machine"; exit 0; fi; \
+	if ! td=$$(sh scripts/setup_torch.sh); then echo "cuda-build: SKIPPED: PyPI's torch could not be installed (above)"; exit 0; fi; \
+	cmake -S . -B $(TORCH2_BUILD) -DCMAKE_BUILD_TYPE=Release -DTorch_DIR="$$td" -DPython3_EXECUTABLE=$(PYTHON) \
+	    -DCMAKE_CXX_COMPILER_LAUNCHER=ccache > .cache/cuda-build-configure.log 2>&1 || { tail -20 .cache/cuda-build-configure.log; exit 1; }; \
+	grep -E "^-- vmdm: (LibTorch|distributed)" .cache/cuda-build-configure.log; \
+	cmake --build $(TORCH2_BUILD) -j $(JOBS) --target vmdm && \
+	echo "cuda-build: $$($(TORCH2_BUILD)/bin/vmdm --version) compiled and linked in $$(( $$(date +%s) - start )) s"
+
 # The Blender 4.2+ extension for linux-x64: out/extension/vmdm_blender-VERSION-linux_x64.zip, the add-on
 # with vmdm, its shared libraries (LibTorch's included, RPATH $ORIGIN) and the default model inside,
 # made by Blender's own builder from the bpy 5.0 wheel and checked by its validator
@@ -44,7 +62,7 @@ extension: build
 	@sh scripts/setup_bpy.sh 5.0 >/dev/null
 	$(PYTHON) scripts/build_extension.py --build $(BUILD) --out $(EXTENSION_OUT)
 
-test: build bpy
+test: build bpy cuda-build
 	cd $(BUILD) && ctest --output-on-failure -j $(JOBS) --timeout 900
 	@$(MAKE) --no-print-directory fuzz-smoke
 	$(PYTHON) -m pytest -q tests/python

@@ -68,7 +68,7 @@ void add_eval_command(CLI::App& app) {
         a->config.sample.precision = precision_from_name(a->precision);
         if (a->smooth >= 0) a->config.sample.smooth_sigma = a->smooth;
         a->config.sample.root_follow = !a->no_root_follow;
-        const at::Device device(a->device);
+        const at::Device device = parse_device(a->device);
         auto model = MotionModel::load(a->model, device);
         auto evaluator = Evaluator::load(a->evaluator, device);
         auto data = load_training_data(a->data);

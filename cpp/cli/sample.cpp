@@ -10,7 +10,6 @@
 #include <iostream>
 #include <memory>
 #include <nlohmann/json.hpp>
-#include <torch/cuda.h>
 
 #include "commands.h"
 #include "vmdm/data/motion_io.h"
@@ -235,9 +234,7 @@ void add_sample_command(CLI::App& app) {
         }
         const auto ext = fs::path(a->out).extension().string();
         if (ext != ".npz" && ext != ".bvh") throw std::invalid_argument("--out must end in .npz or .bvh, got '" + a->out + "'");
-        const at::Device device(a->device);
-        if (device.is_cuda() && !torch::cuda::is_available())
-            throw std::invalid_argument("--device cuda: this LibTorch build has no CUDA (Debian's is CPU-only); use --device cpu");
+        const at::Device device = parse_device(a->device);
         auto model = load_model_file(a->model, device);
         auto t0 = std::chrono::steady_clock::now();
         std::unique_ptr<ProgressBar> bar;

@@ -4,6 +4,7 @@
 #include <c10/core/CPUAllocator.h>
 #include <c10/core/impl/alloc_cpu.h>
 #include <c10/util/Exception.h>
+#include <torch/cuda.h>
 #include <torch/version.h>
 #include <dlfcn.h>
 #include <omp.h>
@@ -22,6 +23,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <map>
+#include <optional>
 #include <mutex>
 #include <thread>
 #include <utility>
@@ -258,6 +260,31 @@ CpuAllocatorStats cpu_allocator_stats() {
 std::size_t cpu_allocator_block_bytes(std::size_t bytes) { return CachingCpuAllocator::block_bytes(bytes); }
 
 std::size_t set_cpu_allocator_cache_limit(std::size_t bytes) { return CachingCpuAllocator::instance().set_limit(bytes); }
+
+c10::Device parse_device(const std::string& text, const std::string& option) {
+    const std::string what = option + " " + text;
+    std::optional<c10::Device> parsed;
+    try {
+        parsed.emplace(text);
+    } catch (const std::exception&) {
+        throw std::invalid_argument(what + ": expected cpu, cuda or cuda:N");
+    }
+    const c10::Device device = *parsed;
+    if (device.is_cpu()) return device;
+    if (!device.is_cuda()) throw std::invalid_argument(what + ": vMDM runs on cpu or cuda[:N]");
+#ifdef VMDM_TORCH_CUDA
+    const int64_t gpus = static_cast<int64_t>(torch::cuda::device_count());
+    if (gpus == 0)
+        throw std::invalid_argument(what + ": no CUDA GPU is visible to this process (this build's LibTorch has CUDA; check nvidia-smi "
+                                           "and CUDA_VISIBLE_DEVICES), or use " + option + " cpu");
+    if (device.has_index() && device.index() >= gpus)
+        throw std::invalid_argument(what + ": this process sees " + std::to_string(gpus) + " GPU(s), cuda:0 to cuda:" + std::to_string(gpus - 1));
+#else
+    throw std::invalid_argument(what + ": this build's LibTorch has no CUDA (Debian's is CPU-only; build against PyPI's, README "
+                                       "\"CUDA\"), use " + option + " cpu");
+#endif
+    return device;
+}
 
 namespace {
 // The signals a process may take at any moment from outside (kill, a terminal, a timer, a child,

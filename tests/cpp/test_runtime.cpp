@@ -9,6 +9,7 @@
 
 #include <atomic>
 #include <cstdlib>
+#include <stdexcept>
 #include <string>
 #include <thread>
 
@@ -132,6 +133,28 @@ TEST(Runtime, HandledSignalsStayOutOfOneDnnsKernels) {
     storm.join();
     sigaction(SIGUSR1, &before, nullptr);
     EXPECT_GT(g_handled.load(), 0) << "the signals were handled, on another thread or after the scope";
+}
+
+TEST(Runtime, ParseDeviceNamesWhatIsWrong) {
+    EXPECT_TRUE(parse_device("cpu").is_cpu());
+    auto message = [](const std::string& text) {
+        try {
+            parse_device(text);
+        } catch (const std::invalid_argument& e) {
+            return std::string(e.what());
+        }
+        return std::string("(accepted)");
+    };
+    EXPECT_EQ(message("tpu"), "--device tpu: expected cpu, cuda or cuda:N");
+    EXPECT_EQ(message(""), "--device : expected cpu, cuda or cuda:N");
+    EXPECT_NE(message("mps").find("cpu or cuda"), std::string::npos) << message("mps");
+    if (message("cuda") == "(accepted)") GTEST_SKIP() << "a GPU is visible";
+    // Debian's CPU-only LibTorch, or a CUDA one without a visible GPU: both say so and offer the CPU
+    for (const char* text : {"cuda", "cuda:0", "cuda:3"}) {
+        const std::string m = message(text);
+        EXPECT_EQ(m.rfind(std::string("--device ") + text + ": ", 0), 0u) << m;
+        EXPECT_NE(m.find("use --device cpu"), std::string::npos) << m;
+    }
 }
 
 TEST(Hash, Splitmix64IsTheReferenceSequence) {

@@ -10,6 +10,7 @@ fixture files ("model": a tiny trained checkpoint, "data": prepared training dat
 import os
 import pathlib
 import re
+import subprocess
 import sys
 
 import numpy as np
@@ -88,7 +89,10 @@ CASES = [
     ("train-bad-precision", ["train", "--data", "{data}", "--out", "{out_dir}", "--precision", "fp8"],
      ["--precision", "fp8"], ("data",)),
     ("train-bad-device", ["train", "--data", "{data}", "--out", "{out_dir}", "--device", "tpu", "--no-progress"],
-     ["tpu"], ("data",)),
+     ["--device tpu", "expected cpu, cuda or cuda:N"], ("data",)),
+    # Debian's CPU-only LibTorch and a CUDA one on a machine without a GPU each say why (issue 28)
+    ("train-device-cuda", ["train", "--data", "{data}", "--out", "{out_dir}", "--device", "cuda", "--no-progress"],
+     ["--device cuda", "--device cpu"], ("data", "no_gpu")),
     ("train-out-is-file", ["train", "--data", "{data}", "--out", "{text}", "--steps", "1", "--no-progress"],
      ["{text}"], ("data",)),
     # --distributed's tuning options: a NaN or a huge value would reach an undefined float-to-int cast
@@ -176,7 +180,11 @@ CASES = [
     ("sample-out-directory", ["sample", "--model", "{model}", "--out", "{dir}", "--steps", "2", "--no-progress"],
      ["{dir}"], ("model",)),
     ("sample-bad-device", ["sample", "--model", "{model}", "--out", "{out_npz}", "--device", "tpu", "--no-progress"],
-     ["tpu"], ("model",)),
+     ["--device tpu", "expected cpu, cuda or cuda:N"], ("model",)),
+    ("sample-device-cuda", ["sample", "--model", "{model}", "--out", "{out_npz}", "--device", "cuda", "--no-progress"],
+     ["--device cuda", "--device cpu"], ("model", "no_gpu")),
+    ("sample-device-cuda-index", ["sample", "--model", "{model}", "--out", "{out_npz}", "--device", "cuda:7", "--no-progress"],
+     ["--device cuda:7"], ("model", "no_gpu")),
     # serve (every case must fail before the server would start listening)
     ("serve-socket-is-a-file", ["serve", "--socket", "{text}"], ["{text}", "not a socket"], ()),
     ("serve-socket-folder-is-a-file", ["serve", "--socket", "{unwritable}"], ["{text}", "not a folder"], ()),
@@ -208,6 +216,8 @@ CASES = [
                              "--no-progress"], ["{fake_pt}"], ("model", "data")),
     ("eval-model-as-evaluator", ["eval", "--model", "{model}", "--evaluator", "{model}", "--data", "{data}",
                                  "--no-progress"], ["{model}"], ("model", "data")),
+    ("eval-device-cuda", ["eval", "--model", "{model}", "--evaluator", "{fake_pt}", "--data", "{data}", "--device", "cuda",
+                          "--no-progress"], ["--device cuda", "--device cpu"], ("model", "data", "no_gpu")),
     ("eval-num-zero", ["eval", "--model", "{model}", "--evaluator", "{fake_pt}", "--data", "{data}", "--num", "0"],
      ["--num"], ("model", "data")),
     ("eval-k-zero", ["eval", "--model", "{model}", "--evaluator", "{fake_pt}", "--data", "{data}", "--k", "0"],
@@ -293,6 +303,11 @@ def make_files(d):
     }
 
 
+def gpu_visible():
+    p = subprocess.run(["sh", "-c", "nvidia-smi -L 2>/dev/null | grep -q '^GPU'"])
+    return p.returncode == 0
+
+
 def fill(args, values):
     return [re.sub(r"\{(\w+)\}", lambda m: values[m.group(1)], a) for a in args]
 
@@ -305,6 +320,8 @@ def test_cli_error(case, files, request):
         values["model"] = str(request.getfixturevalue("tiny_model"))
     if "data" in needs:
         values["data"] = str(request.getfixturevalue("bandai_data"))
+    if "no_gpu" in needs and gpu_visible():
+        pytest.skip("this machine has a GPU: --device cuda may run")
     p = run_vmdm(*fill(args, values), check=False, timeout=300)
     out = p.stdout + p.stderr
     assert p.returncode > 0, f"{name}: exit code {p.returncode} (expected an error exit, not success or a signal):\n{out}"
@@ -385,6 +402,8 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         values = make_files(tmp)
         values.update(extra)
+        if not gpu_visible():
+            values["no_gpu"] = ""
 
         def shown(text):
             for k, v in extra.items():

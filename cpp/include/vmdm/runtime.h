@@ -3,7 +3,10 @@
 #pragma once
 #include <signal.h>
 
+#include <c10/core/Device.h>
+
 #include <cstddef>
+#include <string>
 
 namespace vmdm {
 
@@ -17,6 +20,11 @@ int available_cpus();
 int env_int(const char* name, int fallback, int min_value = 1);
 // The same check for a value already read (`name` names where it came from, for the message).
 int parse_int_setting(const char* name, const char* text, int min_value = 1);
+
+// The device a --device option names ("cpu", "cuda", "cuda:N"), checked against this process: a
+// name LibTorch does not know, CUDA from a CPU-only LibTorch (Debian's), CUDA where no GPU is
+// visible, or a GPU index past the last each throw std::invalid_argument saying which and what to do.
+c10::Device parse_device(const std::string& text, const std::string& option = "--device");
 
 // Sets up the process for vMDM's work; idempotent, returns the thread count in use.
 // - Threads: LibTorch's OpenMP pool gets `threads` threads (0: VMDM_NUM_THREADS if set, else the

@@ -21,15 +21,23 @@
 #include "vmdm/runtime.h"
 #include "vmdm/io/atomic_file.h"
 
+// Gloo (CPU, Debian's LibTorch) and NCCL (CUDA, PyPI's) are independent: a build may have either.
+#if defined(VMDM_WITH_GLOO) || defined(VMDM_WITH_NCCL)
+#define VMDM_WITH_C10D 1
+#include <torch/csrc/distributed/c10d/ProcessGroup.hpp>
+#include <torch/csrc/distributed/c10d/TCPStore.hpp>
+#include <torch/version.h>
+#endif
 #ifdef VMDM_WITH_GLOO
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
-#include <torch/csrc/distributed/c10d/TCPStore.hpp>
 #endif
 #ifdef VMDM_WITH_NCCL
 #if __has_include(<torch/csrc/distributed/c10d/nccl2/ProcessGroupNCCL.hpp>)  // LibTorch 2.16 moved it
 #include <torch/csrc/distributed/c10d/nccl2/ProcessGroupNCCL.hpp>
+namespace vmdm_c10d_nccl = c10d::nccl2;
 #else
 #include <torch/csrc/distributed/c10d/ProcessGroupNCCL.hpp>
+namespace vmdm_c10d_nccl = c10d;
 #endif
 #endif
 
@@ -148,14 +156,22 @@ at::Tensor EpochSampler::positions(int64_t begin, int64_t count) {
     return parts.size() == 1 ? parts[0].clone() : at::cat(parts);
 }
 
-#ifdef VMDM_WITH_GLOO
+#ifdef VMDM_WITH_C10D
+
+// What the collectives are called on: LibTorch 1.x's ProcessGroupGloo is a c10d::ProcessGroup;
+// from 2.0 the Gloo and NCCL backends are c10d::Backends (a ProcessGroup dispatches to them).
+#if TORCH_VERSION_MAJOR >= 2
+using Collectives = c10d::Backend;
+#else
+using Collectives = c10d::ProcessGroup;
+#endif
 
 struct ProcessGroup::Impl {
     LaunchEnv env;
     Options options;
     std::string backend;
     c10::intrusive_ptr<c10d::Store> store;
-    c10::intrusive_ptr<c10d::ProcessGroup> pg;
+    c10::intrusive_ptr<Collectives> pg;
     std::atomic<int64_t> step{0};
 
     [[noreturn]] void fail(const std::string& what, const std::string& cause) {
@@ -183,6 +199,7 @@ struct ProcessGroup::Impl {
     }
 };
 
+#ifdef VMDM_WITH_GLOO
 namespace {
 // The address of this host's interface that reaches `host` (a UDP "connect" sends nothing), so Gloo
 // listens where the other ranks can reach it: loopback for a local job, the cluster network otherwise.
@@ -221,6 +238,7 @@ std::shared_ptr<gloo::transport::Device> gloo_device(const LaunchEnv& env) {
     return c10d::ProcessGroupGloo::createDefaultDevice();
 }
 }  // namespace
+#endif
 
 ProcessGroup::ProcessGroup(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 ProcessGroup::~ProcessGroup() = default;
@@ -236,6 +254,10 @@ std::unique_ptr<ProcessGroup> ProcessGroup::create(const LaunchEnv& env, const O
         throw std::invalid_argument("--dist-backend nccl: this build has no NCCL (its LibTorch has no CUDA; Debian's is CPU-only). "
                                     "Build against a CUDA LibTorch (cmake -DTorch_DIR=...) or use gloo");
     if (backend == "nccl" && !device.is_cuda()) throw std::invalid_argument("--dist-backend nccl needs --device cuda");
+    if (backend == "gloo" && !have_gloo())
+        throw std::invalid_argument(std::string("--dist-backend ") + (options.backend == "auto" ? "auto" : "gloo") +
+                                    " chose Gloo, which this build lacks (its LibTorch ships no gloo headers: PyPI's does not): "
+                                    "train with --device cuda on NCCL, or build against Debian's LibTorch for CPU ranks");
     impl->backend = backend;
     using NamedSeconds = std::pair<const char*, double>;
     for (const auto& [name, seconds] : {NamedSeconds{"--dist-timeout", options.timeout_s}, NamedSeconds{"the rendezvous timeout", options.rendezvous_timeout_s}})
@@ -260,14 +282,22 @@ std::unique_ptr<ProcessGroup> ProcessGroup::create(const LaunchEnv& env, const O
     }
     try {
         if (backend == "gloo") {
+#ifdef VMDM_WITH_GLOO
             auto o = c10d::ProcessGroupGloo::Options::create(timeout);
             o->devices.push_back(gloo_device(env));
             impl->pg = c10::make_intrusive<c10d::ProcessGroupGloo>(impl->store, env.rank, env.world_size, o);
+#endif
         } else {
 #ifdef VMDM_WITH_NCCL
-            auto o = c10d::ProcessGroupNCCL::Options::create();
+            using NcclGroup = vmdm_c10d_nccl::ProcessGroupNCCL;
+            auto o = NcclGroup::Options::create();
             o->timeout = timeout;
-            impl->pg = c10::make_intrusive<c10d::ProcessGroupNCCL>(impl->store, env.rank, env.world_size, o);
+            auto nccl = c10::make_intrusive<NcclGroup>(impl->store, env.rank, env.world_size, o);
+#if TORCH_VERSION_MAJOR >= 2
+            // 2.x makes the communicator when the backend is bound to its GPU (cuda:LOCAL_RANK)
+            nccl->setBoundDeviceId(device.has_index() ? device : at::Device(at::kCUDA, static_cast<c10::DeviceIndex>(env.local_rank)));
+#endif
+            impl->pg = nccl;
 #endif
         }
     } catch (const std::exception& e) {
@@ -548,7 +578,7 @@ void check_same_everywhere(ProcessGroup& pg, const Fingerprints& items) {
                                "; start every rank with the same arguments and data");
 }
 
-#else  // no Gloo headers at build time
+#else  // neither Gloo nor NCCL at build time
 
 struct ProcessGroup::Impl {};
 ProcessGroup::ProcessGroup(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}

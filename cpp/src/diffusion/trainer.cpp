@@ -284,9 +284,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     const auto launch = config.distributed ? dist::LaunchEnv::from_environment() : dist::LaunchEnv{};
     const int64_t world = launch.world_size, rank = launch.rank;
     const bool writer = rank == 0;  // rank 0 writes the checkpoints, the log and the plot
-    at::Device device(config.device);
-    if (device.is_cuda() && !torch::cuda::is_available())
-        throw std::invalid_argument("--device cuda: this LibTorch build has no CUDA (Debian's is CPU-only); use --device cpu");
+    at::Device device = parse_device(config.device);
     if (config.distributed && device.is_cuda() && !device.has_index()) device = at::Device(at::kCUDA, static_cast<c10::DeviceIndex>(launch.local_rank));
     if (config.global_batch > 0 && config.global_batch % world != 0)
         throw std::invalid_argument("--global-batch " + std::to_string(config.global_batch) + " does not split evenly over " + std::to_string(world) + " ranks");

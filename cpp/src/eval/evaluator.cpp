@@ -367,7 +367,7 @@ EvaluatorTrainResult train_evaluator(const TrainingData& data, const EvaluatorTr
     ev.num_joints = data.num_joints;
     ev.window = data.window;
     ev.fps = data.fps;
-    const torch::Device device(config.device);
+    const torch::Device device = parse_device(config.device);
     ev.to(device);
     auto x_train = ((inputs.index_select(0, train_t) - mean) / std).to(device);
     std::vector<at::Tensor> y_train, y_test;
