@@ -19,12 +19,27 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def bench(build, args):
+    """The bench's JSON, or {"refused": message} where the build refuses the case (bf16 on a CPU
+    without native bf16)."""
     exe = ROOT / build / "bin" / "vmdm"
     env = dict(os.environ, VMDM_SERVER="off")
     p = subprocess.run([str(exe), "bench", *args, "--json", "--no-reference"], capture_output=True, text=True, env=env)
+    if p.returncode != 0 and "--precision" in p.stderr:
+        return {"refused": p.stderr.strip().splitlines()[-1]}
     if p.returncode != 0:
         sys.exit(f"compare_builds: {exe} bench {' '.join(args)} failed:\n{p.stderr[-2000:]}")
     return json.loads(p.stdout)
+
+
+def ratios(debian, torch2):
+    """torch2 / Debian for every case both measured: steps/s (training) or samples/s (sampling)."""
+    out = {}
+    for key, d in debian.get("cases", {}).items():
+        t = torch2.get("cases", {}).get(key)
+        for rate in ("steps_per_s", "samples_per_s"):
+            if isinstance(d, dict) and isinstance(t, dict) and d.get(rate) and t.get(rate):
+                out[key] = round(t[rate] / d[rate], 3)
+    return out
 
 
 def version(build):
@@ -41,17 +56,22 @@ def main():
     for b in a.builds:
         if not (ROOT / b / "bin" / "vmdm").exists():
             ap.error(f"{b}/bin/vmdm not found: build it first (README, \"CUDA\")")
-    train_args = ["train", "--presets", *a.presets, "--precisions", "fp32", "bf16", "--steps", str(a.steps)]
-    sample_args = ["sample", "--presets", *a.presets, "--batches", "1", "64", "--samplers", "ddim50", "--precisions", "fp32", "bf16",
-                   "--large-batch", "0", "--no-threads", "--model", ""]
+    train_args = ["train", "--presets", *a.presets, "--steps", str(a.steps), "--precisions"]
+    sample_args = ["sample", "--presets", *a.presets, "--batches", "1", "64", "--samplers", "ddim50", "--large-batch", "0",
+                   "--no-threads", "--model", "", "--precisions"]
     out = {"date": time.strftime("%Y-%m-%d"), "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
            "command": "python3 bench/compare_builds.py " + " ".join(sys.argv[1:]), "builds": {}}
     for b in a.builds:
         t0 = time.time()
-        out["builds"][b] = {"version": version(b), "train": bench(b, train_args), "sample": bench(b, sample_args)}
+        out["builds"][b] = {"version": version(b)}
+        for what, args in (("train", train_args), ("sample", sample_args)):
+            for precision in ("fp32", "bf16"):
+                out["builds"][b][f"{what}_{precision}"] = bench(b, [*args, precision])
         print(f"{b}: {time.time() - t0:.0f} s", file=sys.stderr)
+    debian, torch2 = (out["builds"][b] for b in a.builds)
+    out["torch2_over_debian"] = {k: ratios(debian[k], torch2[k]) for k in debian if k != "version"}
     json.dump(out, open(a.out, "w"), indent=1)
-    print(json.dumps({b: v["version"] for b, v in out["builds"].items()}))
+    print(json.dumps(out["torch2_over_debian"], indent=1))
 
 
 if __name__ == "__main__":
