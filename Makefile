@@ -37,7 +37,7 @@ bpy:
 
 # The GPU path compiled and linked in every test run, so it cannot rot (issue 28): vmdm and vmdm-core
 # against PyPI's CUDA LibTorch 2.x in $(TORCH2_BUILD) (scripts/setup_torch.sh: ~1.2 GB of wheels the
-# first time, kept in .cache/; the CUDA toolkit from scripts/install_deps.sh). That is every
+# first time, kept in .cache/; the machine's CUDA toolkit, /usr/local/cuda). That is every
 # translation unit of the CLI and the core library, `--device cuda` and the NCCL process group
 # included; tests/python/test_cuda_build.py then checks what a machine without a GPU can (device
 # selection, the refusals, NCCL's selection logic). Without PyPI it says so and is skipped.

@@ -6,9 +6,10 @@ import os
 import pathlib
 import subprocess
 
+import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, VMDM as VMDM_DEBIAN
 
 BUILD = pathlib.Path(os.environ.get("VMDM_TORCH2_BUILD", ROOT / "build-torch2"))
 VMDM = BUILD / "bin" / "vmdm"
@@ -33,12 +34,21 @@ def test_it_is_the_cuda_libtorch_with_nccl():
     assert "LibTorch 2." in p.stdout and "nccl" in p.stdout, p.stdout
 
 
-def test_it_samples_on_the_cpu(tmp_path):
+def test_it_samples_on_the_cpu_as_the_debian_build_does(tmp_path):
+    """The same seed through both builds: the 2.x build takes ATen's products where Debian's calls
+    oneDNN directly, so only float rounding may differ (measured: 4e-7 rad, 3e-7 m)."""
     if not MODEL.exists():
         pytest.skip("needs models/default.pt")
-    p = vmdm("sample", "--model", MODEL, "--num", "2", "--steps", "4", "--no-progress", "--out", tmp_path / "a.npz")
+    args = ["sample", "--model", MODEL, "--num", "2", "--steps", "4", "--seed", "3", "--no-progress", "--out"]
+    p = vmdm(*args, tmp_path / "torch2.npz")
     assert p.returncode == 0, p.stderr
-    assert (tmp_path / "a.npz").stat().st_size > 1000
+    q = subprocess.run([str(VMDM_DEBIAN), *map(str, args), tmp_path / "debian.npz"], capture_output=True, text=True,
+                       timeout=300, env=dict(os.environ, VMDM_SERVER="off"))
+    assert q.returncode == 0, q.stderr
+    a, b = np.load(tmp_path / "torch2.npz"), np.load(tmp_path / "debian.npz")
+    assert a["poses"].shape == (2, 64, 24, 3)
+    np.testing.assert_allclose(a["poses"], b["poses"], atol=1e-4)
+    np.testing.assert_allclose(a["trans"], b["trans"], atol=1e-4)
 
 
 @pytest.mark.skipif(gpu_visible(), reason="this machine has a GPU: --device cuda may run")
