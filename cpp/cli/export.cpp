@@ -1,8 +1,10 @@
 // vmdm export: a training checkpoint -> a sampling-only model file (no optimizer state; ~1/3 the size).
 #include <ATen/core/grad_mode.h>  // at::NoGradGuard (not reached through ATen.h in LibTorch 2.x)
+#include <algorithm>
 #include <filesystem>
 #include <iostream>
 #include <memory>
+#include <sstream>
 
 #include "commands.h"
 #include <torch/serialize/input-archive.h>
@@ -16,6 +18,7 @@ struct ExportArgs {
     std::string in, out;
     bool train_weights = false;
     double smooth = -1;  // < 0: keep the checkpoint's
+    double ema = -1;     // < 0: the average stored as the model (the run's --ema)
 };
 }  // namespace
 
@@ -26,13 +29,47 @@ void add_export_command(CLI::App& app) {
     cmd->add_option("--model", a->in, "training checkpoint (.pt)")->required()->check(CLI::ExistingFile);
     cmd->add_option("--out", a->out, "output model (.pt)")->required();
     cmd->add_flag("--train-weights", a->train_weights, "write the optimizer's own weights instead of their moving average");
+    cmd->add_option("--ema", a->ema,
+                    "write the weight average with this decay: the run's --ema (the stored model) or one of its --ema-also")
+        ->check(number_in(0, 1, true))
+        ->excludes("--train-weights");
     cmd->add_option("--smooth", a->smooth, "store this Gaussian filter sigma (frames, 0 = none) as the model's sampling default")
         ->check(number_in(0, 1e4));
     cmd->callback([a] {
         std::vector<at::Tensor> own;
+        std::vector<WeightAverage> extra;
         auto model = MotionModel::load(a->in, at::kCPU, [&](torch::serialize::InputArchive& archive) {
             if (a->train_weights) own = read_train_weights(archive);
+            if (a->ema > 0) extra = read_extra_averages(archive);
         });
+        std::string what = a->train_weights ? "optimizer weights" : "weights as stored";
+        if (a->ema > 0) {
+            const auto& cfg = model->meta.train_config;
+            const double stored = cfg.is_object() && cfg.contains("ema_decay") ? cfg["ema_decay"].get<double>() : 0.0;
+            auto found = std::find_if(extra.begin(), extra.end(), [&](const WeightAverage& w) { return w.decay == a->ema; });
+            if (found != extra.end()) {
+                own = found->weights;
+            } else if (stored != a->ema) {
+                std::ostringstream msg;
+                msg << a->in << ": has no weight average with decay " << a->ema << "; it holds ";
+                if (stored > 0) msg << stored << " (the stored model)";
+                else msg << "none as the stored model (trained with --ema 0)";
+                for (const auto& w : extra) msg << ", " << w.decay;
+                msg << " (`vmdm train --ema-also` keeps more)";
+                throw std::invalid_argument(msg.str());
+            }
+            std::ostringstream w;
+            w << "weight average, decay " << a->ema;
+            what = w.str();
+        }
+        if (!own.empty() && !a->train_weights) {  // an --ema-also average
+            auto params = model->net->parameters();
+            if (own.size() != params.size())
+                throw CheckpointError(a->in + ": ema_also holds " + std::to_string(own.size()) + " tensors, the network has " +
+                                      std::to_string(params.size()));
+            at::NoGradGuard no_grad;
+            for (size_t i = 0; i < own.size(); ++i) params[i].copy_(own[i]);
+        }
         if (a->train_weights) {
             auto params = model->net->parameters();
             if (own.empty()) throw std::invalid_argument(a->in + ": has no train_weights entry (trained without --ema), so its weights are already the optimizer's");
@@ -45,7 +82,7 @@ void add_export_command(CLI::App& app) {
         if (a->smooth >= 0) model->meta.smooth_sigma = a->smooth;
         model->save(a->out);
         std::cout << "wrote " << a->out << " (" << std::filesystem::file_size(a->out) / 1024 << " KiB, " << model->net->num_parameters()
-                  << " parameters, step " << model->meta.step << ", " << (a->train_weights ? "optimizer weights" : "weights as stored")
+                  << " parameters, step " << model->meta.step << ", " << what
                   << ", smoothing sigma " << model->meta.smooth_sigma << ")\n";
     });
 }

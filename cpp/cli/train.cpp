@@ -66,6 +66,11 @@ void add_train_command(CLI::App& app) {
     cmd->add_option("--ema", c->ema_decay,
                     "decay of the weights' moving average that sampling uses (0: off, sample the optimizer's weights)")
         ->capture_default_str()->check(number_in(0, 0.999999));
+    cmd->add_option("--ema-also", c->ema_also,
+                    "comma-separated further decays whose averages the checkpoint also keeps (a decay sweep from one run; "
+                    "`vmdm export --ema D` writes one)")
+        ->delimiter(',')
+        ->check(number_in(0, 0.999999, true));
     cmd->add_flag("--contact-channels", c->contact_channels,
                   "the model also predicts foot contacts (4 channels), which sampling's foot lock then uses");
     cmd->add_flag("--mirror", c->mirror, "add left-right mirrored copies of the training windows (sided labels swapped)");

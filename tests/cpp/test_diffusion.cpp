@@ -397,10 +397,19 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
     if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
     TrainConfig c = tiny_x0_config(data, "rpmjr");
     c.checkpoint_every = 4;
+    c.ema_also = {0.1, 0.999};  // 0.1 is below the warm-up's 2/11 at step 1, so its first update differs
+    struct Saved {
+        std::vector<at::Tensor> model, own;
+        std::vector<WeightAverage> extra;
+    };
     auto read = [](const fs::path& ckpt) {
-        std::vector<at::Tensor> own;
-        auto m = MotionModel::load(ckpt.string(), at::kCPU, [&](torch::serialize::InputArchive& a) { own = read_train_weights(a); });
-        return std::make_pair(m->net->parameters(), own);
+        Saved s;
+        auto m = MotionModel::load(ckpt.string(), at::kCPU, [&](torch::serialize::InputArchive& a) {
+            s.own = read_train_weights(a);
+            s.extra = read_extra_averages(a);
+        });
+        s.model = m->net->parameters();
+        return s;
     };
     auto run = [&](const std::string& name, int64_t steps, double decay, bool resume = false) {
         c.out_dir = (dir / name).string();
@@ -410,26 +419,38 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
         train(c);
         return read(dir / name / "checkpoint.pt");
     };
-    auto [init, init_own] = run("init", 0, 0.9995);  // step 0: the average is the initial weights
-    auto [ema1, own1] = run("one", 1, 0.9995);
-    ASSERT_EQ(own1.size(), ema1.size());
-    const double d = 2.0 / 11.0;  // min(0.9995, (1 + 1) / (10 + 1))
-    for (size_t i = 0; i < ema1.size(); ++i)
-        EXPECT_LT((ema1[i] - (d * init[i] + (1 - d) * own1[i])).abs().max().item<double>(), 1e-6) << "tensor " << i;
-    auto [plain, plain_own] = run("plain", 8, 0.0);
-    EXPECT_TRUE(plain_own.empty());  // EMA off: no second set of weights
-    auto [ema8, own8] = run("full", 8, 0.9995);
-    double moved = 0;
-    for (size_t i = 0; i < own8.size(); ++i) {
-        EXPECT_TRUE(own8[i].equal(plain[i])) << "the optimizer's weights must not depend on the average (tensor " << i << ")";
-        moved = std::max(moved, (ema8[i] - own8[i]).abs().max().item<double>());
+    const auto init = run("init", 0, 0.9995).model;  // step 0: the average is the initial weights
+    const auto one = run("one", 1, 0.9995);
+    ASSERT_EQ(one.own.size(), one.model.size());
+    ASSERT_EQ(one.extra.size(), 2u);
+    EXPECT_EQ(one.extra[0].decay, 0.1);
+    EXPECT_EQ(one.extra[1].decay, 0.999);
+    const auto expect_update = [&](const std::vector<at::Tensor>& average, double d, const std::string& what) {
+        ASSERT_EQ(average.size(), init.size()) << what;
+        for (size_t i = 0; i < average.size(); ++i)
+            EXPECT_LT((average[i] - (d * init[i] + (1 - d) * one.own[i])).abs().max().item<double>(), 1e-6) << what << ", tensor " << i;
+    };
+    expect_update(one.model, 2.0 / 11.0, "main average");  // min(0.9995, (1 + 1) / (10 + 1))
+    expect_update(one.extra[0].weights, 0.1, "ema_also 0.1");
+    expect_update(one.extra[1].weights, 2.0 / 11.0, "ema_also 0.999");
+    const auto plain = run("plain", 8, 0.0);
+    EXPECT_TRUE(plain.own.empty());  // EMA off: no second set of weights
+    const auto full = run("full", 8, 0.9995);
+    double moved = 0, apart = 0;
+    for (size_t i = 0; i < full.own.size(); ++i) {
+        EXPECT_TRUE(full.own[i].equal(plain.model[i])) << "the optimizer's weights must not depend on the average (tensor " << i << ")";
+        moved = std::max(moved, (full.model[i] - full.own[i]).abs().max().item<double>());
+        apart = std::max(apart, (full.extra[0].weights[i] - full.model[i]).abs().max().item<double>());
     }
     EXPECT_GT(moved, 1e-5);  // the average is not the weights
+    EXPECT_GT(apart, 1e-5);  // nor are two decays' averages the same
     run("split", 4, 0.9995);
-    auto [resumed, resumed_own] = run("split", 8, 0.9995, true);
-    for (size_t i = 0; i < ema8.size(); ++i) {
-        EXPECT_TRUE(resumed[i].equal(ema8[i])) << "average, tensor " << i;
-        EXPECT_TRUE(resumed_own[i].equal(own8[i])) << "weights, tensor " << i;
+    const auto resumed = run("split", 8, 0.9995, true);
+    ASSERT_EQ(resumed.extra.size(), 2u);
+    for (size_t i = 0; i < full.model.size(); ++i) {
+        EXPECT_TRUE(resumed.model[i].equal(full.model[i])) << "average, tensor " << i;
+        EXPECT_TRUE(resumed.own[i].equal(full.own[i])) << "weights, tensor " << i;
+        for (size_t k = 0; k < 2; ++k) EXPECT_TRUE(resumed.extra[k].weights[i].equal(full.extra[k].weights[i])) << "ema_also " << k << ", tensor " << i;
     }
     fs::remove_all(dir);
 }

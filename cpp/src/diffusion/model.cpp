@@ -137,6 +137,41 @@ std::vector<at::Tensor> read_train_weights(torch::serialize::InputArchive& archi
     return out;
 }
 
+void write_extra_averages(torch::serialize::OutputArchive& archive, const std::vector<WeightAverage>& averages) {
+    torch::serialize::OutputArchive entry;
+    std::vector<double> decays;
+    for (size_t k = 0; k < averages.size(); ++k) {
+        decays.push_back(averages[k].decay);
+        torch::serialize::OutputArchive weights;
+        for (size_t i = 0; i < averages[k].weights.size(); ++i) weights.write(std::to_string(i), averages[k].weights[i].cpu());
+        entry.write(std::to_string(k), weights);
+    }
+    entry.write("decays", at::tensor(decays, at::kDouble));
+    archive.write("ema_also", entry);
+}
+
+std::vector<WeightAverage> read_extra_averages(torch::serialize::InputArchive& archive) {
+    std::vector<WeightAverage> out;
+    torch::serialize::InputArchive entry;
+    if (!archive.try_read("ema_also", entry)) return out;
+    at::Tensor decays;
+    if (!entry.try_read("decays", decays)) throw CheckpointError("the ema_also entry has no decays");
+    decays = decays.to(at::kDouble).contiguous();
+    for (int64_t k = 0; k < decays.numel(); ++k) {
+        torch::serialize::InputArchive weights;
+        if (!entry.try_read(std::to_string(k), weights))
+            throw CheckpointError("the ema_also entry lists " + std::to_string(decays.numel()) + " decays but lacks average " + std::to_string(k));
+        WeightAverage w{decays[k].item<double>(), {}};
+        for (size_t i = 0;; ++i) {
+            at::Tensor t;
+            if (!weights.try_read(std::to_string(i), t)) break;
+            w.weights.push_back(t);
+        }
+        out.push_back(std::move(w));
+    }
+    return out;
+}
+
 ModelMeta MotionModel::read_meta(const std::string& path) {
     torch::serialize::InputArchive archive;
     open_archive(archive, path);

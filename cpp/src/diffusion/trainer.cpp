@@ -34,7 +34,7 @@ nlohmann::json TrainConfig::to_json() const {
             {"checkpoint_every", checkpoint_every}, {"geo_loss", geo_loss}, {"lambda_pos", lambda_pos},
             {"lambda_vel", lambda_vel}, {"lambda_foot", lambda_foot}, {"cond_dropout", cond_dropout},
             {"field_dropout", field_dropout}, {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}, {"precision", precision},
-            {"ema_decay", ema_decay}, {"mirror", mirror},
+            {"ema_decay", ema_decay}, {"ema_also", ema_also}, {"mirror", mirror},
             {"contact_channels", contact_channels}, {"init", init}};
 }
 
@@ -322,6 +322,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     std::unique_ptr<torch::optim::Adam> optimizer;
     // The optimizer's weights as saved beside the average (EMA on), read back on --resume.
     std::vector<at::Tensor> resumed_train_weights;
+    std::vector<WeightAverage> resumed_extra;
     int64_t start = 0;
     // Distributed: every rank resumes from rank 0's checkpoint (sent over the group, no shared disk needed).
     auto resume_file = config.resume && group ? dist::share_file_from_rank0(*group, ckpt.string()) : nullptr;
@@ -332,6 +333,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         model = MotionModel::load(resume_from, device, [&](torch::serialize::InputArchive& a) {
             have_opt = a.try_read("optimizer", opt_archive);
             resumed_train_weights = read_train_weights(a);
+            resumed_extra = read_extra_averages(a);
         });
         if (model->meta.representation != rep || model->meta.objective != objective_from_name(config.objective) ||
             (model->meta.contact_channels > 0) != config.contact_channels)
@@ -416,6 +418,20 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         for (size_t i = 0; i < resumed_train_weights.size(); ++i) params[i].copy_(resumed_train_weights[i]);
         resumed_train_weights.clear();
     }
+    std::vector<WeightAverage> extra;  // --ema-also: restored where the checkpoint has the decay
+    for (double decay : config.ema_also) {
+        if (!(decay > 0 && decay < 1)) throw std::invalid_argument("--ema-also: each decay must be in (0, 1), got " + std::to_string(decay));
+        auto found = std::find_if(resumed_extra.begin(), resumed_extra.end(), [&](const WeightAverage& w) { return w.decay == decay; });
+        const auto params = model->net->parameters();
+        WeightAverage w{decay, {}};
+        if (found != resumed_extra.end() && found->weights.size() == params.size()) {
+            for (const auto& t : found->weights) w.weights.push_back(t.to(device));
+        } else {
+            for (const auto& p : params) w.weights.push_back(p.detach().clone());
+        }
+        extra.push_back(std::move(w));
+    }
+    resumed_extra.clear();
     auto save = [&](int64_t step) {
         log.flush();
         model->meta.step = step;
@@ -436,6 +452,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
                 for (size_t i = 0; i < own.size(); ++i) weights.write(std::to_string(i), own[i].cpu());
                 a.write("train_weights", weights);
             }
+            if (!extra.empty()) write_extra_averages(a, extra);
         });
         for (size_t i = 0; i < own.size(); ++i) params[i].copy_(own[i]);
     };
@@ -523,11 +540,16 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         }
         if (dump) write_gradient_dump(dump_dir, rank, local_gradients, gradients_of(model->net->parameters()));
         optimizer->step();
-        if (ema_on) {
+        if (ema_on || !extra.empty()) {
             at::NoGradGuard no_grad;
-            const double d = std::min(config.ema_decay, (1.0 + static_cast<double>(step)) / (10.0 + static_cast<double>(step)));
+            const double warm_up = (1.0 + static_cast<double>(step)) / (10.0 + static_cast<double>(step));
             const auto params = model->net->parameters();
-            for (size_t i = 0; i < ema.size(); ++i) ema[i].mul_(d).add_(params[i].detach(), 1.0 - d);
+            const auto update = [&](std::vector<at::Tensor>& average, double decay) {
+                const double d = std::min(decay, warm_up);
+                for (size_t i = 0; i < average.size(); ++i) average[i].mul_(d).add_(params[i].detach(), 1.0 - d);
+            };
+            if (ema_on) update(ema, config.ema_decay);
+            for (auto& w : extra) update(w.weights, w.decay);
         }
         const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         const double rate = (step - start) / std::max(elapsed, 1e-9);

@@ -66,4 +66,14 @@ std::unique_ptr<MotionModel> with_contact_channels(const MotionModel& model, con
 // average, trainer.h), in parameter order; empty when the entry is absent (EMA off). For `extra`.
 std::vector<at::Tensor> read_train_weights(torch::serialize::InputArchive& archive);
 
+// A further moving average of the weights kept by a training run (`vmdm train --ema-also`).
+struct WeightAverage {
+    double decay = 0;
+    std::vector<at::Tensor> weights;  // in parameter order
+};
+// The checkpoint's "ema_also" entry: a "decays" tensor (float64) and one archive of tensors per
+// decay, named by its index. read_extra_averages gives none when the entry is absent.
+void write_extra_averages(torch::serialize::OutputArchive& archive, const std::vector<WeightAverage>& averages);
+std::vector<WeightAverage> read_extra_averages(torch::serialize::InputArchive& archive);
+
 }  // namespace vmdm

@@ -63,6 +63,11 @@ struct TrainConfig {
     // and `vmdm export` use; the optimizer's own weights are kept beside it ("train_weights") for an
     // exact --resume. 0: off ("model" holds the optimizer's weights).
     double ema_decay = 0.9995;
+    // Further averages with other decays (the same warm-up), updated beside the main one and kept in
+    // the checkpoint's "ema_also" entry, so one run yields a decay sweep: `vmdm export --ema D` writes
+    // the average with decay D. Each is restored exactly on --resume; one the checkpoint lacks starts
+    // from the optimizer's weights.
+    std::vector<double> ema_also;
     // Left-right mirrored copies of the training windows join the training set (prepare.h
     // append_mirrored_training_windows), so the feature statistics are those of the mirrored-
     // symmetric set; the test split is left as it is.

@@ -1,0 +1,40 @@
+"""`vmdm train --ema-also` keeps further weight averages in one run (a decay sweep without retraining)
+and `vmdm export --ema D` writes the one asked for: the samples it gives are those of that average."""
+import numpy as np
+
+from conftest import run_vmdm
+
+
+def _sample(model, out):
+    run_vmdm("sample", "--model", model, "--out", out, "--num", 2, "--steps", 5, "--seed", 3, "--no-progress")
+    with np.load(out) as f:
+        return f["poses"].copy()
+
+
+def test_export_writes_the_average_asked_for(bandai_data, tmp_path):
+    run = tmp_path / "run"
+    run_vmdm("train", "--data", bandai_data, "--out", run, "--rep", "rp6jr", "--preset", "tiny", "--batch", "8",
+             "--steps", 12, "--ema", "0.9995", "--ema-also", "0.5,0.9", "--no-progress")
+    ckpt = run / "checkpoint.pt"
+    poses = {}
+    for name, extra in [("stored", []), ("main", ["--ema", "0.9995"]), ("half", ["--ema", "0.5"]), ("own", ["--train-weights"])]:
+        out = tmp_path / f"{name}.pt"
+        printed = run_vmdm("export", "--model", ckpt, "--out", out, *extra).stdout
+        if name == "half":
+            assert "weight average, decay 0.5" in printed
+        poses[name] = _sample(out, tmp_path / f"{name}.npz")
+    # --ema with the run's own decay is the stored model; the 0.5 average is neither it nor the
+    # optimizer's weights (after 12 steps each differs by far more than sampling's float noise).
+    np.testing.assert_array_equal(poses["main"], poses["stored"])
+    assert np.abs(poses["half"] - poses["stored"]).max() > 1e-3
+    assert np.abs(poses["half"] - poses["own"]).max() > 1e-3
+
+    missing = run_vmdm("export", "--model", ckpt, "--out", tmp_path / "x.pt", "--ema", "0.99", check=False)
+    assert missing.returncode != 0
+    assert "no weight average with decay 0.99" in missing.stderr
+    assert "0.9995 (the stored model), 0.5, 0.9" in missing.stderr
+    assert not (tmp_path / "x.pt").exists()
+
+    refused = run_vmdm("train", "--data", bandai_data, "--out", tmp_path / "bad", "--rep", "rp6jr", "--preset", "tiny",
+                       "--steps", 1, "--ema-also", "1.5", check=False)
+    assert refused.returncode != 0 and "--ema-also" in refused.stderr
