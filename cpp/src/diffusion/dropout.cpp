@@ -4,6 +4,8 @@
 #include <ATen/Parallel.h>
 #include <torch/csrc/autograd/custom_function.h>
 
+#include <algorithm>
+#include <cstring>
 #include <mutex>
 
 #include "vmdm/hash.h"
@@ -19,19 +21,42 @@ uint64_t draw_seed() {
     return at::check_generator<at::CPUGeneratorImpl>(gen)->random64();
 }
 
-// out = in * mask(seed) in one pass: element i is kept (times 1 / (1 - p)) when the top 32 bits
-// of splitmix64(seed + i) are >= p * 2^32. The backward pass applies the same mask to the
-// gradient, recomputed from the seed, so no mask is stored.
+// dst[k] = src[k] * scale where mix32x2(hi, lo + k) >= threshold, else 0, for k < n; lo + k does not
+// wrap within a block (apply_mask splits there), so the loop is 32-bit lanes only. Compiled for AVX2
+// and the baseline, chosen at load time (GCC's target_clones): Debian builds for plain x86-64; the
+// file is compiled with -O3 (CMakeLists.txt), as -O2's cost model does not vectorise a loop with a tail.
+__attribute__((target_clones("avx2", "default"))) void mask_block(const float* __restrict src, float* __restrict dst, int64_t n,
+                                                                   uint32_t hi, uint32_t lo, uint32_t threshold, float scale) {
+    for (int64_t k = 0; k < n; ++k) {
+        // A bit mask rather than a branch or a ternary, which GCC leaves scalar; a dropped element is +0.
+        const uint32_t keep = 0U - static_cast<uint32_t>(mix32x2(hi, lo + static_cast<uint32_t>(k)) >= threshold);
+        const float kept = src[k] * scale;
+        uint32_t bits;
+        std::memcpy(&bits, &kept, sizeof bits);
+        bits &= keep;
+        std::memcpy(&dst[k], &bits, sizeof bits);
+    }
+}
+
+// out = in * mask(seed) in one pass: element i is kept (times 1 / (1 - p)) when the 32-bit hash of
+// the counter seed + i is >= p * 2^32. The backward pass applies the same mask to the gradient,
+// recomputed from the seed, so no mask is stored. Element i's bit depends on seed + i only, which
+// DropoutBatchSlice relies on.
 at::Tensor apply_mask(const at::Tensor& in_any, uint64_t seed, double p) {
     auto in = in_any.to(at::kFloat).contiguous();
     auto out = at::empty_like(in);
-    const uint64_t threshold = static_cast<uint64_t>(p * 4294967296.0);
+    const auto threshold = static_cast<uint32_t>(std::min(p * 4294967296.0, 4294967295.0));
     const float scale = static_cast<float>(1.0 / (1.0 - p));
     const float* src = in.data_ptr<float>();
     float* dst = out.data_ptr<float>();
     at::parallel_for(0, in.numel(), 1 << 15, [&](int64_t begin, int64_t end) {
-        for (int64_t i = begin; i < end; ++i)
-            dst[i] = (splitmix64(seed + static_cast<uint64_t>(i)) >> 32) >= threshold ? src[i] * scale : 0.0f;
+        while (begin < end) {
+            const uint64_t counter = seed + static_cast<uint64_t>(begin);
+            const auto lo = static_cast<uint32_t>(counter);
+            const int64_t n = std::min<int64_t>(end - begin, static_cast<int64_t>((1ULL << 32) - lo));  // up to lo's wrap
+            mask_block(src + begin, dst + begin, n, static_cast<uint32_t>(counter >> 32), lo, threshold, scale);
+            begin += n;
+        }
     });
     return out.to(in_any.scalar_type());
 }

@@ -2,7 +2,7 @@
 //
 // ATen's CPU dropout draws its Bernoulli mask element by element from one locked mt19937 (Debian's
 // LibTorch has no MKL): measured 0.6-0.75 s of a 2.6 s paper-preset training step. Here each
-// element's keep/drop comes from splitmix64(seed + index), computed in parallel; the per-call seed
+// element's keep/drop comes from a 32-bit hash of seed + index (hash.h mix32x2, vectorised), computed in parallel; the per-call seed
 // is drawn from LibTorch's default generator, so at::manual_seed still makes runs reproducible.
 // The mask is applied in one pass and recomputed from the seed in the backward pass (not stored).
 #pragma once
