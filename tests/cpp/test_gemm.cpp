@@ -4,10 +4,13 @@
 #include <ATen/core/grad_mode.h>  // at::NoGradGuard (not reached through ATen.h in LibTorch 2.x)
 #include <gtest/gtest.h>
 
+#include <cstring>
+
 #include <ATen/ATen.h>
 
 #include "vmdm/diffusion/denoiser.h"
 #include "vmdm/diffusion/dropout.h"
+#include "vmdm/hash.h"
 #include "vmdm/diffusion/gemm.h"
 #include "vmdm/diffusion/model.h"
 #include "vmdm/diffusion/sampler.h"
@@ -155,6 +158,30 @@ TEST(Dropout, HashMaskHasTheRateScaleSeedAndGradient) {
     EXPECT_NEAR(both, 0.81, 0.003);
     EXPECT_TRUE(at::equal(hash_dropout(x, 0.1, false), x));
     EXPECT_TRUE(at::equal(hash_dropout(x, 0.0, true), x));
+}
+
+// The vectorised mask is the formula, element for element, also where the counter's low half wraps
+// (a block boundary inside apply_dropout_mask) and for inputs that are neither 1 nor contiguous.
+TEST(Dropout, MaskIsTheCounterHashAcrossTheLowHalfsWrap) {
+    const uint64_t seed = (5ULL << 32) - 70001;  // 100,000 elements: the low half wraps at element 70,001
+    const double p = 0.3;
+    auto x = at::randn({1000, 200}).t().narrow(1, 0, 500);  // (200, 500), not contiguous
+    auto y = apply_dropout_mask(x, seed, p).contiguous();
+    auto xc = x.contiguous();
+    const float* src = xc.data_ptr<float>();
+    const float* got = y.data_ptr<float>();
+    const auto threshold = static_cast<uint32_t>(p * 4294967296.0);
+    const float scale = static_cast<float>(1.0 / (1.0 - p));
+    int64_t wrong = 0, dropped = 0;
+    for (int64_t i = 0; i < xc.numel(); ++i) {
+        const uint64_t c = seed + static_cast<uint64_t>(i);
+        const bool keep = mix32x2(static_cast<uint32_t>(c >> 32), static_cast<uint32_t>(c)) >= threshold;
+        const float want = keep ? src[i] * scale : 0.0f;
+        wrong += std::memcmp(&want, &got[i], sizeof want) != 0;
+        dropped += !keep;
+    }
+    EXPECT_EQ(wrong, 0);
+    EXPECT_NEAR(static_cast<double>(dropped) / static_cast<double>(xc.numel()), p, 0.005);
 }
 
 TEST(Sampler, EachRowIsTheSameAloneAsInABatch) {

@@ -13,7 +13,7 @@ def _sample(model, out):
 
 def test_export_writes_the_average_asked_for(bandai_data, tmp_path):
     run = tmp_path / "run"
-    run_vmdm("train", "--data", bandai_data, "--out", run, "--rep", "rp6jr", "--preset", "tiny", "--batch", "8",
+    trained = run_vmdm("train", "--data", bandai_data, "--out", run, "--rep", "rp6jr", "--preset", "tiny", "--batch", "8",
              "--steps", 12, "--ema", "0.9995", "--ema-also", "0.5,0.9", "--no-progress")
     ckpt = run / "checkpoint.pt"
     poses = {}
@@ -34,6 +34,10 @@ def test_export_writes_the_average_asked_for(bandai_data, tmp_path):
     assert "no weight average with decay 0.99" in missing.stderr
     assert "0.9995 (the stored model), 0.5, 0.9" in missing.stderr
     assert not (tmp_path / "x.pt").exists()
+
+    # 12 steps: the warm-up caps 0.9, 0.9995 (and any decay above (1 + 12) / (10 + 12)); the run says so
+    assert "the EMA decay 0.9 takes effect only from step 80" in trained.stderr
+    assert "the EMA decay 0.5 takes" not in trained.stderr
 
     refused = run_vmdm("train", "--data", bandai_data, "--out", tmp_path / "bad", "--rep", "rp6jr", "--preset", "tiny",
                        "--steps", 1, "--ema-also", "1.5", check=False)

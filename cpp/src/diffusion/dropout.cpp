@@ -42,7 +42,9 @@ __attribute__((target_clones("avx2", "default"))) void mask_block(const float* _
 // the counter seed + i is >= p * 2^32. The backward pass applies the same mask to the gradient,
 // recomputed from the seed, so no mask is stored. Element i's bit depends on seed + i only, which
 // DropoutBatchSlice relies on.
-at::Tensor apply_mask(const at::Tensor& in_any, uint64_t seed, double p) {
+}  // namespace
+
+at::Tensor apply_dropout_mask(const at::Tensor& in_any, uint64_t seed, double p) {
     auto in = in_any.to(at::kFloat).contiguous();
     auto out = at::empty_like(in);
     const auto threshold = static_cast<uint32_t>(std::min(p * 4294967296.0, 4294967295.0));
@@ -61,6 +63,7 @@ at::Tensor apply_mask(const at::Tensor& in_any, uint64_t seed, double p) {
     return out.to(in_any.scalar_type());
 }
 
+namespace {
 struct HashDropout : torch::autograd::Function<HashDropout> {
     static at::Tensor forward(torch::autograd::AutogradContext* ctx, const at::Tensor& x, double p) {
         uint64_t seed = draw_seed();
@@ -68,11 +71,11 @@ struct HashDropout : torch::autograd::Function<HashDropout> {
             seed += static_cast<uint64_t>(x.numel() / slice_local) * static_cast<uint64_t>(slice_offset);
         ctx->saved_data["seed"] = static_cast<int64_t>(seed);
         ctx->saved_data["p"] = p;
-        return apply_mask(x, seed, p);
+        return apply_dropout_mask(x, seed, p);
     }
     static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx, torch::autograd::variable_list grads) {
         const auto seed = static_cast<uint64_t>(ctx->saved_data["seed"].toInt());
-        return {apply_mask(grads[0], seed, ctx->saved_data["p"].toDouble()), at::Tensor()};
+        return {apply_dropout_mask(grads[0], seed, ctx->saved_data["p"].toDouble()), at::Tensor()};
     }
 };
 }  // namespace

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -409,6 +410,20 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     // weights come from "train_weights"; a checkpoint without them (EMA was off) starts the average
     // from the weights.
     const bool ema_on = config.ema_decay > 0;
+    // The warm-up caps decay D until (1 + s) / (10 + s) reaches it, at step (10 D - 1) / (1 - D): in a
+    // shorter run every such decay gives the same average (measured: 0.999, 0.9995 and 0.9999 in a
+    // 2,000-step fine-tune were bit-equal), so a sweep there compares nothing. Said for a sweep only.
+    if (writer && !config.ema_also.empty()) {
+        std::vector<double> decays = config.ema_also;
+        if (ema_on) decays.insert(decays.begin(), config.ema_decay);
+        for (double d : decays) {
+            const double from = (10.0 * d - 1.0) / (1.0 - d);
+            if (d > 0 && d < 1 && static_cast<double>(config.steps) < from)
+                std::cerr << "train: note: the EMA decay " << d << " takes effect only from step " << static_cast<int64_t>(std::ceil(from - 1e-6))
+                          << "; before that the warm-up (1 + step) / (10 + step) sets the decay, so in this " << config.steps
+                          << "-step run its average equals that of any decay above " << (1.0 + config.steps) / (10.0 + config.steps) << "\n";
+        }
+    }
     std::vector<at::Tensor> ema;
     {
         at::NoGradGuard no_grad;

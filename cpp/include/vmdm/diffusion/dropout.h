@@ -14,6 +14,10 @@ namespace vmdm {
 // x itself otherwise. Differentiable (the mask is a constant factor). Other devices: at::dropout.
 at::Tensor hash_dropout(const at::Tensor& x, double p, bool train);
 
+// The mask itself, for a given seed (CPU): element i of x (contiguous order) is kept, times
+// 1 / (1 - p), when mix32x2(hi, lo) of the 64-bit counter seed + i is >= p * 2^32, and is +0 otherwise.
+at::Tensor apply_dropout_mask(const at::Tensor& x, uint64_t seed, double p);
+
 // Data-parallel training (vmdm/diffusion/distributed.h): while one lives on this thread, the batch
 // being computed is samples [offset, offset + local) of a larger global batch, and masks are drawn
 // as for the global batch: element i of a (local * k, ...) input gets the mask bit of element
