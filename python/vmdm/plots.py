@@ -1,4 +1,5 @@
-"""Plots (matplotlib, headless).  Also a command: ``python3 plots.py loss LOG.jsonl OUT.png``.
+"""Plots (matplotlib, headless).  Also commands: ``python3 plots.py loss LOG.jsonl OUT.png`` and
+``python3 plots.py compare OUT.png LABEL=LOG.jsonl ...`` (one loss term of several runs on one plot).
 
 Kept free of ``vmdm._core`` so the C++ trainer can call it with the system Python alone.
 """
@@ -42,12 +43,53 @@ def loss_curve(log_path, out_path, smooth=50):
     return out_path
 
 
+def _running_mean(values, k):
+    out, total = [], 0.0
+    for i, v in enumerate(values):
+        total += v
+        if i >= k:
+            total -= values[i - k]
+        out.append(total / min(i + 1, k))
+    return out
+
+
+def compare_losses(logs, out_path, key="total", smooth=100):
+    """One loss term of several runs against the step on one plot, raw and as a running mean;
+    `logs` maps a label to a training log (JSON lines). Returns {label: mean of the last `smooth` steps}."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    tail = {}
+    for i, (label, path) in enumerate(logs.items()):
+        rows = [json.loads(line) for line in open(path) if line.strip()]
+        rows = [r for r in rows if key in r]
+        if not rows:
+            raise ValueError(f"{path}: no '{key}' values in this training log")
+        steps, values = [r["step"] for r in rows], [r[key] for r in rows]
+        k = max(1, min(smooth, len(values)))
+        tail[label] = sum(values[-k:]) / k
+        ax.plot(steps, values, lw=0.4, alpha=0.25, color=f"C{i}")
+        ax.plot(steps, _running_mean(values, k), lw=1.6, color=f"C{i}", label=f"{label} (mean of {k})")
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel(key)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return tail
+
+
 def main(argv):
-    if len(argv) != 4 or argv[1] != "loss":
-        print("usage: plots.py loss LOG.jsonl OUT.png", file=sys.stderr)
-        return 2
-    loss_curve(argv[2], argv[3])
-    return 0
+    if len(argv) == 4 and argv[1] == "loss":
+        loss_curve(argv[2], argv[3])
+        return 0
+    if len(argv) >= 4 and argv[1] == "compare" and all("=" in a for a in argv[3:]):
+        tail = compare_losses(dict(a.split("=", 1) for a in argv[3:]), argv[2])
+        print(json.dumps(tail))
+        return 0
+    print("usage: plots.py loss LOG.jsonl OUT.png | plots.py compare OUT.png LABEL=LOG.jsonl ...", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":
