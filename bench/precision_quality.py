@@ -106,21 +106,15 @@ def main(argv):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    def smooth(v, k=50):
-        out, acc = [], 0.0
-        for i, x in enumerate(v):
-            acc += x
-            if i >= k:
-                acc -= v[i - k]
-            out.append(acc / min(i + 1, k))
-        return out
+    sys.path.insert(0, os.path.join(ROOT, "python", "vmdm"))
+    from plots import running_mean  # plots.py imports nothing of the package (no _core needed)
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=100)
     for precision, color in (("fp32", "tab:blue"), ("bf16", "tab:orange")):
         steps = [l["step"] for l in curves[precision]]
         total = [l["total"] for l in curves[precision]]
         ax.plot(steps, total, color=color, alpha=0.2, lw=0.6)
-        ax.plot(steps, smooth(total), color=color, lw=1.5,
+        ax.plot(steps, running_mean(total, 50), color=color, lw=1.5,
                 label=f"{precision} ({report['training'][precision]['steps_per_s']:.2f} steps/s, one core)")
     ax.set_yscale("log")
     ax.set_xlabel("step")

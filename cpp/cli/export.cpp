@@ -62,20 +62,13 @@ void add_export_command(CLI::App& app) {
             w << "weight average, decay " << a->ema;
             what = w.str();
         }
-        if (!own.empty() && !a->train_weights) {  // an --ema-also average
+        if (a->train_weights && own.empty())
+            throw std::invalid_argument(a->in + ": has no train_weights entry (trained without --ema), so its weights are already the optimizer's");
+        if (!own.empty()) {  // the optimizer's weights or an --ema-also average replace the stored ones
             auto params = model->net->parameters();
             if (own.size() != params.size())
-                throw CheckpointError(a->in + ": ema_also holds " + std::to_string(own.size()) + " tensors, the network has " +
-                                      std::to_string(params.size()));
-            at::NoGradGuard no_grad;
-            for (size_t i = 0; i < own.size(); ++i) params[i].copy_(own[i]);
-        }
-        if (a->train_weights) {
-            auto params = model->net->parameters();
-            if (own.empty()) throw std::invalid_argument(a->in + ": has no train_weights entry (trained without --ema), so its weights are already the optimizer's");
-            if (own.size() != params.size())
-                throw CheckpointError(a->in + ": train_weights holds " + std::to_string(own.size()) + " tensors, the network has " +
-                                      std::to_string(params.size()));
+                throw CheckpointError(a->in + ": " + (a->train_weights ? "train_weights" : "ema_also") + " holds " +
+                                      std::to_string(own.size()) + " tensors, the network has " + std::to_string(params.size()));
             at::NoGradGuard no_grad;
             for (size_t i = 0; i < own.size(); ++i) params[i].copy_(own[i]);
         }

@@ -16,6 +16,17 @@ def _pyplot():
     return plt
 
 
+def running_mean(values, k):
+    """Mean of each value and up to k - 1 before it, in one pass."""
+    out, total = [], 0.0
+    for i, v in enumerate(values):
+        total += v
+        if i >= k:
+            total -= values[i - k]
+        out.append(total / min(i + 1, k))
+    return out
+
+
 def loss_curve(log_path, out_path, smooth=50):
     """Draws every loss term of a training log (JSON lines) against the step, raw and smoothed."""
     rows = [json.loads(line) for line in open(log_path) if line.strip()]
@@ -29,8 +40,7 @@ def loss_curve(log_path, out_path, smooth=50):
         values = [r.get(key, float("nan")) for r in rows]
         ax.plot(steps, values, lw=0.5, alpha=0.35, color="C0")
         k = max(1, min(smooth, len(values) // 10 or 1))
-        running = [sum(values[max(0, i - k + 1): i + 1]) / len(values[max(0, i - k + 1): i + 1]) for i in range(len(values))]
-        ax.plot(steps, running, lw=1.5, color="C1", label=f"mean of {k}")
+        ax.plot(steps, running_mean(values, k), lw=1.5, color="C1", label=f"mean of {k}")
         ax.set_ylabel(key)
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
@@ -41,16 +51,6 @@ def loss_curve(log_path, out_path, smooth=50):
     fig.savefig(out_path, dpi=110)
     plt.close(fig)
     return out_path
-
-
-def _running_mean(values, k):
-    out, total = [], 0.0
-    for i, v in enumerate(values):
-        total += v
-        if i >= k:
-            total -= values[i - k]
-        out.append(total / min(i + 1, k))
-    return out
 
 
 def compare_losses(logs, out_path, key="total", smooth=100):
@@ -68,7 +68,7 @@ def compare_losses(logs, out_path, key="total", smooth=100):
         k = max(1, min(smooth, len(values)))
         tail[label] = sum(values[-k:]) / k
         ax.plot(steps, values, lw=0.4, alpha=0.25, color=f"C{i}")
-        ax.plot(steps, _running_mean(values, k), lw=1.6, color=f"C{i}", label=f"{label} (mean of {k})")
+        ax.plot(steps, running_mean(values, k), lw=1.6, color=f"C{i}", label=f"{label} (mean of {k})")
     ax.set_yscale("log")
     ax.set_xlabel("step")
     ax.set_ylabel(key)

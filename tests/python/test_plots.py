@@ -18,6 +18,6 @@ def test_compare_losses_draws_each_run_and_reports_the_tail_mean(tmp_path):
     tail = plots.compare_losses({"before": a, "after": b}, out, smooth=10)
     assert tail == {"before": pytest.approx(0.5), "after": pytest.approx(2.0)}
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert plots._running_mean([1, 2, 3, 4], 2) == [1, 1.5, 2.5, 3.5]
+    assert plots.running_mean([1, 2, 3, 4], 2) == [1, 1.5, 2.5, 3.5]
     with pytest.raises(ValueError, match="no 'total' values"):
         plots.compare_losses({"empty": _log(tmp_path / "e.jsonl", [])}, tmp_path / "e.png")

@@ -22,7 +22,7 @@ uint64_t draw_seed() {
 }
 
 // dst[k] = src[k] * scale where mix32x2(hi, lo + k) >= threshold, else 0, for k < n; lo + k does not
-// wrap within a block (apply_mask splits there), so the loop is 32-bit lanes only. Compiled for AVX2
+// wrap within a block (apply_dropout_mask splits there), so the loop is 32-bit lanes only. Compiled for AVX2
 // and the baseline, chosen at load time (GCC's target_clones): Debian builds for plain x86-64; the
 // file is compiled with -O3 (CMakeLists.txt), as -O2's cost model does not vectorise a loop with a tail.
 __attribute__((target_clones("avx2", "default"))) void mask_block(const float* __restrict src, float* __restrict dst, int64_t n,
@@ -38,11 +38,12 @@ __attribute__((target_clones("avx2", "default"))) void mask_block(const float* _
     }
 }
 
+}  // namespace
+
 // out = in * mask(seed) in one pass: element i is kept (times 1 / (1 - p)) when the 32-bit hash of
 // the counter seed + i is >= p * 2^32. The backward pass applies the same mask to the gradient,
 // recomputed from the seed, so no mask is stored. Element i's bit depends on seed + i only, which
 // DropoutBatchSlice relies on.
-}  // namespace
 
 at::Tensor apply_dropout_mask(const at::Tensor& in_any, uint64_t seed, double p) {
     auto in = in_any.to(at::kFloat).contiguous();

@@ -125,16 +125,26 @@ void open_archive(torch::serialize::InputArchive& archive, const std::string& pa
 }
 }  // namespace
 
-std::vector<at::Tensor> read_train_weights(torch::serialize::InputArchive& archive) {
+void write_tensor_list(torch::serialize::OutputArchive& archive, const std::string& key, const std::vector<at::Tensor>& tensors) {
+    torch::serialize::OutputArchive list;
+    for (size_t i = 0; i < tensors.size(); ++i) list.write(std::to_string(i), tensors[i].cpu());
+    archive.write(key, list);
+}
+
+std::vector<at::Tensor> read_tensor_list(torch::serialize::InputArchive& list) {
     std::vector<at::Tensor> out;
-    torch::serialize::InputArchive weights;
-    if (!archive.try_read("train_weights", weights)) return out;
     for (size_t i = 0;; ++i) {
-        at::Tensor w;
-        if (!weights.try_read(std::to_string(i), w)) break;
-        out.push_back(w);
+        at::Tensor t;
+        if (!list.try_read(std::to_string(i), t)) break;
+        out.push_back(t);
     }
     return out;
+}
+
+std::vector<at::Tensor> read_train_weights(torch::serialize::InputArchive& archive) {
+    torch::serialize::InputArchive weights;
+    if (!archive.try_read("train_weights", weights)) return {};
+    return read_tensor_list(weights);
 }
 
 void write_extra_averages(torch::serialize::OutputArchive& archive, const std::vector<WeightAverage>& averages) {
@@ -142,9 +152,7 @@ void write_extra_averages(torch::serialize::OutputArchive& archive, const std::v
     std::vector<double> decays;
     for (size_t k = 0; k < averages.size(); ++k) {
         decays.push_back(averages[k].decay);
-        torch::serialize::OutputArchive weights;
-        for (size_t i = 0; i < averages[k].weights.size(); ++i) weights.write(std::to_string(i), averages[k].weights[i].cpu());
-        entry.write(std::to_string(k), weights);
+        write_tensor_list(entry, std::to_string(k), averages[k].weights);
     }
     entry.write("decays", at::tensor(decays, at::kDouble));
     archive.write("ema_also", entry);
@@ -161,13 +169,7 @@ std::vector<WeightAverage> read_extra_averages(torch::serialize::InputArchive& a
         torch::serialize::InputArchive weights;
         if (!entry.try_read(std::to_string(k), weights))
             throw CheckpointError("the ema_also entry lists " + std::to_string(decays.numel()) + " decays but lacks average " + std::to_string(k));
-        WeightAverage w{decays[k].item<double>(), {}};
-        for (size_t i = 0;; ++i) {
-            at::Tensor t;
-            if (!weights.try_read(std::to_string(i), t)) break;
-            w.weights.push_back(t);
-        }
-        out.push_back(std::move(w));
+        out.push_back({decays[k].item<double>(), read_tensor_list(weights)});
     }
     return out;
 }

@@ -439,7 +439,10 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         auto found = std::find_if(resumed_extra.begin(), resumed_extra.end(), [&](const WeightAverage& w) { return w.decay == decay; });
         const auto params = model->net->parameters();
         WeightAverage w{decay, {}};
-        if (found != resumed_extra.end() && found->weights.size() == params.size()) {
+        if (found != resumed_extra.end()) {
+            if (found->weights.size() != params.size())
+                throw CheckpointError(resume_from + ": its ema_also average " + std::to_string(decay) + " holds " +
+                                      std::to_string(found->weights.size()) + " tensors, the network has " + std::to_string(params.size()));
             for (const auto& t : found->weights) w.weights.push_back(t.to(device));
         } else {
             for (const auto& p : params) w.weights.push_back(p.detach().clone());
@@ -463,9 +466,7 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
             optimizer->save(opt);
             a.write("optimizer", opt);
             if (ema_on) {
-                torch::serialize::OutputArchive weights;
-                for (size_t i = 0; i < own.size(); ++i) weights.write(std::to_string(i), own[i].cpu());
-                a.write("train_weights", weights);
+                write_tensor_list(a, "train_weights", own);
             }
             if (!extra.empty()) write_extra_averages(a, extra);
         });

@@ -66,6 +66,11 @@ std::unique_ptr<MotionModel> with_contact_channels(const MotionModel& model, con
 // average, trainer.h), in parameter order; empty when the entry is absent (EMA off). For `extra`.
 std::vector<at::Tensor> read_train_weights(torch::serialize::InputArchive& archive);
 
+// A list of tensors as an archive entry, named "0", "1", ... in order (how train_weights and each
+// ema_also average are stored); reading stops at the first missing index.
+void write_tensor_list(torch::serialize::OutputArchive& archive, const std::string& key, const std::vector<at::Tensor>& tensors);
+std::vector<at::Tensor> read_tensor_list(torch::serialize::InputArchive& archive);
+
 // A further moving average of the weights kept by a training run (`vmdm train --ema-also`).
 struct WeightAverage {
     double decay = 0;
