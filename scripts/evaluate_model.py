@@ -5,7 +5,7 @@ checks it against the default-model targets (issue 24). Resumable: a report alre
 
     /usr/bin/python3 scripts/evaluate_model.py --model models/default.pt --evaluator EVAL.pt \\
         --data all.npz --out .cache/eval_default [--guidance 1 1.5 2 3] [--seeds 0 1 2] [--num 500] \\
-        [--foot-lock] [--no-root-follow] [--smooth SIGMA]
+        [--foot-lock] [--no-root-follow] [--predicted-contacts] [--smooth SIGMA]
 
 Writes OUT/g<scale>_s<seed>.json (the `vmdm eval --json` reports), OUT/summary.json (mean and std
 over seeds per scale, the real floor, the targets and whether each is met) and prints a Markdown
@@ -37,7 +37,8 @@ def run_eval(args, guidance, seed, path):
     cmd = [str(VMDM), "eval", "--model", args.model, "--evaluator", args.evaluator, "--data", args.data,
            "--num", str(args.num), "--steps", str(args.steps), "--seed", str(seed), "--guidance", str(guidance),
            "--precision", args.precision, "--json", str(path), "--no-progress"] + (["--foot-lock"] if args.foot_lock else []) \
-        + (["--no-root-follow"] if args.no_root_follow else []) + (["--smooth", str(args.smooth)] if args.smooth is not None else [])
+        + (["--no-root-follow"] if args.no_root_follow else []) + (["--predicted-contacts"] if args.predicted_contacts else []) \
+        + (["--smooth", str(args.smooth)] if args.smooth is not None else [])
     print("$", " ".join(cmd), file=sys.stderr, flush=True)
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
@@ -135,6 +136,8 @@ def main():
     ap.add_argument("--foot-lock", action="store_true",
                     help="score the motions as `vmdm sample` gives them (feet locked); default: as decoded")
     ap.add_argument("--no-root-follow", action="store_true", help="with --foot-lock: lock the legs alone")
+    ap.add_argument("--predicted-contacts", action="store_true",
+                    help="with --foot-lock and a model with contact channels: lock on the contacts it predicted")
     ap.add_argument("--smooth", type=float, default=None, help="Gaussian filter sigma (default: the model's own)")
     args = ap.parse_args()
     out = pathlib.Path(args.out)

@@ -19,6 +19,7 @@ struct EvalArgs {
     bool no_progress = false;
     double smooth = -1;  // < 0: the model's own sigma
     bool no_root_follow = false;
+    bool predicted_contacts = false;
 };
 }  // namespace
 
@@ -62,12 +63,15 @@ void add_eval_command(CLI::App& app) {
     cmd->add_flag("--foot-lock", a->config.sample.foot_lock,
                   "pin sliding feet after sampling, as `vmdm sample` does (default: score the network's motions as decoded)");
     cmd->add_flag("--no-root-follow", a->no_root_follow, "with --foot-lock: lock the legs alone, without moving the root first");
+    cmd->add_flag("--predicted-contacts", a->predicted_contacts,
+                  "with --foot-lock and a model with contact channels: lock on the contacts it predicted (default: found from the toes' height and speed)");
     cmd->add_flag("--no-progress", a->no_progress, "no progress line");
     cmd->callback([a] {
         configure_runtime();
         a->config.sample.precision = precision_from_name(a->precision);
         if (a->smooth >= 0) a->config.sample.smooth_sigma = a->smooth;
         a->config.sample.root_follow = !a->no_root_follow;
+        a->config.sample.predicted_contacts = a->predicted_contacts;
         const at::Device device = parse_device(a->device);
         auto model = MotionModel::load(a->model, device);
         auto evaluator = Evaluator::load(a->evaluator, device);

@@ -73,6 +73,17 @@ void add_export_command(CLI::App& app) {
             for (size_t i = 0; i < own.size(); ++i) params[i].copy_(own[i]);
         }
         if (a->smooth >= 0) model->meta.smooth_sigma = a->smooth;
+        if (what == "weights as stored") {
+            const auto& cfg = model->meta.train_config;
+            const double stored = cfg.is_object() ? cfg.value("ema_decay", 0.0) : 0.0;
+            std::ostringstream w;
+            if (stored > 0) w << "weight average, decay " << stored;
+            else w << "optimizer weights";
+            if (!(cfg.is_object() && cfg.contains("exported_weights"))) what = w.str();  // a re-export keeps what was chosen
+            else what = cfg["exported_weights"].get<std::string>();
+        }
+        // which weights these are: `vmdm info` reads it (the run's ema_decay alone would call optimizer weights an average)
+        if (model->meta.train_config.is_object()) model->meta.train_config["exported_weights"] = what;
         model->save(a->out);
         std::cout << "wrote " << a->out << " (" << std::filesystem::file_size(a->out) / 1024 << " KiB, " << model->net->num_parameters()
                   << " parameters, step " << model->meta.step << ", " << what

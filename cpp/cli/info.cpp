@@ -150,8 +150,10 @@ void info_checkpoint(const std::string& path) {
               << model->net->num_parameters() << " parameters\n";
     std::cout << "skeleton " << m.skeleton << ", window " << m.window << " frames at " << m.fps << " fps\n";
     const double ema = m.train_config.is_object() ? m.train_config.value("ema_decay", 0.0) : 0.0;
-    std::cout << "sampling smooths with sigma " << m.smooth_sigma << " frames by default; weights "
-              << (ema > 0 ? "averaged (EMA " + std::to_string(ema).substr(0, 6) + ")" : std::string("as optimised (no EMA)")) << "\n";
+    std::string weights = ema > 0 ? "averaged (EMA " + std::to_string(ema).substr(0, 6) + ")" : std::string("as optimised (no EMA)");
+    if (m.train_config.is_object() && m.train_config.contains("exported_weights") && m.train_config["exported_weights"].is_string())
+        weights = "exported as " + m.train_config["exported_weights"].get<std::string>();  // vmdm export --train-weights / --ema
+    std::cout << "sampling smooths with sigma " << m.smooth_sigma << " frames by default; weights " << weights << "\n";
     if (m.label_fields.empty()) std::cout << "unconditional\n";
     for (size_t k = 0; k < m.label_fields.size(); ++k)
         std::cout << m.label_fields[k] << " (" << m.vocabularies[k].size() << "): " << list_text(m.vocabularies[k]) << "\n";

@@ -39,6 +39,7 @@ struct SampleArgs {
     int64_t resample = 1;
     double smooth = -1;  // < 0: the model's own sigma (meta.smooth_sigma)
     bool no_root_follow = false;
+    bool predicted_contacts = false;
 };
 
 // The model file, loaded. Inside `vmdm serve` the last one stays in memory and is used again while
@@ -197,6 +198,8 @@ void add_sample_command(CLI::App& app) {
                   "leave sliding feet as sampled (default: feet in contact pinned by foot-contact IK; not with --keyframes or --keep-joints)");
     cmd->add_flag("--no-root-follow", a->no_root_follow,
                   "with foot locking: lock the legs alone (default: first move the root so planted feet stay put; not on paths)");
+    cmd->add_flag("--predicted-contacts", a->predicted_contacts,
+                  "with foot locking and a model with contact channels: lock on the contacts it predicted (default: found from the toes' height and speed)");
     cmd->add_option("--resample", a->resample, "with control: each sampler step taken this many times (RePaint), so known values reach the rest")
         ->capture_default_str()->check(number_in(1));
     cmd->add_option("--keyframes", a->keyframes, "motion whose poses at --key-frames are kept (.npz motion or samples, .bvh)");
@@ -248,6 +251,7 @@ void add_sample_command(CLI::App& app) {
         a->config.foot_lock = !a->no_foot_lock;
         if (a->smooth >= 0) a->config.smooth_sigma = a->smooth;
         a->config.root_follow = !a->no_root_follow;
+        a->config.predicted_contacts = a->predicted_contacts;
         if (a->keep_joints.empty() != a->source.empty()) throw std::invalid_argument("--keep-joints and --source go together");
         if (!a->key_frames.empty() && a->keyframes.empty()) throw std::invalid_argument("--key-frames needs --keyframes FILE");
         const bool controlled = !a->schedule.empty() || !a->keyframes.empty() || !a->path.empty() || !a->keep_joints.empty() ||

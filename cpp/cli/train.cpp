@@ -72,7 +72,7 @@ void add_train_command(CLI::App& app) {
         ->delimiter(',')
         ->check(number_in(0, 0.999999, true));
     cmd->add_flag("--contact-channels", c->contact_channels,
-                  "the model also predicts foot contacts (4 channels), which sampling's foot lock then uses");
+                  "the model also predicts foot contacts (4 channels; `vmdm sample --predicted-contacts` locks on them)");
     cmd->add_flag("--mirror", c->mirror, "add left-right mirrored copies of the training windows (sided labels swapped)");
     cmd->add_flag("--resume", c->resume, "continue the run in --out from its checkpoint");
     cmd->add_option("--init", c->init,

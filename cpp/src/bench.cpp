@@ -221,6 +221,8 @@ namespace {
 fs::path scratch_dir(const std::string& name) {
     auto dir = fs::temp_directory_path() / ("vmdm-bench-" + std::to_string(::getpid()) + "-" + name);
     fs::create_directories(dir);
+    // private (700): `vmdm serve` refuses a socket in a folder others can enter, and the CLI case starts one here
+    fs::permissions(dir, fs::perms::owner_all, fs::perm_options::replace);
     return dir;
 }
 }  // namespace

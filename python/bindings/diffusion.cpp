@@ -89,10 +89,11 @@ void bind_diffusion(py::module_& m) {
             [](MotionModel& self, int64_t num, const std::map<std::string, std::string>& labels, const std::string& sampler,
                int64_t steps, double eta, double guidance, uint64_t seed, std::optional<double> smooth, int64_t frames, int ik_refine,
                const std::function<void(int64_t, int64_t)>& progress, std::shared_ptr<CancelToken> cancel,
-               const std::string& precision, bool foot_lock, uint64_t first_row, bool root_follow) {
+               const std::string& precision, bool foot_lock, uint64_t first_row, bool root_follow, bool predicted_contacts) {
                 SampleConfig c;
                 c.first_row = first_row;
                 c.root_follow = root_follow;
+                c.predicted_contacts = predicted_contacts;
                 c.num = num;
                 c.labels = labels;
                 c.sampler = sampler;
@@ -126,7 +127,8 @@ void bind_diffusion(py::module_& m) {
             release_idle_memory(), py::arg("num") = 1, py::arg("labels") = std::map<std::string, std::string>{}, py::arg("sampler") = "ddim",
             py::arg("steps") = 50, py::arg("eta") = 0.0, py::arg("guidance") = 1.0, py::arg("seed") = 0, py::arg("smooth") = py::none(),
             py::arg("frames") = 0, py::arg("ik_refine") = 0, py::arg("progress") = nullptr, py::arg("cancel") = nullptr,
-            py::arg("precision") = "fp32", py::arg("foot_lock") = false, py::arg("first_row") = 0, py::arg("root_follow") = true)
+            py::arg("precision") = "fp32", py::arg("foot_lock") = false, py::arg("first_row") = 0, py::arg("root_follow") = true,
+            py::arg("predicted_contacts") = false)
         .def(
             "sample_controlled",
             [](MotionModel& self, int64_t num, const std::map<std::string, std::string>& labels, const std::string& sampler,

@@ -23,7 +23,7 @@ class Model:
 
     def sample(self, num=1, labels=None, sampler="ddim", steps=50, eta=0.0, guidance=1.0, seed=0, smooth=None,
                frames=0, ik_refine=0, progress=None, cancel=None, return_features=False, precision="fp32",
-               foot_lock=True, first_row=0, root_follow=True):
+               foot_lock=True, first_row=0, root_follow=True, predicted_contacts=False):
         """Generates ``num`` motions.
 
         labels: {field: value}, e.g. {"content": "walk", "style": "tired"}; fields left out are
@@ -37,10 +37,13 @@ class Model:
         products in bfloat16, about twice as fast on CPUs with AVX-512-BF16 or AMX). ``foot_lock``
         pins feet in contact with the floor (``vmdm.foot_lock``, leg IK), after moving the root so
         planted toes stay put (``root_follow``, ``vmdm.root_follow_feet``); False leaves them as
-        decoded. ``return_features`` gives the network's features too (before foot locking).
+        decoded. The lock finds contacts from the toes' height and speed; with a model that has contact
+        channels, ``predicted_contacts=True`` makes it follow the contacts the model predicted instead.
+        ``return_features`` gives the network's features too (before foot locking).
         """
         r = self._core.sample(num, dict(labels or {}), sampler, steps, eta, guidance, seed, smooth, frames, ik_refine,
-                              progress, cancel, precision, bool(foot_lock), int(first_row), bool(root_follow))
+                              progress, cancel, precision, bool(foot_lock), int(first_row), bool(root_follow),
+                              bool(predicted_contacts))
         motions = [Motion.from_dict(d) for d in r["motions"]]
         if r["contacts"] is not None:  # a model with contact channels: what it predicted, (F, 4) bool each
             for m, c in zip(motions, r["contacts"]):

@@ -653,6 +653,7 @@ TEST(Trainer, ContactChannelsArePredictedAndStripped) {
     sc.num = 3;
     sc.steps = 2;
     sc.foot_lock = true;
+    sc.predicted_contacts = true;
     auto r = sample(*model, sc);
     EXPECT_EQ(r.features.size(2), feature_dim(Representation::RP6JR, 24));
     ASSERT_TRUE(r.contacts.defined());
@@ -676,6 +677,21 @@ TEST(Trainer, ContactChannelsArePredictedAndStripped) {
     auto all = features_to_motions(r.features, m.representation, m.skeleton_ref(), m.fps, {}, 0, nullptr, true, true,
                                    at::ones_like(r.contacts));
     EXPECT_NE(all[0].trans, raw[0].trans);
+    // predicted_contacts = false (the default): the same noise, the contacts found from the toes instead
+    // (as for a model without the channels), and the predicted ones still reported
+    sc.predicted_contacts = SampleConfig{}.predicted_contacts;
+    ASSERT_FALSE(sc.predicted_contacts);
+    auto d = sample(*model, sc);
+    ASSERT_TRUE(d.contacts.defined());
+    EXPECT_TRUE(at::equal(d.contacts, r.contacts));
+    auto detected = features_to_motions(r.features, m.representation, m.skeleton_ref(), m.fps, {}, 0, nullptr, true, true);
+    bool differs = false;
+    for (size_t i = 0; i < 3; ++i) {
+        EXPECT_EQ(d.motions[i].trans, detected[i].trans);
+        EXPECT_EQ(d.motions[i].poses, detected[i].poses);
+        differs = differs || d.motions[i].trans != r.motions[i].trans;
+    }
+    EXPECT_TRUE(differs) << "the two contact sources gave the same motions: the switch was not used";
     fs::remove_all(dir);
 }
 

@@ -32,6 +32,17 @@ def test_bench_train_reports_gflops_and_peak_fractions():
         assert abs(case["fraction_of_bf16_peak"] - case["network_gflops"] / peaks["bf16_peak_gflops"]) < 1e-9
 
 
+def test_bench_sample_times_the_served_cli(tiny_model):
+    """The CLI fixed-cost case starts `vmdm serve` on a socket in the bench's scratch folder; the
+    server refuses a socket folder others can enter, so that folder must be private, or the served
+    case silently reports an error instead of a time."""
+    r = run_vmdm("bench", "sample", "--presets", "tiny", "--batches", "1", "--samplers", "ddim50", "--precisions", "fp32",
+                 "--large-batch", "0", "--no-threads", "--no-reference", "--model", tiny_model, "--json")
+    cli = json.loads(r.stdout)["cli_fixed_cost"]
+    assert "served_error" not in cli, cli
+    assert cli["served_cli_seconds"] > 0 and cli["served_ratio"] == cli["served_cli_seconds"] / cli["api_seconds"]
+
+
 def test_reference_runs_under_autocast_bf16():
     """The PyTorch reference as a user would speed it up: the network under torch.autocast bf16."""
     import subprocess

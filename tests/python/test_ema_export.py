@@ -22,6 +22,9 @@ def test_export_writes_the_average_asked_for(bandai_data, tmp_path):
         printed = run_vmdm("export", "--model", ckpt, "--out", out, *extra).stdout
         if name == "half":
             assert "weight average, decay 0.5" in printed
+        info = run_vmdm("info", out).stdout  # the file says which weights it holds
+        assert {"stored": "exported as weight average, decay 0.9995", "main": "exported as weight average, decay 0.9995",
+                "half": "exported as weight average, decay 0.5", "own": "exported as optimizer weights"}[name] in info, info
         poses[name] = _sample(out, tmp_path / f"{name}.npz")
     # --ema with the run's own decay is the stored model; the 0.5 average is neither it nor the
     # optimizer's weights (after 12 steps each differs by far more than sampling's float noise).

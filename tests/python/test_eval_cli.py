@@ -70,6 +70,7 @@ def test_eval_prints_the_table_and_writes_json_with_the_floor(setup):
     s = r["settings"]
     assert (s["num"], s["sampler"], s["steps"], s["sample_seed"]) == (16, "ddim", 4, 5)
     assert s["model_representation"] == "rp6jr" and s["command"].startswith(str(VMDM))
+    assert (s["foot_lock"], s["lock_contacts"]) == (False, "none")
     assert sum(g["count"] for g in s["label_groups"]) == 16
     for col in ("model", "real"):
         for key in ("fid", "kid", "precision", "recall", "diversity", "smoothness", "foot_skating", "skate_ratio",

@@ -252,7 +252,7 @@ SampleResult sample(MotionModel& model, const SampleConfig& config, const Sample
     release_cached_memory();
     result.motions = features_to_motions(result.features, meta.representation, meta.skeleton_ref(), meta.fps, labels,
                                          config.ik_refine_iterations, &result.ik_residual, config.foot_lock && !mask.defined(),
-                                         config.root_follow, result.contacts);
+                                         config.root_follow, config.predicted_contacts ? result.contacts : at::Tensor());
     return result;
 }
 

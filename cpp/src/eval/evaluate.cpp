@@ -305,6 +305,9 @@ nlohmann::json evaluate_model(MotionModel& model, Evaluator& evaluator, const Tr
         {"smooth_sigma", config.sample.smooth_sigma.value_or(model.meta.smooth_sigma)},
         {"foot_lock", config.sample.foot_lock},
         {"root_follow", config.sample.foot_lock && config.sample.root_follow},
+        {"lock_contacts", !config.sample.foot_lock                                       ? "none"
+                          : model.meta.contact_channels > 0 && config.sample.predicted_contacts ? "predicted"
+                                                                                                : "detected"},
         {"sample_seed", config.sample.seed},
         {"sample_rows", "motion i (in the order of label_groups, chunks of at most " + std::to_string(config.batch) + ") draws the noise stream (sample_seed, i)"},
         {"seed", config.seed},

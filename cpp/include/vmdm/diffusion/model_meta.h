@@ -82,8 +82,9 @@ struct ModelMeta {
     // (`vmdm export --smooth`); the paper's 1 is meant for the jitter of v models.
     double smooth_sigma = 1.0;
     // Foot-contact channels after the representation's features (0 or 4: left/right ankle and toe,
-    // 1 = in contact, as `vmdm prepare` stores them): the model predicts the contacts that foot
-    // locking and the root correction then use. net.feature_dim counts them.
+    // 1 = in contact, as `vmdm prepare` stores them), trained as extra features; sampling returns the
+    // predicted contacts, and foot locking follows them when asked (SampleConfig::predicted_contacts).
+    // net.feature_dim counts them.
     int64_t contact_channels = 0;
 
     nlohmann::json to_json() const;

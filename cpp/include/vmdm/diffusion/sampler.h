@@ -38,6 +38,12 @@ struct SampleConfig {
     // With foot_lock: first move the root so that planted toes stay put (foot_lock.h root_follow_feet),
     // leaving the leg IK only the residual. False: lock the legs alone.
     bool root_follow = true;
+    // With foot_lock and a model with contact channels: the lock and the root correction find the
+    // contacts from the toes' height and speed (false), as for a model without them, or follow the ones
+    // the model predicted (true). False by default: measured on two trainings, the predicted contacts
+    // doubled walks' stance drift for the same FID (docs/results/quality.md). SampleResult::contacts
+    // holds the predicted ones either way.
+    bool predicted_contacts = false;
     // Inpainting (sampling with known values): features (N or 1, F, D) in the model's representation
     // (not normalised) and a mask of the same shape, 1 where the value is known. At every step the
     // known part of x_t is replaced by the known values noised to that step (and by the values

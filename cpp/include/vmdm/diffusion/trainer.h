@@ -73,7 +73,7 @@ struct TrainConfig {
     // symmetric set; the test split is left as it is.
     bool mirror = false;
     // The model also predicts the data's foot contacts, as 4 channels after the representation's
-    // features (model_meta.h contact_channels); sampling then locks the feet the model planted.
+    // features (model_meta.h contact_channels); sampling returns them, and locks on them when asked.
     bool contact_channels = false;
     // Fine-tuning: a trained model or checkpoint whose network, weights and feature normalisation
     // the run starts from (fresh optimizer, step 0; the EMA starts from these weights). Its
