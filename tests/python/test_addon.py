@@ -201,7 +201,8 @@ def test_engine_separate_process(any_blender, tmp_path):
 
     motions = json.loads((tmp_path / "motions.json").read_text())
     m = vmdm.load_model(model)
-    same = dict(steps=10, seed=3)
+    # the engine samples at the panel's precision "auto": bf16 where the CPU multiplies it natively
+    same = dict(steps=10, seed=3, precision="bf16" if vmdm.has_fast_bf16() else "fp32")
     expect = {"walk_seed3": m.sample(num=2, labels={"content": "walk"}, **same)[0],
               "walk_seed3_v1": m.sample(num=2, labels={"content": "walk"}, **same)[1],
               "long": m.generate_long(90, schedule=[(0, {"content": "walk"}), (48, {"content": "run"})],
