@@ -42,10 +42,21 @@ void add_export_command(CLI::App& app) {
             if (a->train_weights) own = read_train_weights(archive);
             if (a->ema > 0) extra = read_extra_averages(archive);
         });
-        std::string what = a->train_weights ? "optimizer weights" : "weights as stored";
+        auto average_of = [](double decay) {
+            std::ostringstream w;
+            w << "weight average, decay " << decay;
+            return w.str();
+        };
+        const auto& cfg = model->meta.train_config;
+        const double stored = cfg.is_object() ? cfg.value("ema_decay", 0.0) : 0.0;
+        // Which weights the file holds, recorded for `vmdm info` (the run's ema_decay alone would call
+        // optimizer weights an average); a re-export of an export keeps what was chosen then.
+        std::string what = a->train_weights ? "optimizer weights"
+                           : cfg.is_object() && cfg.contains("exported_weights") && cfg["exported_weights"].is_string()
+                               ? cfg["exported_weights"].get<std::string>()
+                           : stored > 0 ? average_of(stored)
+                                        : "optimizer weights";
         if (a->ema > 0) {
-            const auto& cfg = model->meta.train_config;
-            const double stored = cfg.is_object() && cfg.contains("ema_decay") ? cfg["ema_decay"].get<double>() : 0.0;
             auto found = std::find_if(extra.begin(), extra.end(), [&](const WeightAverage& w) { return w.decay == a->ema; });
             if (found != extra.end()) {
                 own = found->weights;
@@ -58,9 +69,7 @@ void add_export_command(CLI::App& app) {
                 msg << " (`vmdm train --ema-also` keeps more)";
                 throw std::invalid_argument(msg.str());
             }
-            std::ostringstream w;
-            w << "weight average, decay " << a->ema;
-            what = w.str();
+            what = average_of(a->ema);
         }
         if (a->train_weights && own.empty())
             throw std::invalid_argument(a->in + ": has no train_weights entry (trained without --ema), so its weights are already the optimizer's");
@@ -73,16 +82,6 @@ void add_export_command(CLI::App& app) {
             for (size_t i = 0; i < own.size(); ++i) params[i].copy_(own[i]);
         }
         if (a->smooth >= 0) model->meta.smooth_sigma = a->smooth;
-        if (what == "weights as stored") {
-            const auto& cfg = model->meta.train_config;
-            const double stored = cfg.is_object() ? cfg.value("ema_decay", 0.0) : 0.0;
-            std::ostringstream w;
-            if (stored > 0) w << "weight average, decay " << stored;
-            else w << "optimizer weights";
-            if (!(cfg.is_object() && cfg.contains("exported_weights"))) what = w.str();  // a re-export keeps what was chosen
-            else what = cfg["exported_weights"].get<std::string>();
-        }
-        // which weights these are: `vmdm info` reads it (the run's ema_decay alone would call optimizer weights an average)
         if (model->meta.train_config.is_object()) model->meta.train_config["exported_weights"] = what;
         model->save(a->out);
         std::cout << "wrote " << a->out << " (" << std::filesystem::file_size(a->out) / 1024 << " KiB, " << model->net->num_parameters()

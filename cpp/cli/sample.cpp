@@ -256,6 +256,9 @@ void add_sample_command(CLI::App& app) {
         if (!a->key_frames.empty() && a->keyframes.empty()) throw std::invalid_argument("--key-frames needs --keyframes FILE");
         const bool controlled = !a->schedule.empty() || !a->keyframes.empty() || !a->path.empty() || !a->keep_joints.empty() ||
                                 a->config.frames > model->meta.window;
+        if (controlled && a->predicted_contacts)
+            throw std::invalid_argument("--predicted-contacts: only for motions of one window (--frames up to " + std::to_string(model->meta.window) +
+                                        ") without --schedule, --keyframes, --path or --keep-joints; those lock on contacts found from the toes");
         SampleResult result;
         std::vector<int64_t> window_starts;
         if (controlled) {

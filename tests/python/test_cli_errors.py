@@ -131,6 +131,8 @@ CASES = [
     ("sample-eta-nan", ["sample", "--model", "{model}", "--out", "{out_npz}", "--eta", "nan"], ["--eta"], ("model",)),
     ("sample-smooth-negative", ["sample", "--model", "{model}", "--out", "{out_npz}", "--smooth", "-1"],
      ["--smooth"], ("model",)),
+    ("sample-predicted-contacts-long", ["sample", "--model", "{model}", "--out", "{out_npz}", "--frames", "200",
+                                        "--predicted-contacts"], ["--predicted-contacts", "one window"], ("model",)),
     ("sample-frames-zero", ["sample", "--model", "{model}", "--out", "{out_npz}", "--frames", "0"],
      ["--frames"], ("model",)),
     ("sample-overlap-negative", ["sample", "--model", "{model}", "--out", "{out_npz}", "--overlap", "-2",
