@@ -67,6 +67,8 @@ def train(args, size):
     used = rows[-1]["wall_s"] if rows else 0.0
     last = rows[-1]["segment_s"] if rows else 0.0
     budget = args.budget_min * 60
+    # The last segment's time predicts the next one's. A segment cut short is run again from its
+    # start (the checkpoint is at its first step), and only the finished run's time counts.
     while not (rows and used + last > budget * 1.03):
         cmd, env = pinned([VMDM, "train", "--data", args.data, "--out", run, *SIZES[size], *TRAIN_FLAGS,
                            "--steps", step + seg, "--checkpoint-every", seg] + (["--resume"] if step else []), args)
