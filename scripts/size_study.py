@@ -22,6 +22,7 @@ import json
 import os
 import pathlib
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -97,7 +98,6 @@ def evaluate_one(args, size, step, seed):
                            "--num", args.num, "--seed", seed, *EVAL_FLAGS, "--json", out], args)
         print("$", " ".join(cmd), file=sys.stderr, flush=True)
         subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
-    return json.loads(out.read_text())
 
 
 def evaluate(args, size):
@@ -117,15 +117,13 @@ def metrics(report):
             "sample_s_per_motion": report["timings"]["seconds_per_motion"]}
 
 
-def parameters(args, size):
-    run = pathlib.Path(args.out) / f"ck_{size}"
-    ckpt = sorted(run.glob("step_*.pt"), key=lambda p: int(p.stem[5:]))[-1]
+def parameters(args, size, step):
+    ckpt = pathlib.Path(args.out) / f"ck_{size}" / f"step_{step}.pt"
     text = subprocess.run([VMDM, "info", str(ckpt)], check=True, capture_output=True, text=True).stdout
     return int(text.split(" parameters")[0].split(",")[-1].strip())
 
 
 def report(args):
-    import statistics
     out = pathlib.Path(args.out)
     result = {"budget_min": args.budget_min, "train_flags": TRAIN_FLAGS, "eval_flags": EVAL_FLAGS, "num": args.num,
               "sizes": {}}
@@ -144,7 +142,7 @@ def report(args):
         if len(final) > 1:
             summary["fid_sd"] = statistics.stdev(r["fid"] for r in final)
         summary["seeds"] = len(final)
-        result["sizes"][size] = {"flags": SIZES[size], "parameters": parameters(args, size),
+        result["sizes"][size] = {"flags": SIZES[size], "parameters": parameters(args, size, rows[-1]["step"]),
                                  "steps": rows[-1]["step"], "wall_s": rows[-1]["wall_s"],
                                  "steps_per_s": rows[-1]["step"] / rows[-1]["wall_s"], "curve": curve,
                                  "final": summary}

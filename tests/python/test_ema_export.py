@@ -26,11 +26,11 @@ def test_export_writes_the_average_asked_for(bandai_data, tmp_path):
         assert {"stored": "exported as weight average, decay 0.9995", "main": "exported as weight average, decay 0.9995",
                 "half": "exported as weight average, decay 0.5", "own": "exported as optimizer weights"}[name] in info, info
         poses[name] = _sample(out, tmp_path / f"{name}.npz")
-    # --ema with the run's own decay is the stored model; the 0.5 average is neither it nor the
-    # optimizer's weights (after 12 steps each differs by far more than sampling's float noise).
-    # a re-export (e.g. to store a filter sigma) keeps saying which weights the file holds
+    # A re-export (e.g. to store a filter sigma) keeps saying which weights the file holds.
     run_vmdm("export", "--model", tmp_path / "own.pt", "--out", tmp_path / "own2.pt", "--smooth", "0.5")
     assert "exported as optimizer weights" in run_vmdm("info", tmp_path / "own2.pt").stdout
+    # --ema with the run's own decay is the stored model; the 0.5 average is neither it nor the
+    # optimizer's weights (after 12 steps each differs by far more than sampling's float noise).
     np.testing.assert_array_equal(poses["main"], poses["stored"])
     assert np.abs(poses["half"] - poses["stored"]).max() > 1e-3
     assert np.abs(poses["half"] - poses["own"]).max() > 1e-3
