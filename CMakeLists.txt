@@ -79,6 +79,8 @@ target_compile_definitions(vmdm_core PRIVATE VMDM_DEFAULT_PRESET_DIR="${CMAKE_SO
   VMDM_SOURCE_DIR_STR="${CMAKE_SOURCE_DIR}")
 # The dropout mask loop is vectorised only at -O3 (dropout.cpp, mask_block).
 set_source_files_properties(cpp/src/diffusion/dropout.cpp PROPERTIES COMPILE_OPTIONS "-O3")
+# The fused Adam loop too, and its square root only without errno (adam_step.cpp, adam_block).
+set_source_files_properties(cpp/src/diffusion/adam_step.cpp PROPERTIES COMPILE_OPTIONS "-O3;-fno-math-errno")
 target_compile_options(vmdm_core PRIVATE -Wall -Wextra -Wno-unused-parameter)
 # runtime.cpp reaches every thread of oneDNN's OpenMP pool with a parallel region (DeferHandledSignals)
 set_source_files_properties(${CMAKE_SOURCE_DIR}/cpp/src/runtime.cpp PROPERTIES COMPILE_OPTIONS -fopenmp)

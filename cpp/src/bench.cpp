@@ -474,6 +474,7 @@ nlohmann::json bench_train(const BenchTrainOptions& o) {
         // A training step's products: the forward pass and, in the backward pass, the gradients of
         // the inputs and of the weights, each as many FLOPs as the forward (3x in all).
         const double step_flops = 3 * random_model(preset)->net->forward_flops(o.batch, 64);
+        out["optimizer_step"][preset] = time_optimizer_step(random_model(preset)->net->parameters(), 30);
         for (const auto& precision : o.precisions) {
             TrainConfig c;
             c.data = data;

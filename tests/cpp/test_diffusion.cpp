@@ -10,10 +10,12 @@
 #include <iterator>
 #include <nlohmann/json.hpp>
 #include <torch/serialize/input-archive.h>
+#include <torch/optim/adam.h>
 #include <torch/serialize/output-archive.h>
 
 #include "vmdm/data/prepare.h"
 #include "vmdm/data/retarget.h"
+#include "vmdm/diffusion/adam_step.h"
 #include "vmdm/diffusion/model.h"
 #include "vmdm/diffusion/noise.h"
 #include "vmdm/diffusion/sampler.h"
@@ -453,6 +455,56 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
         for (size_t k = 0; k < 2; ++k) EXPECT_TRUE(resumed.extra[k].weights[i].equal(full.extra[k].weights[i])) << "ema_also " << k << ", tensor " << i;
     }
     fs::remove_all(dir);
+}
+
+// The fused step against LibTorch's Adam over several steps (bias corrections, an lr change), on
+// sizes that split unevenly over the threads' blocks and the vector width; the averages against
+// their formula on the new weights.
+TEST(Trainer, FusedAdamStepFollowsLibTorchsAdam) {
+    at::manual_seed(3);
+    const std::vector<int64_t> sizes = {1, 7, 37, 16384 + 5, 3 * 16384 + 129};
+    const std::vector<double> decays = {0.9, 0.999};
+    std::vector<at::Tensor> initial, reference, fused, m, v;
+    std::vector<std::vector<at::Tensor>> averages(decays.size());
+    for (auto n : sizes) {
+        initial.push_back(at::randn({n}));
+        reference.push_back(initial.back().clone().set_requires_grad(true));
+        fused.push_back(initial.back().clone());
+        m.push_back(at::zeros({n}));
+        v.push_back(at::zeros({n}));
+        for (auto& a : averages) a.push_back(initial.back().clone());
+    }
+    torch::optim::Adam adam(reference, torch::optim::AdamOptions(1e-3));
+    for (int64_t step = 1; step <= 6; ++step) {
+        const double lr = step >= 4 ? 2e-4 : 1e-3;
+        static_cast<torch::optim::AdamOptions&>(adam.param_groups()[0].options()).lr(lr);
+        for (size_t i = 0; i < sizes.size(); ++i) {
+            auto g = at::randn({sizes[i]}) * static_cast<double>(i + 1);
+            reference[i].mutable_grad() = g.clone();
+            std::vector<at::Tensor> before;
+            std::vector<at::Tensor*> mine;
+            for (auto& a : averages) before.push_back(a[i].clone()), mine.push_back(&a[i]);
+            AdamStepSettings s;
+            s.lr = lr;
+            s.step = step;
+            adam_step_with_averages(fused[i], g, m[i], v[i], s, mine, decays);
+            for (size_t k = 0; k < decays.size(); ++k)
+                ASSERT_LT((averages[k][i] - (decays[k] * before[k] + (1 - decays[k]) * fused[i])).abs().max().item<double>(), 1e-6)
+                    << "average " << k << ", size " << sizes[i] << ", step " << step;
+        }
+        adam.step();
+        // Weights of magnitude up to ~4 agree to a few float roundings; a wrong bias correction or
+        // moment would be off by ~lr.
+        for (size_t i = 0; i < sizes.size(); ++i)
+            ASSERT_LT((fused[i] - reference[i].detach()).abs().max().item<double>(), 1e-6) << "size " << sizes[i] << ", step " << step;
+    }
+    // The weights moved ~2000x the agreement bound (6 steps of up to lr each; one element alone can move less).
+    for (size_t i = 2; i < sizes.size(); ++i) EXPECT_GT((fused[i] - initial[i]).abs().max().item<double>(), 2e-3) << "size " << sizes[i];
+    auto w = at::zeros({4}), m4 = at::zeros({4}), v4 = at::zeros({4});
+    auto wrong_type = at::zeros({4}, at::kDouble), wrong_size = at::zeros({3});
+    EXPECT_THROW(adam_step_with_averages(w, wrong_type, m4, v4, AdamStepSettings{}, {}, {}), std::invalid_argument);
+    EXPECT_THROW(adam_step_with_averages(w, wrong_size, m4, v4, AdamStepSettings{}, {}, {}), std::invalid_argument);
+    EXPECT_NO_THROW(adam_step_with_averages(w, at::ones({4}), m4, v4, AdamStepSettings{}, {}, {}));
 }
 
 // A mirrored window of a label that names a side carries the other side's label (a mirrored

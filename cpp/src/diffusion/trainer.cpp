@@ -12,7 +12,9 @@
 #include <fstream>
 #include <iostream>
 #include <sstream>
+#include <type_traits>
 
+#include "vmdm/diffusion/adam_step.h"
 #include "vmdm/diffusion/distributed.h"
 #include "vmdm/diffusion/dropout.h"
 #include "vmdm/geometry/kinematics.h"
@@ -204,6 +206,66 @@ void draw_progress(int64_t step, int64_t total, double rate, const std::map<std:
 // it: every training option except where this machine's files are (--data, --out: the data's
 // content is compared instead), the global batch, the network (a resumed run's comes from its
 // checkpoint), the resume step, and a checksum of the training windows (same shapes are not enough).
+// Adam's state of parameter p. LibTorch keys it by the parameter's TensorImpl: its address printed
+// as a string up to 1.13, the address itself from 2.x.
+template <class StateMap>
+torch::optim::AdamParamState* adam_state_of(StateMap& state, const at::Tensor& p) {
+    typename StateMap::iterator it;
+    if constexpr (std::is_same_v<typename StateMap::key_type, std::string>) {
+        std::ostringstream key;
+        key << static_cast<const void*>(p.unsafeGetTensorImpl());
+        it = state.find(key.str());
+    } else {
+        it = state.find(p.unsafeGetTensorImpl());
+    }
+    return it == state.end() ? nullptr : dynamic_cast<torch::optim::AdamParamState*>(it->second.get());
+}
+
+// Adam's step and the averages (averages[a][i] follows params[i] with decays[a]) in one pass per
+// parameter (adam_step.h), on the optimizer's own state so checkpoints and --resume are unchanged.
+// Returns false, having changed nothing, where that cannot be done: a parameter without its
+// gradient or state (the first step creates it), not CPU float32 contiguous, amsgrad or weight decay.
+bool fused_adam_step(torch::optim::Adam& optimizer, const std::vector<at::Tensor>& params,
+                     const std::vector<std::vector<at::Tensor>*>& averages, const std::vector<double>& decays) {
+    struct Slot {
+        at::Tensor param;
+        torch::optim::AdamParamState* state;
+        const torch::optim::AdamOptions* options;
+    };
+    std::vector<Slot> slots;
+    auto usable = [](const at::Tensor& t) { return t.defined() && t.device().is_cpu() && t.scalar_type() == at::kFloat && t.is_contiguous(); };
+    for (auto& group : optimizer.param_groups()) {
+        const auto& o = static_cast<const torch::optim::AdamOptions&>(group.options());
+        if (o.amsgrad() || o.weight_decay() != 0) return false;
+        for (const auto& p : group.params()) {
+            auto* st = adam_state_of(optimizer.state(), p);
+            if (!st || !usable(p) || !usable(p.grad()) || !usable(st->exp_avg()) || !usable(st->exp_avg_sq())) return false;
+            slots.push_back({p, st, &o});
+        }
+    }
+    if (slots.size() != params.size()) return false;
+    for (size_t i = 0; i < params.size(); ++i) {
+        if (!slots[i].param.is_same(params[i])) return false;
+        for (const auto* avg : averages)
+            if (avg->size() != params.size() || !usable((*avg)[i])) return false;
+    }
+    for (size_t i = 0; i < slots.size(); ++i) {
+        auto& [param, st, o] = slots[i];
+        st->step(st->step() + 1);
+        AdamStepSettings s;
+        s.lr = o->lr();
+        s.beta1 = std::get<0>(o->betas());
+        s.beta2 = std::get<1>(o->betas());
+        s.eps = o->eps();
+        s.step = st->step();
+        std::vector<at::Tensor*> mine;
+        for (auto* avg : averages) mine.push_back(&(*avg)[i]);
+        at::Tensor w = param.detach(), m = st->exp_avg(), v = st->exp_avg_sq();
+        adam_step_with_averages(w, param.grad(), m, v, s, mine, decays);
+    }
+    return true;
+}
+
 dist::Fingerprints job_fingerprints(const TrainConfig& config, int64_t global_batch, int64_t resume_step,
                                     const nlohmann::json& network, const std::vector<at::Tensor>& windows) {
     auto hash = [](const std::string& text) { return static_cast<uint64_t>(std::hash<std::string>{}(text)); };
@@ -538,7 +600,9 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
             for (auto& group : optimizer->param_groups())
                 static_cast<torch::optim::AdamOptions&>(group.options()).lr(config.lr + frac * (config.lr_final - config.lr));
         }
-        optimizer->zero_grad();
+        // No gradient buffers between steps: backward hands its fresh gradients over instead of
+        // adding them to zeroed ones (a memset and an add per parameter saved, the values are equal).
+        for (auto& p : model->net->parameters()) p.mutable_grad() = at::Tensor();
         if (sync) sync->begin_step();
         terms["total"].backward();
         const bool dump = !dump_dir.empty() && step == start + 1;
@@ -555,17 +619,21 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
             for (const auto& [k, v] : terms) values[k] = v.item<double>();
         }
         if (dump) write_gradient_dump(dump_dir, rank, local_gradients, gradients_of(model->net->parameters()));
-        optimizer->step();
-        if (ema_on || !extra.empty()) {
+        {
+            // Adam's step and the weight averages: one fused pass where the state allows it, else
+            // LibTorch's step (the first one, which creates the state; other devices) and the averages after.
             at::NoGradGuard no_grad;
             const double warm_up = (1.0 + static_cast<double>(step)) / (10.0 + static_cast<double>(step));
-            const auto params = model->net->parameters();
-            const auto update = [&](std::vector<at::Tensor>& average, double decay) {
-                const double d = std::min(decay, warm_up);
-                for (size_t i = 0; i < average.size(); ++i) average[i].mul_(d).add_(params[i].detach(), 1.0 - d);
-            };
-            if (ema_on) update(ema, config.ema_decay);
-            for (auto& w : extra) update(w.weights, w.decay);
+            std::vector<std::vector<at::Tensor>*> averages;
+            std::vector<double> decays;
+            if (ema_on) averages.push_back(&ema), decays.push_back(std::min(config.ema_decay, warm_up));
+            for (auto& w : extra) averages.push_back(&w.weights), decays.push_back(std::min(w.decay, warm_up));
+            if (!fused_adam_step(*optimizer, model->net->parameters(), averages, decays)) {
+                optimizer->step();
+                const auto params = model->net->parameters();
+                for (size_t a = 0; a < averages.size(); ++a)
+                    for (size_t i = 0; i < params.size(); ++i) (*averages[a])[i].mul_(decays[a]).add_(params[i].detach(), 1.0 - decays[a]);
+            }
         }
         const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         const double rate = (step - start) / std::max(elapsed, 1e-9);
@@ -632,6 +700,44 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         if (rc != 0) std::cerr << "train: could not draw loss.png (is python3-matplotlib installed?)\n";
     }
     return result;
+}
+
+nlohmann::json time_optimizer_step(const std::vector<at::Tensor>& params_in, int repeats) {
+    std::vector<at::Tensor> params;
+    int64_t count = 0;
+    for (const auto& p : params_in) {
+        params.push_back(p.detach().clone().set_requires_grad(true));
+        params.back().mutable_grad() = at::randn_like(p);
+        count += p.numel();
+    }
+    torch::optim::Adam adam(params, torch::optim::AdamOptions(1e-4));
+    adam.step();  // creates the state, as train()'s first step does
+    std::vector<at::Tensor> ema;
+    for (const auto& p : params) ema.push_back(p.detach().clone());
+    const std::vector<std::vector<at::Tensor>*> averages{&ema};
+    const std::vector<double> decays{0.9995};
+    std::vector<double> fused, separate;
+    auto seconds = [](auto&& f) {
+        const auto t0 = std::chrono::steady_clock::now();
+        f();
+        return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    };
+    for (int r = 0; r < std::max(1, repeats); ++r) {
+        fused.push_back(seconds([&] {
+            if (!fused_adam_step(adam, params, averages, decays)) throw std::runtime_error("time_optimizer_step: the fused step refused");
+        }));
+        separate.push_back(seconds([&] {
+            adam.step();
+            at::NoGradGuard no_grad;
+            for (size_t i = 0; i < params.size(); ++i) ema[i].mul_(decays[0]).add_(params[i].detach(), 1.0 - decays[0]);
+        }));
+    }
+    auto median_ms = [](std::vector<double> v) {
+        std::sort(v.begin(), v.end());
+        return 1e3 * v[v.size() / 2];
+    };
+    const double f = median_ms(fused), s = median_ms(separate);
+    return {{"parameters", count}, {"tensors", params.size()}, {"fused_ms", f}, {"libtorch_ms", s}, {"libtorch_over_fused", s / f}};
 }
 
 }  // namespace vmdm

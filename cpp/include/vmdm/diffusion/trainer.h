@@ -104,6 +104,11 @@ using TrainCallback = std::function<bool(int64_t, const std::map<std::string, do
 
 TrainResult train(const TrainConfig& config, const TrainCallback& callback = {});
 
+// For `vmdm bench train`: median milliseconds of one optimizer step as train() takes it (Adam and
+// one weight average, decay 0.9995), fused (one pass per parameter) and as LibTorch's Adam step
+// followed by the average's own update, on copies of `params` with random gradients, alternating.
+nlohmann::json time_optimizer_step(const std::vector<at::Tensor>& params, int repeats);
+
 // One loss evaluation (no optimizer step) for a batch of windows: used by the trainer, the tests and
 // the benchmark. x0 normalised features (B, W, D); positions (B, W, J, 3); contacts (B, W, 4);
 // labels (B, K) or undefined; t (B); eps like x0.
