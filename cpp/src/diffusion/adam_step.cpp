@@ -20,7 +20,7 @@ struct Coefficients {
 // Elements [0, n) of one parameter. Compiled for AVX-512, AVX2 and the baseline, chosen at load
 // time (GCC's target_clones), at -O3 with -fno-math-errno so the square root vectorises
 // (CMakeLists.txt). The operations are ATen's, in its order: mul_ then add_, addcmul_, sqrt, the
-// division by sqrt(bias correction), add_ eps, addcdiv_.
+// division by sqrt(bias correction) (here a product with its inverse), add_ eps, addcdiv_.
 __attribute__((target_clones("avx512f", "avx2", "default"))) void adam_block(float* __restrict w, const float* __restrict g,
                                                                               float* __restrict m, float* __restrict v, int64_t n,
                                                                               const Coefficients& c, float* const* averages,

@@ -202,10 +202,6 @@ void draw_progress(int64_t step, int64_t total, double rate, const std::map<std:
     std::fflush(stderr);
 }
 
-// What the ranks of a --distributed job must share, each compared on its own so that the error names
-// it: every training option except where this machine's files are (--data, --out: the data's
-// content is compared instead), the global batch, the network (a resumed run's comes from its
-// checkpoint), the resume step, and a checksum of the training windows (same shapes are not enough).
 // Adam's state of parameter p. LibTorch keys it by the parameter's TensorImpl: its address printed
 // as a string up to 1.13, the address itself from 2.x.
 template <class StateMap>
@@ -266,6 +262,10 @@ bool fused_adam_step(torch::optim::Adam& optimizer, const std::vector<at::Tensor
     return true;
 }
 
+// What the ranks of a --distributed job must share, each compared on its own so that the error names
+// it: every training option except where this machine's files are (--data, --out: the data's
+// content is compared instead), the global batch, the network (a resumed run's comes from its
+// checkpoint), the resume step, and a checksum of the training windows (same shapes are not enough).
 dist::Fingerprints job_fingerprints(const TrainConfig& config, int64_t global_batch, int64_t resume_step,
                                     const nlohmann::json& network, const std::vector<at::Tensor>& windows) {
     auto hash = [](const std::string& text) { return static_cast<uint64_t>(std::hash<std::string>{}(text)); };

@@ -1,10 +1,10 @@
 // Adam's update and the weight averages (EMA) in one pass over each parameter, for CPU training.
 //
 // LibTorch's Adam runs eight tensor operations per parameter (two of them allocating) and the
-// averages two more each; at the cpu preset's 2.4 M parameters that is ~15 ms of a ~250 ms step,
-// most of it memory traffic. Here each element is read once: grad, moments, weight and averages
-// go through registers and back. The formula is LibTorch's (amsgrad and weight decay off), in
-// float, so a step differs from LibTorch's only in the rounding of a fused multiply-add.
+// averages two more each, most of it memory traffic: 5.4 ms at the cpu preset's 2.4 M parameters
+// (`vmdm bench train`'s optimizer_step). Here each element is read once: grad, moments, weight
+// and averages go through registers and back (2.7 ms). The formula is LibTorch's (amsgrad and
+// weight decay off), in float, so a step differs from LibTorch's in rounding only.
 #pragma once
 #include <ATen/ATen.h>
 
