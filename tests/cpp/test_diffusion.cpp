@@ -413,12 +413,13 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
         s.model = m->net->parameters();
         return s;
     };
+    TrainResult last;
     auto run = [&](const std::string& name, int64_t steps, double decay, bool resume = false) {
         c.out_dir = (dir / name).string();
         c.steps = steps;
         c.ema_decay = decay;
         c.resume = resume;
-        train(c);
+        last = train(c);
         return read(dir / name / "checkpoint.pt");
     };
     const auto init = run("init", 0, 0.9995).model;  // step 0: the average is the initial weights
@@ -438,6 +439,7 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
     const auto plain = run("plain", 8, 0.0);
     EXPECT_TRUE(plain.own.empty());  // EMA off: no second set of weights
     const auto full = run("full", 8, 0.9995);
+    EXPECT_EQ(last.fused_optimizer_steps, 7);  // every step after the first, which creates Adam's state, is fused
     double moved = 0, apart = 0;
     for (size_t i = 0; i < full.own.size(); ++i) {
         EXPECT_TRUE(full.own[i].equal(plain.model[i])) << "the optimizer's weights must not depend on the average (tensor " << i << ")";
@@ -448,6 +450,7 @@ TEST(Trainer, EmaUpdateAndResumeAreExact) {
     EXPECT_GT(apart, 1e-5);  // nor are two decays' averages the same
     run("split", 4, 0.9995);
     const auto resumed = run("split", 8, 0.9995, true);
+    EXPECT_EQ(last.fused_optimizer_steps, 4);  // the loaded state is found: the resumed steps are all fused
     ASSERT_EQ(resumed.extra.size(), 2u);
     for (size_t i = 0; i < full.model.size(); ++i) {
         EXPECT_TRUE(resumed.model[i].equal(full.model[i])) << "average, tensor " << i;

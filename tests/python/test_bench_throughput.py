@@ -30,6 +30,10 @@ def test_bench_train_reports_gflops_and_peak_fractions():
         assert case["fraction_of_bf16_peak"] is None and peaks["kernels"]["bf16"].startswith("none")
     else:
         assert abs(case["fraction_of_bf16_peak"] - case["network_gflops"] / peaks["bf16_peak_gflops"]) < 1e-9
+    # The optimizer step timed both ways (the bench fails if the fused step refuses LibTorch's Adam state).
+    opt = out["optimizer_step"]["tiny"]
+    assert opt["tensors"] > 0 and opt["parameters"] >= opt["tensors"] and opt["fused_ms"] > 0 and opt["libtorch_ms"] > 0
+    assert abs(opt["libtorch_over_fused"] - opt["libtorch_ms"] / opt["fused_ms"]) < 1e-9
 
 
 def test_bench_sample_times_the_served_cli(tiny_model):

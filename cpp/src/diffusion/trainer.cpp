@@ -217,6 +217,14 @@ torch::optim::AdamParamState* adam_state_of(StateMap& state, const at::Tensor& p
     return it == state.end() ? nullptr : dynamic_cast<torch::optim::AdamParamState*>(it->second.get());
 }
 
+// The averages' update after LibTorch's own step: averages[a][i] = d_a averages[a][i] + (1 - d_a) params[i].
+void update_averages(const std::vector<at::Tensor>& params, const std::vector<std::vector<at::Tensor>*>& averages,
+                     const std::vector<double>& decays) {
+    at::NoGradGuard no_grad;
+    for (size_t a = 0; a < averages.size(); ++a)
+        for (size_t i = 0; i < params.size(); ++i) (*averages[a])[i].mul_(decays[a]).add_(params[i].detach(), 1.0 - decays[a]);
+}
+
 // Adam's step and the averages (averages[a][i] follows params[i] with decays[a]) in one pass per
 // parameter (adam_step.h), on the optimizer's own state so checkpoints and --resume are unchanged.
 // Returns false, having changed nothing, where that cannot be done: a parameter without its
@@ -628,11 +636,11 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
             std::vector<double> decays;
             if (ema_on) averages.push_back(&ema), decays.push_back(std::min(config.ema_decay, warm_up));
             for (auto& w : extra) averages.push_back(&w.weights), decays.push_back(std::min(w.decay, warm_up));
-            if (!fused_adam_step(*optimizer, model->net->parameters(), averages, decays)) {
+            if (fused_adam_step(*optimizer, model->net->parameters(), averages, decays)) {
+                ++result.fused_optimizer_steps;
+            } else {
                 optimizer->step();
-                const auto params = model->net->parameters();
-                for (size_t a = 0; a < averages.size(); ++a)
-                    for (size_t i = 0; i < params.size(); ++i) (*averages[a])[i].mul_(decays[a]).add_(params[i].detach(), 1.0 - decays[a]);
+                update_averages(model->net->parameters(), averages, decays);
             }
         }
         const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -728,8 +736,7 @@ nlohmann::json time_optimizer_step(const std::vector<at::Tensor>& params_in, int
         }));
         separate.push_back(seconds([&] {
             adam.step();
-            at::NoGradGuard no_grad;
-            for (size_t i = 0; i < params.size(); ++i) ema[i].mul_(decays[0]).add_(params[i].detach(), 1.0 - decays[0]);
+            update_averages(params, averages, decays);
         }));
     }
     auto median_ms = [](std::vector<double> v) {

@@ -97,6 +97,7 @@ struct TrainResult {
     std::map<std::string, double> last_losses;  // the final step's terms
     std::string checkpoint;                     // path of the final checkpoint
     nlohmann::json distributed;                 // --distributed: world size, buckets, timings (else null)
+    int64_t fused_optimizer_steps = 0;          // steps whose Adam + averages ran fused (adam_step.h); the rest LibTorch's
 };
 
 // Per-step callback (step, loss terms); return false to stop early (a checkpoint is written).
