@@ -50,6 +50,14 @@ void add_train_command(CLI::App& app) {
     cmd->add_option("--batch", c->batch, "windows per batch")->capture_default_str()->check(number_in(1));
     cmd->add_option("--lr", c->lr, "Adam learning rate")->capture_default_str()->check(number_in(0, 1e30, true));
     cmd->add_option("--lr-final", c->lr_final, "decay the learning rate linearly to this value (default: constant, as the paper)");
+    cmd->add_option("--lr-decay-from", c->lr_decay_from,
+                    "with --lr-final: keep --lr up to this step, then decay to --lr-final at --steps (default 0: decay from the start)")
+        ->check(number_in(0));
+    cmd->add_option("--heldout-every", c->heldout_every,
+                    "log the loss on fixed test-split and training windows every N steps (default -1: at each checkpoint; 0: never)")
+        ->check(number_in(-1));
+    cmd->add_option("--warmup", c->warmup, "raise the learning rate linearly from lr/N to lr over the first N steps (default 0: none)")
+        ->check(number_in(0));
     cmd->add_option("--seed", c->seed, "seed of initial weights, batches and noise")->capture_default_str();
     cmd->add_option("--cond-dropout", c->cond_dropout, "probability of dropping all labels together (classifier-free guidance)")->capture_default_str()->check(number_in(0, 1));
     cmd->add_option("--field-dropout", c->field_dropout,

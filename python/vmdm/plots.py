@@ -28,11 +28,13 @@ def running_mean(values, k):
 
 
 def loss_curve(log_path, out_path, smooth=50):
-    """Draws every loss term of a training log (JSON lines) against the step, raw and smoothed."""
+    """Draws every loss term of a training log (JSON lines), and its learning rate, against the step, raw and
+    smoothed; where the log has the held-out probe's terms, they are drawn on their term's panel."""
     rows = [json.loads(line) for line in open(log_path) if line.strip()]
     if not rows:
         raise ValueError(f"{log_path}: empty training log")
-    keys = [k for k in rows[0] if k not in ("step", "elapsed_s")]
+    probes = ("heldout_", "fit_")  # the held-out probe's terms (TrainConfig::heldout_every), drawn on their term's panel
+    keys = [k for k in rows[0] if k not in ("step", "elapsed_s") and not k.startswith(probes)]
     plt = _pyplot()
     fig, axes = plt.subplots(len(keys), 1, figsize=(7, 2.2 * len(keys)), sharex=True, squeeze=False)
     steps = [r["step"] for r in rows]
@@ -41,6 +43,10 @@ def loss_curve(log_path, out_path, smooth=50):
         ax.plot(steps, values, lw=0.5, alpha=0.35, color="C0")
         k = max(1, min(smooth, len(values) // 10 or 1))
         ax.plot(steps, running_mean(values, k), lw=1.5, color="C1", label=f"mean of {k}")
+        for colour, prefix, name in (("C2", "heldout_", "test windows"), ("C3", "fit_", "training windows")):
+            probed = [(r["step"], r[prefix + key]) for r in rows if prefix + key in r]
+            if probed:
+                ax.plot(*zip(*probed), "o-", ms=3, lw=1, color=colour, label=f"fixed {name}, no dropout")
         ax.set_ylabel(key)
         ax.set_yscale("log")
         ax.grid(alpha=0.3)

@@ -312,7 +312,7 @@ TEST(Sampler, DdimEtaOneMatchesDdpmOnGaussianMixture) {
 
 namespace {
 // A few real Bandai-Namco windows as training data (or skip when the data is absent).
-std::string bandai_windows(const fs::path& dir) {
+std::string bandai_windows(const fs::path& dir, double test_fraction = 0.0) {
     auto src = shared_data() / "bandai-namco" / "dataset-1" / "data";
     if (!fs::exists(src)) return "";
     std::vector<Motion> clips;
@@ -325,7 +325,7 @@ std::string bandai_windows(const fs::path& dir) {
     }
     PrepareOptions opt;
     opt.stride = 32;
-    opt.test_fraction = 0.0;
+    opt.test_fraction = test_fraction;
     fs::create_directories(dir);
     auto path = (dir / "data.npz").string();
     save_training_data(path, prepare_training_data(clips, opt));
@@ -373,6 +373,132 @@ TEST(Trainer, ResumeReproducesTheUninterruptedLossCurve) {
     EXPECT_EQ(model->meta.label_fields, (std::vector<std::string>{"content", "style"}));
     EXPECT_EQ(model->meta.vocabularies[0], (std::vector<std::string>{"bow", "run", "walk"}));
     EXPECT_EQ(model->meta.representation, Representation::RP6JR);
+    fs::remove_all(dir);
+}
+
+// Warm-up, stable, decay: closed-form values, the lr each step of a run (and of its resume) logs,
+// and the errors for a schedule that cannot be followed.
+TEST(Trainer, LearningRateScheduleWarmsUpHoldsAndDecays) {
+    TrainConfig c;
+    c.lr = 1e-3;
+    c.steps = 20;
+    EXPECT_DOUBLE_EQ(learning_rate_at(c, 1), 1e-3);  // the paper's constant lr
+    EXPECT_DOUBLE_EQ(learning_rate_at(c, 20), 1e-3);
+    c.lr_final = 1e-4;  // decay over the whole run: lr at step 1, lr_final at the last
+    EXPECT_DOUBLE_EQ(learning_rate_at(c, 1), 1e-3);
+    EXPECT_NEAR(learning_rate_at(c, 11), 1e-3 + 10.0 / 19.0 * (1e-4 - 1e-3), 1e-15);
+    EXPECT_NEAR(learning_rate_at(c, 20), 1e-4, 1e-15);
+    c.warmup = 4;
+    c.lr_decay_from = 12;
+    EXPECT_DOUBLE_EQ(learning_rate_at(c, 1), 0.25e-3);
+    EXPECT_DOUBLE_EQ(learning_rate_at(c, 3), 0.75e-3);
+    EXPECT_DOUBLE_EQ(learning_rate_at(c, 4), 1e-3);
+    EXPECT_DOUBLE_EQ(learning_rate_at(c, 12), 1e-3);
+    EXPECT_NEAR(learning_rate_at(c, 16), 0.5 * (1e-3 + 1e-4), 1e-15);
+    EXPECT_NEAR(learning_rate_at(c, 20), 1e-4, 1e-15);
+
+    auto dir = fs::temp_directory_path() / "vmdm_test_lr_schedule";
+    fs::remove_all(dir);
+    auto data = bandai_windows(dir);
+    if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    TrainConfig t;
+    t.data = data;
+    t.representation = "rp6jr";
+    t.preset = "tiny";
+    t.batch = 8;
+    t.lr = 2e-3;
+    t.lr_final = 2e-4;
+    t.warmup = 3;
+    t.lr_decay_from = 5;
+    t.steps = 4;
+    t.checkpoint_every = 4;
+    t.progress = false;
+    t.plot = false;
+    t.out_dir = (dir / "run").string();
+    train(t);
+    t.steps = 9;
+    t.resume = true;  // the resumed steps follow the schedule of this command line
+    train(t);
+    std::ifstream in(dir / "run" / "log.jsonl");
+    int64_t step = 0;
+    for (std::string line; std::getline(in, line);) {
+        ++step;
+        EXPECT_DOUBLE_EQ(nlohmann::json::parse(line)["lr"].get<double>(), learning_rate_at(t, step)) << "step " << step;
+    }
+    EXPECT_EQ(step, 9);
+    EXPECT_DOUBLE_EQ(learning_rate_at(t, 9), 2e-4);
+
+    TrainConfig bad = t;
+    bad.resume = false;
+    bad.lr_final = -1;  // a decay start without an lr to decay to
+    bad.out_dir = (dir / "bad").string();
+    EXPECT_THROW(
+        {
+            try {
+                train(bad);
+            } catch (const std::invalid_argument& e) {
+                EXPECT_NE(std::string(e.what()).find("--lr-decay-from 5 needs --lr-final"), std::string::npos) << e.what();
+                throw;
+            }
+        },
+        std::invalid_argument);
+    fs::remove_all(dir);
+}
+
+// The held-out loss: logged every heldout_every steps only, the same at a step whether the run was
+// resumed or not (fixed windows, timesteps and noise), and it follows the weights as they train.
+TEST(Trainer, HeldOutLossIsLoggedOnFixedWindows) {
+    auto dir = fs::temp_directory_path() / "vmdm_test_heldout";
+    fs::remove_all(dir);
+    auto data = bandai_windows(dir, 0.3);
+    if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
+    TrainConfig c;
+    c.data = data;
+    c.representation = "rp6jr";
+    c.preset = "tiny";
+    c.batch = 8;
+    c.lr = 3e-3;
+    c.steps = 6;
+    c.checkpoint_every = 3;
+    c.heldout_every = 3;
+    c.progress = false;
+    c.plot = false;
+    c.out_dir = (dir / "full").string();
+    train(c);
+    c.out_dir = (dir / "split").string();
+    c.steps = 3;
+    train(c);
+    c.steps = 6;
+    c.resume = true;
+    train(c);
+    c.resume = false;
+    c.heldout_every = 0;  // the probe leaves training as it was
+    c.out_dir = (dir / "unprobed").string();
+    train(c);
+    auto unprobed = log_losses(dir / "unprobed" / "log.jsonl"), probed_losses = log_losses(dir / "full" / "log.jsonl");
+    ASSERT_EQ(unprobed.size(), 6u);
+    for (size_t i = 0; i < unprobed.size(); ++i) EXPECT_DOUBLE_EQ(unprobed[i], probed_losses[i]) << "step " << i + 1;
+    auto read = [](const fs::path& log) {
+        std::vector<nlohmann::json> rows;
+        std::ifstream in(log);
+        for (std::string line; std::getline(in, line);) rows.push_back(nlohmann::json::parse(line));
+        return rows;
+    };
+    auto full = read(dir / "full" / "log.jsonl"), split = read(dir / "split" / "log.jsonl");
+    ASSERT_EQ(full.size(), 6u);
+    ASSERT_EQ(split.size(), 6u);
+    for (size_t i = 0; i < full.size(); ++i) {
+        const bool probed = (i + 1) % 3 == 0;
+        EXPECT_EQ(full[i].contains("heldout_total"), probed) << "step " << i + 1;
+        EXPECT_EQ(full[i].contains("fit_diffusion"), probed) << "step " << i + 1;
+        if (!probed) continue;
+        for (const char* key : {"heldout_total", "heldout_diffusion", "fit_total", "fit_diffusion"}) {
+            EXPECT_TRUE(std::isfinite(full[i][key].get<double>()) && full[i][key].get<double>() > 0) << key;
+            EXPECT_DOUBLE_EQ(full[i][key].get<double>(), split[i][key].get<double>()) << key << " at step " << i + 1;
+        }
+    }
+    EXPECT_NE(full[2]["heldout_total"].get<double>(), full[5]["heldout_total"].get<double>());
+    EXPECT_NE(full[5]["heldout_total"].get<double>(), full[5]["fit_total"].get<double>());  // different windows
     fs::remove_all(dir);
 }
 

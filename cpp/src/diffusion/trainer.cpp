@@ -33,12 +33,66 @@ namespace vmdm {
 nlohmann::json TrainConfig::to_json() const {
     return {{"data", data}, {"out_dir", out_dir}, {"representation", representation}, {"objective", objective},
             {"weighting", weighting}, {"preset", preset}, {"latent", latent}, {"layers", layers}, {"ffn", ffn},
-            {"heads", heads}, {"dropout", dropout}, {"steps", steps}, {"batch", batch}, {"lr", lr}, {"lr_final", lr_final}, {"seed", seed},
+            {"heads", heads}, {"dropout", dropout}, {"steps", steps}, {"batch", batch}, {"lr", lr}, {"lr_final", lr_final},
+            {"lr_decay_from", lr_decay_from}, {"warmup", warmup}, {"heldout_every", heldout_every}, {"seed", seed},
             {"checkpoint_every", checkpoint_every}, {"geo_loss", geo_loss}, {"lambda_pos", lambda_pos},
             {"lambda_vel", lambda_vel}, {"lambda_foot", lambda_foot}, {"cond_dropout", cond_dropout},
             {"field_dropout", field_dropout}, {"label_fields", label_fields}, {"max_windows", max_windows}, {"device", device}, {"precision", precision},
             {"ema_decay", ema_decay}, {"ema_also", ema_also}, {"mirror", mirror},
             {"contact_channels", contact_channels}, {"init", init}};
+}
+
+namespace {
+// Fixed windows with a fixed timestep and noise each (TrainConfig::heldout_every), on the device.
+struct LossProbe {
+    at::Tensor x0, positions, contacts, labels, t, eps;
+};
+
+LossProbe make_loss_probe(MotionModel& model, const at::Tensor& features, const at::Tensor& positions, const at::Tensor& contacts,
+                          const at::Tensor& labels, const at::Tensor& rows, int64_t T, uint64_t seed, at::Device device) {
+    LossProbe p;
+    if (rows.size(0) == 0) return p;
+    auto gen = at::detail::createCPUGenerator(seed);
+    const int64_t n = std::min<int64_t>(512, rows.size(0));
+    auto idx = rows.index_select(0, at::randperm(rows.size(0), gen, at::kLong).narrow(0, 0, n));
+    p.x0 = model.normalize(features.index_select(0, idx)).to(device);
+    p.positions = positions.index_select(0, idx).to(device);
+    p.contacts = contacts.index_select(0, idx).to(device);
+    if (labels.defined()) p.labels = labels.index_select(0, idx).to(device);
+    p.t = at::randint(0, T, {n}, gen, at::kLong).to(device);
+    p.eps = at::randn(p.x0.sizes(), gen, p.x0.options().device(at::kCPU)).to(device);
+    return p;
+}
+
+// The probe's mean loss terms, in chunks of 64 windows, without dropout and without gradients.
+std::map<std::string, double> probe_loss(MotionModel& model, const LossProbe& p, const TrainConfig& config) {
+    std::map<std::string, double> sum;
+    if (!p.x0.defined()) return sum;
+    at::NoGradGuard no_grad;
+    model.net->train(false);
+    const int64_t n = p.x0.size(0);
+    for (int64_t i = 0; i < n; i += 64) {
+        const int64_t k = std::min<int64_t>(64, n - i);
+        auto terms = diffusion_loss(model, p.x0.narrow(0, i, k), p.positions.narrow(0, i, k), p.contacts.narrow(0, i, k),
+                                    p.labels.defined() ? p.labels.narrow(0, i, k) : at::Tensor(), p.t.narrow(0, i, k),
+                                    p.eps.narrow(0, i, k), config);
+        for (const auto& [name, v] : terms) sum[name] += v.item<double>() * static_cast<double>(k);
+    }
+    model.net->train(true);
+    for (auto& [name, v] : sum) v /= static_cast<double>(n);
+    return sum;
+}
+}  // namespace
+
+double learning_rate_at(const TrainConfig& config, int64_t step) {
+    double lr = config.lr;
+    if (config.lr_final >= 0) {
+        const int64_t from = std::max<int64_t>(1, config.lr_decay_from);
+        if (step > from && config.steps > from)
+            lr += std::min(1.0, static_cast<double>(step - from) / static_cast<double>(config.steps - from)) * (config.lr_final - config.lr);
+    }
+    if (config.warmup > 0 && step < config.warmup) lr *= static_cast<double>(std::max<int64_t>(step, 1)) / static_cast<double>(config.warmup);
+    return lr;
 }
 
 EncodedData encode_training_data(const TrainingData& data, Representation rep, const std::vector<std::string>& fields_in) {
@@ -350,6 +404,10 @@ void truncate_log(const fs::path& log, int64_t step) {
 
 TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     if (config.steps < 0 || config.batch < 1) throw std::invalid_argument("train: steps must be >= 0 and batch >= 1");
+    if (config.warmup < 0 || config.lr_decay_from < 0)
+        throw std::invalid_argument("train: --warmup and --lr-decay-from must be >= 0 steps");
+    if (config.lr_decay_from > 0 && config.lr_final < 0)
+        throw std::invalid_argument("train: --lr-decay-from " + std::to_string(config.lr_decay_from) + " needs --lr-final (the lr it decays to)");
     const DeferHandledSignals defer_signals;  // a handler run inside oneDNN's GEMM corrupts the heap (runtime.h)
     // --distributed: this process is one rank of a data-parallel job (vmdm/diffusion/distributed.h).
     const auto launch = config.distributed ? dist::LaunchEnv::from_environment() : dist::LaunchEnv{};
@@ -520,27 +578,32 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         extra.push_back(std::move(w));
     }
     resumed_extra.clear();
-    auto save = [&](int64_t step) {
-        log.flush();
-        model->meta.step = step;
+    // Runs fn with the weights sampling uses (the average, where on) in the network, then puts the
+    // optimizer's weights back; fn gets them as they were.
+    auto with_sampling_weights = [&](const std::function<void(const std::vector<at::Tensor>&)>& fn) {
         at::NoGradGuard no_grad;
         auto params = model->net->parameters();
-        std::vector<at::Tensor> own;  // the optimizer's weights, while the average is in the network for saving
+        std::vector<at::Tensor> own;
         if (ema_on)
             for (size_t i = 0; i < params.size(); ++i) {
                 own.push_back(params[i].detach().clone());
                 params[i].copy_(ema[i]);
             }
-        model->save(ckpt.string(), [&](torch::serialize::OutputArchive& a) {
-            torch::serialize::OutputArchive opt;
-            optimizer->save(opt);
-            a.write("optimizer", opt);
-            if (ema_on) {
-                write_tensor_list(a, "train_weights", own);
-            }
-            if (!extra.empty()) write_extra_averages(a, extra);
-        });
+        fn(own);
         for (size_t i = 0; i < own.size(); ++i) params[i].copy_(own[i]);
+    };
+    auto save = [&](int64_t step) {
+        log.flush();
+        model->meta.step = step;
+        with_sampling_weights([&](const std::vector<at::Tensor>& own) {
+            model->save(ckpt.string(), [&](torch::serialize::OutputArchive& a) {
+                torch::serialize::OutputArchive opt;
+                optimizer->save(opt);
+                a.write("optimizer", opt);
+                if (ema_on) write_tensor_list(a, "train_weights", own);
+                if (!extra.empty()) write_extra_averages(a, extra);
+            });
+        });
     };
 
     // Training windows (optionally the first max_windows), on the device.
@@ -550,6 +613,15 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
     auto P = enc.positions.index_select(0, train_idx).to(device);
     auto C = enc.contacts.index_select(0, train_idx).to(device);
     auto L = enc.labels.defined() ? enc.labels.index_select(0, train_idx).to(device) : at::Tensor();
+    // The held-out probe: test-split windows and as many training windows (the same seed every run).
+    const int64_t heldout_every = config.heldout_every < 0 ? config.checkpoint_every : config.heldout_every;
+    LossProbe heldout, fit;
+    if (writer && heldout_every > 0) {
+        const int64_t T_probe = model->schedule.num_steps();
+        heldout = make_loss_probe(*model, enc.features, enc.positions, enc.contacts, enc.labels, (enc.split == 1).nonzero().flatten(), T_probe, 7, device);
+        fit = make_loss_probe(*model, enc.features, enc.positions, enc.contacts, enc.labels, train_idx, T_probe, 8, device);
+        if (!heldout.x0.defined() && config.heldout_every > 0) std::cerr << "train: note: the data has no test-split windows, so no held-out loss is logged\n";
+    }
     // The full encoded copies are not needed past this point; their memory and encode()'s idle blocks
     // go back before the loop rather than staying cached for the whole run.
     enc.features = enc.positions = enc.contacts = enc.labels = enc.split = at::Tensor();
@@ -603,11 +675,9 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
             }
             terms = diffusion_loss(*model, x0, P.index_select(0, idx), C.index_select(0, idx), labels, t, eps, config);
         }
-        if (config.lr_final >= 0) {
-            const double frac = config.steps > 1 ? static_cast<double>(step - 1) / (config.steps - 1) : 1.0;
-            for (auto& group : optimizer->param_groups())
-                static_cast<torch::optim::AdamOptions&>(group.options()).lr(config.lr + frac * (config.lr_final - config.lr));
-        }
+        // Set every step, so a resume follows the schedule of its command line, not the checkpoint's last lr.
+        for (auto& group : optimizer->param_groups())
+            static_cast<torch::optim::AdamOptions&>(group.options()).lr(learning_rate_at(config, step));
         // No gradient buffers between steps: backward hands its fresh gradients over instead of
         // adding them to zeroed ones (a memset and an add per parameter saved, the values are equal).
         for (auto& p : model->net->parameters()) p.mutable_grad() = at::Tensor();
@@ -645,8 +715,14 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         }
         const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         const double rate = (step - start) / std::max(elapsed, 1e-9);
-        nlohmann::json line = {{"step", step}, {"elapsed_s", elapsed}};
+        nlohmann::json line = {{"step", step}, {"elapsed_s", elapsed}, {"lr", learning_rate_at(config, step)}};
         for (const auto& [k, v] : values) line[k] = v;
+        if (heldout.x0.defined() && step % heldout_every == 0) {
+            with_sampling_weights([&](const std::vector<at::Tensor>&) {
+                for (const auto& [k, v] : probe_loss(*model, heldout, config)) line["heldout_" + k] = v;
+                for (const auto& [k, v] : probe_loss(*model, fit, config)) line["fit_" + k] = v;
+            });
+        }
         log << line.dump() << "\n";
         if (step % std::max<int64_t>(1, config.log_every) == 0) log.flush();
         step_seconds.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - step_t0).count());

@@ -36,6 +36,13 @@ struct TrainConfig {
     int64_t batch = 64;
     double lr = 1e-4;
     double lr_final = -1;  // < 0: constant lr (the paper); else linear decay from lr to lr_final
+    int64_t lr_decay_from = 0;  // with lr_final: the lr stays at lr up to this step, then decays (0: from step 1)
+    int64_t warmup = 0;         // > 0: the lr rises linearly over the first `warmup` steps (lr / warmup at step 1)
+    // Every this many steps (-1: at every checkpoint; 0: never) the log line also gets the loss terms,
+    // without dropout, of the weights sampling uses on up to 512 fixed test-split windows
+    // ("heldout_<term>") and on as many fixed training windows ("fit_<term>"), each window with a
+    // timestep and noise fixed for the run: comparable from step to step, and their gap shows overfitting.
+    int64_t heldout_every = -1;
     uint64_t seed = 0;
     int64_t checkpoint_every = 500;
     int64_t log_every = 10;
@@ -99,6 +106,12 @@ struct TrainResult {
     nlohmann::json distributed;                 // --distributed: world size, buckets, timings (else null)
     int64_t fused_optimizer_steps = 0;          // steps whose Adam + averages ran fused (adam_step.h); the rest LibTorch's
 };
+
+// The learning rate of optimizer step `step` (1-based): a linear warm-up over the first
+// config.warmup steps (lr * step / warmup), then config.lr, and with config.lr_final >= 0 a linear
+// decay that leaves lr after step max(1, lr_decay_from) and reaches lr_final at config.steps (a
+// warm-up, stable, decay schedule; lr_decay_from 0 decays over the whole run, as before).
+double learning_rate_at(const TrainConfig& config, int64_t step);
 
 // Per-step callback (step, loss terms); return false to stop early (a checkpoint is written).
 using TrainCallback = std::function<bool(int64_t, const std::map<std::string, double>&)>;
