@@ -29,6 +29,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 VMDM = os.environ.get("VMDM_CLI", str(ROOT / "build" / "bin" / "vmdm"))
@@ -38,9 +39,12 @@ CELLS = {  # name: (flags, the steps its training segments end at)
     "lr3e-4": (["--lr", "3e-4", "--warmup", "500"], [1000, 2000, 3000]),
     "lr1e-3": (["--lr", "1e-3", "--warmup", "500"], [1000, 2000, 3000]),
     "lr2e-3": (["--lr", "2e-3", "--warmup", "500"], [1000, 2000, 3000]),
+    # A segment's --steps is where the decay ends, so the decay phase (10,000 -> 14,000) is one segment;
+    # its 12,000-step checkpoint is copied as it passes (KEEP).
     "long": (["--lr", "1e-3", "--warmup", "500", "--lr-final", "1e-5", "--lr-decay-from", "10000", "--ema-also", "0.999"],
-             [4000, 6000, 8000, 10000, 12000, 14000]),
+             [4000, 6000, 8000, 10000, 14000]),
 }
+KEEP = {"long": [12000]}
 EVAL_FLAGS = ["--foot-lock", "--smooth", "0.75", "--precision", "bf16", "--guidance", "1", "--no-progress"]
 
 
@@ -67,7 +71,15 @@ def train(args):
                            "--checkpoint-every", "1000", *(["--resume"] if (run / "checkpoint.pt").exists() else [])],
                           args.core, args.threads)
         print("$", " ".join(cmd), file=sys.stderr, flush=True)
-        subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
+        for keep in KEEP.get(args.cell, []):
+            # checkpoint.pt holds step `keep` from the moment step keep + 1 is logged until step keep + 1000
+            while proc.poll() is None and not any(r["step"] > keep for r in read_jsonl(run / "log.jsonl")[-3:]):
+                time.sleep(1)
+            if proc.poll() is None:
+                shutil.copy(run / "checkpoint.pt", ck / f"step_{keep}.pt")
+        if proc.wait() != 0:
+            sys.exit(f"vmdm train failed (cell {args.cell}, segment to {step})")
         shutil.copy(run / "checkpoint.pt", ck / f"step_{step}.pt")
 
 

@@ -50,12 +50,13 @@ def test_cells_long_continuation_probe_and_report(tmp_path):
     assert study(tmp_path, "--phase", "train", "--cell", "lr1e-3").returncode == 0  # all there: nothing rerun
     assert study(tmp_path, "--phase", "train", "--cell", "long").returncode == 0
     calls = (tmp_path / "calls.txt").read_text().splitlines()
-    assert [c.split("--steps ")[1].split()[0] for c in calls] == ["1000", "2000", "3000", "4000", "6000", "8000", "10000", "12000", "14000"]
+    assert [c.split("--steps ")[1].split()[0] for c in calls] == ["1000", "2000", "3000", "4000", "6000", "8000", "10000", "14000"]
     assert "--resume" not in calls[0] and all("--resume" in c for c in calls[1:])
     assert all("--lr-decay-from 10000" in c and "--warmup 500" in c for c in calls[3:])
     lr = tmp_path / "lr"
     assert sorted(x.name for x in (lr / "ck_long").iterdir())[0] == "step_10000.pt"
     assert (lr / "ck_long" / "step_14000.pt").read_text() == "14000"
+    assert not (lr / "ck_long" / "step_12000.pt").exists()  # the stand-in's segment logs only its last step
 
     # the baseline's checkpoints: one resumed step each at lr 1e-12 with the probe on
     base = tmp_path / "base"
