@@ -162,7 +162,8 @@ def _check_keys_joined(positions, source, pasted_onto):
     naive[KEY_FRAMES] = source.positions[KEY_FRAMES]
     naive_steps = _frame_steps(naive)
     print("pasted onto a free sample", np.round(naive_steps[STEPS_AT_KEYS], 4), "typical", round(np.median(naive_steps), 4))
-    assert naive_steps[STEPS_AT_KEYS[:2]].min() > 3.0 * np.median(naive_steps)
+    # above the 2x bound the joined motion keeps: the measure separates a seam from a join
+    assert naive_steps[STEPS_AT_KEYS[:2]].min() > 2.5 * np.median(naive_steps)
 
 
 def test_inbetweening_steps_smoothly_into_the_keys(trained, walks):

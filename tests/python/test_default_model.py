@@ -45,7 +45,8 @@ def test_default_model_motions_stand_on_the_floor_with_human_proportions(samples
             p = m.positions
             assert p.shape == (64, 24, 3) and np.isfinite(p).all()
             height = p[:, 15, 1] - p[:, [10, 11], 1].min(1)  # head above the lower foot
-            assert 1.2 < np.median(height) < 1.9, (content, np.median(height))
+            # stature: the upright frames (a bow spends most of its window bent, head lowered)
+            assert 1.2 < np.percentile(height, 90) < 1.9, (content, np.percentile(height, 90))
             feet = p[:, [7, 8, 10, 11], 1].min(1)  # the lowest foot joint, near the floor (y = 0)
             assert np.abs(np.median(feet)) < 0.12, (content, np.median(feet))
 
@@ -127,12 +128,12 @@ def test_bf16_sampling_stays_close_to_fp32():
 
 
 def test_sampling_uses_the_filter_sigma_stored_in_the_model(tmp_path):
-    """The default model carries the sigma its evaluation chose (0.75, docs/results/quality.md);
+    """The default model carries the sigma its evaluation chose (1.25, models/README.md);
     sample(), `vmdm sample` and `vmdm export --smooth` agree on it, and an explicit sigma wins."""
     model = vmdm.load_model(MODEL)
-    assert model.meta["smooth_sigma"] == 0.75
+    assert model.meta["smooth_sigma"] == 1.25
     kw = dict(num=2, labels={"content": "walk"}, steps=5, seed=1, foot_lock=False)
-    default, explicit, one = model.sample(**kw), model.sample(smooth=0.75, **kw), model.sample(smooth=1.0, **kw)
+    default, explicit, one = model.sample(**kw), model.sample(smooth=1.25, **kw), model.sample(smooth=1.0, **kw)
     np.testing.assert_array_equal(default[0].poses, explicit[0].poses)
     assert np.abs(default[0].poses - one[0].poses).max() > 1e-4
     out = tmp_path / "m.pt"
