@@ -48,7 +48,8 @@ def loss_curve(log_path, out_path, smooth=50):
             if probed:
                 ax.plot(*zip(*probed), "o-", ms=3, lw=1, color=colour, label=f"fixed {name}, no dropout")
         ax.set_ylabel(key)
-        ax.set_yscale("log")
+        if min(values) < max(values):  # a constant (the lr without a schedule) has no log range
+            ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right")
     axes[-1, 0].set_xlabel("step")
