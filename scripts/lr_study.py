@@ -22,7 +22,6 @@ resumes a copy for one step at lr 1e-12 with `--heldout-every 1` and keeps that 
 """
 import argparse
 import json
-import os
 import pathlib
 import shutil
 import statistics
@@ -31,10 +30,11 @@ import sys
 import tempfile
 import time
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-VMDM = os.environ.get("VMDM_CLI", str(ROOT / "build" / "bin" / "vmdm"))
-BASE_FLAGS = ["--preset", "cpu", "--rep", "rpmjr", "--objective", "x0", "--contact-channels", "--precision", "bf16",
-              "--batch", "64", "--ema", "0.9995", "--seed", "0", "--no-progress", "--no-plot"]
+from size_study import EVAL_FLAGS, TRAIN_FLAGS, VMDM, pinned, read_jsonl  # the size study's protocol, kept equal
+
+# The size study's training flags, each cell giving its own lr.
+_LR = TRAIN_FLAGS.index("--lr")
+BASE_FLAGS = ["--preset", "cpu", *TRAIN_FLAGS[:_LR], *TRAIN_FLAGS[_LR + 2:]]
 CELLS = {  # name: (flags, the steps its training segments end at)
     "lr3e-4": (["--lr", "3e-4", "--warmup", "500"], [1000, 2000, 3000]),
     "lr1e-3": (["--lr", "1e-3", "--warmup", "500"], [1000, 2000, 3000]),
@@ -45,14 +45,6 @@ CELLS = {  # name: (flags, the steps its training segments end at)
              [4000, 6000, 8000, 10000, 14000]),
 }
 KEEP = {"long": [12000]}
-EVAL_FLAGS = ["--foot-lock", "--smooth", "0.75", "--precision", "bf16", "--guidance", "1", "--no-progress"]
-
-
-def pinned(cmd, core, threads):
-    env = dict(os.environ, OMP_NUM_THREADS=str(threads))
-    if core is not None:
-        cmd = ["taskset", "-c", str(core), *cmd]
-    return [str(c) for c in cmd], env
 
 
 def train(args):
@@ -69,7 +61,7 @@ def train(args):
             continue
         cmd, env = pinned([VMDM, "train", "--data", args.data, "--out", run, *BASE_FLAGS, *flags, "--steps", step,
                            "--checkpoint-every", "1000", *(["--resume"] if (run / "checkpoint.pt").exists() else [])],
-                          args.core, args.threads)
+                          args)
         print("$", " ".join(cmd), file=sys.stderr, flush=True)
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
         for keep in KEEP.get(args.cell, []):
@@ -93,7 +85,7 @@ def evaluate(args):
             path.parent.mkdir(parents=True, exist_ok=True)
             model = out / f"ck_{args.cell}" / f"step_{step}.pt"
             cmd, env = pinned([VMDM, "eval", "--model", model, "--evaluator", args.evaluator, "--data", args.data, "--num", "500",
-                               "--seed", seed, *EVAL_FLAGS, "--json", path], args.core, args.threads)
+                               "--seed", seed, *EVAL_FLAGS, "--json", path], args)
             print("$", " ".join(cmd), file=sys.stderr, flush=True)
             subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
 
@@ -112,14 +104,10 @@ def probe(args):
                 shutil.copy(ckpt, pathlib.Path(tmp) / "checkpoint.pt")
                 cmd, env = pinned([VMDM, "train", "--data", args.data, "--out", tmp, *BASE_FLAGS, "--lr", "1e-12",
                                    "--steps", step + 1, "--checkpoint-every", "0", "--heldout-every", "1", "--resume"],
-                                  args.core, args.threads)
+                                  args)
                 subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
                 line = (pathlib.Path(tmp) / "log.jsonl").read_text().splitlines()[-1]
             path.write_text(line + "\n")
-
-
-def read_jsonl(path):
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
 
 
 def metrics(report):

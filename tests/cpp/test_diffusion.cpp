@@ -332,11 +332,30 @@ std::string bandai_windows(const fs::path& dir, double test_fraction = 0.0) {
     return path;
 }
 
+// Every line of a run's log.jsonl, and its "total" loss per step.
+std::vector<nlohmann::json> log_rows(const fs::path& log) {
+    std::vector<nlohmann::json> rows;
+    std::ifstream in(log);
+    for (std::string line; std::getline(in, line);) rows.push_back(nlohmann::json::parse(line));
+    return rows;
+}
+
 std::vector<double> log_losses(const fs::path& log) {
     std::vector<double> out;
-    std::ifstream in(log);
-    for (std::string line; std::getline(in, line);) out.push_back(nlohmann::json::parse(line)["total"].get<double>());
+    for (const auto& row : log_rows(log)) out.push_back(row["total"].get<double>());
     return out;
+}
+
+// A tiny rp6jr run on the bandai_windows data, batch 8, quiet (no progress bar, no plot).
+TrainConfig tiny_run_config(const std::string& data) {
+    TrainConfig c;
+    c.data = data;
+    c.representation = "rp6jr";
+    c.preset = "tiny";
+    c.batch = 8;
+    c.progress = false;
+    c.plot = false;
+    return c;
 }
 }  // namespace
 
@@ -345,15 +364,9 @@ TEST(Trainer, ResumeReproducesTheUninterruptedLossCurve) {
     fs::remove_all(dir);
     auto data = bandai_windows(dir);
     if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
-    TrainConfig c;
-    c.data = data;
-    c.representation = "rp6jr";
-    c.preset = "tiny";
-    c.batch = 8;
+    TrainConfig c = tiny_run_config(data);
     c.steps = 12;
     c.checkpoint_every = 6;
-    c.progress = false;
-    c.plot = false;
     c.out_dir = (dir / "full").string();
     train(c);
     c.out_dir = (dir / "split").string();
@@ -401,31 +414,22 @@ TEST(Trainer, LearningRateScheduleWarmsUpHoldsAndDecays) {
     fs::remove_all(dir);
     auto data = bandai_windows(dir);
     if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
-    TrainConfig t;
-    t.data = data;
-    t.representation = "rp6jr";
-    t.preset = "tiny";
-    t.batch = 8;
+    TrainConfig t = tiny_run_config(data);
     t.lr = 2e-3;
     t.lr_final = 2e-4;
     t.warmup = 3;
     t.lr_decay_from = 5;
     t.steps = 4;
     t.checkpoint_every = 4;
-    t.progress = false;
-    t.plot = false;
     t.out_dir = (dir / "run").string();
     train(t);
     t.steps = 9;
-    t.resume = true;  // the resumed steps follow the schedule of this command line
+    t.resume = true;  // the resumed steps follow the schedule of this command line, not the checkpoint's lr
     train(t);
-    std::ifstream in(dir / "run" / "log.jsonl");
-    int64_t step = 0;
-    for (std::string line; std::getline(in, line);) {
-        ++step;
-        EXPECT_DOUBLE_EQ(nlohmann::json::parse(line)["lr"].get<double>(), learning_rate_at(t, step)) << "step " << step;
-    }
-    EXPECT_EQ(step, 9);
+    const auto rows = log_rows(dir / "run" / "log.jsonl");  // "lr": what Adam stepped with, read from it
+    ASSERT_EQ(rows.size(), 9u);
+    for (int64_t step = 1; step <= 9; ++step)
+        EXPECT_DOUBLE_EQ(rows[step - 1]["lr"].get<double>(), learning_rate_at(t, step)) << "step " << step;
     EXPECT_DOUBLE_EQ(learning_rate_at(t, 9), 2e-4);
 
     TrainConfig bad = t;
@@ -452,17 +456,11 @@ TEST(Trainer, HeldOutLossIsLoggedOnFixedWindows) {
     fs::remove_all(dir);
     auto data = bandai_windows(dir, 0.3);
     if (data.empty()) GTEST_SKIP() << "SKIPPED: Bandai-Namco data not found (set VMDM_SHARED)";
-    TrainConfig c;
-    c.data = data;
-    c.representation = "rp6jr";
-    c.preset = "tiny";
-    c.batch = 8;
+    TrainConfig c = tiny_run_config(data);
     c.lr = 3e-3;
     c.steps = 6;
     c.checkpoint_every = 3;
     c.heldout_every = 3;
-    c.progress = false;
-    c.plot = false;
     c.out_dir = (dir / "full").string();
     train(c);
     c.out_dir = (dir / "split").string();
@@ -478,13 +476,7 @@ TEST(Trainer, HeldOutLossIsLoggedOnFixedWindows) {
     auto unprobed = log_losses(dir / "unprobed" / "log.jsonl"), probed_losses = log_losses(dir / "full" / "log.jsonl");
     ASSERT_EQ(unprobed.size(), 6u);
     for (size_t i = 0; i < unprobed.size(); ++i) EXPECT_DOUBLE_EQ(unprobed[i], probed_losses[i]) << "step " << i + 1;
-    auto read = [](const fs::path& log) {
-        std::vector<nlohmann::json> rows;
-        std::ifstream in(log);
-        for (std::string line; std::getline(in, line);) rows.push_back(nlohmann::json::parse(line));
-        return rows;
-    };
-    auto full = read(dir / "full" / "log.jsonl"), split = read(dir / "split" / "log.jsonl");
+    auto full = log_rows(dir / "full" / "log.jsonl"), split = log_rows(dir / "split" / "log.jsonl");
     ASSERT_EQ(full.size(), 6u);
     ASSERT_EQ(split.size(), 6u);
     for (size_t i = 0; i < full.size(); ++i) {
@@ -504,14 +496,9 @@ TEST(Trainer, HeldOutLossIsLoggedOnFixedWindows) {
 
 // A tiny x0 model on the bandai_windows data, quiet (no progress bar, no plot).
 TrainConfig tiny_x0_config(const std::string& data, const std::string& representation) {
-    TrainConfig c;
-    c.data = data;
+    TrainConfig c = tiny_run_config(data);
     c.representation = representation;
     c.objective = "x0";
-    c.preset = "tiny";
-    c.batch = 8;
-    c.progress = false;
-    c.plot = false;
     return c;
 }
 

@@ -715,7 +715,9 @@ TrainResult train(const TrainConfig& config, const TrainCallback& callback) {
         }
         const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         const double rate = (step - start) / std::max(elapsed, 1e-9);
-        nlohmann::json line = {{"step", step}, {"elapsed_s", elapsed}, {"lr", learning_rate_at(config, step)}};
+        // The lr the optimizer stepped with, read back from it (a resume restores the checkpoint's).
+        const double lr_used = static_cast<const torch::optim::AdamOptions&>(optimizer->param_groups().front().options()).lr();
+        nlohmann::json line = {{"step", step}, {"elapsed_s", elapsed}, {"lr", lr_used}};
         for (const auto& [k, v] : values) line[k] = v;
         if (heldout.x0.defined() && step % heldout_every == 0) {
             with_sampling_weights([&](const std::vector<at::Tensor>&) {
